@@ -1,0 +1,1 @@
+"""Code shared by services that has no transport in it."""

@@ -1,0 +1,128 @@
+"""The one key-expression namespace of qnav.
+
+Every key is ``qnav/<robot>/<service>/<topic>``: ``qnav/**`` taps every
+message of every robot, ``qnav/r1/**`` one robot, ``qnav/*/vision/**`` the
+Vision system of all robots.  Liveliness tokens live under
+``qnav/<robot>/alive/<service>`` (a plain chunk: zenoh does not match
+``@``-prefixed chunks with ``**``).
+
+:data:`TOPICS` maps each ``<service>/<topic>`` (or ``*/<topic>`` for a topic
+any service may publish, such as a bid) to the pydantic model it carries;
+nothing else in the code base defines what travels on a key.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from pydantic import BaseModel
+
+from schemas import messages as m
+
+ROOT = "qnav"
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_chunk(value: str, what: str) -> str:
+    if not _CHUNK.match(value or ""):
+        raise ValueError(f"{what} {value!r} must be letters, digits, '_' or '-'")
+    return value
+
+
+def key(robot: str, service: str, topic: str) -> str:
+    return f"{ROOT}/{robot}/{service}/{topic}"
+
+
+def alive_key(robot: str, service: str) -> str:
+    return f"{ROOT}/{robot}/alive/{service}"
+
+
+def robot_prefix(robot: str) -> str:
+    return f"{ROOT}/{robot}/**"
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic: the publishing service (``*`` for any), the name and its model."""
+
+    service: str
+    name: str
+    model: type[BaseModel]
+    binary: bool = False  # payload is raw bytes, the model travels as the attachment
+    doc: str = ""
+
+    @property
+    def path(self) -> str:
+        return f"{self.service}/{self.name}"
+
+    def key(self, robot: str, service: str | None = None) -> str:
+        svc = self.service if self.service != "*" else (service or "*")
+        return key(robot, svc, self.name)
+
+
+_TOPICS = [
+    # robot driver (simulator or real base)
+    Topic("base", "odom", m.Odometry, doc="fuzzy wheel odometry since the previous message"),
+    Topic("base", "bumper", m.BumperContact, doc="a bumper touched something"),
+    Topic("base", "camera_state", m.CameraState, doc="pan and tilt of the camera head"),
+    Topic("base", "frame", m.CameraFrameHeader, binary=True, doc="grayscale camera frame"),
+    Topic("base", "trial", m.TrialEvent, doc="start and end of a simulated trial"),
+    # executive systems
+    Topic("pilot", "cmd_vel", m.MotionCommand, doc="velocity command to the robot base"),
+    Topic("vision", "camera_cmd", m.CameraCommand, doc="pan and tilt command to the camera head"),
+    Topic("vision", "sightings", m.Sightings, doc="landmarks recognised in the last frames"),
+    Topic("visual_memory", "sightings", m.Sightings, doc="landmarks remembered, moved by odometry"),
+    Topic("visual_memory", "obstacles", m.Obstacles, doc="bumped obstacles remembered"),
+    # bidding
+    Topic("*", "bid", m.Bid, doc="robot-level bid (Pilot, Navigation, teleop) to the Coordinator"),
+    Topic("*", "nav_bid", m.Bid, doc="navigation agent bid to the Communicator"),
+    Topic("coordinator", "decision", m.Decision, doc="robot-level arbitration result"),
+    Topic("communicator", "decision", m.Decision, doc="navigation-level arbitration result"),
+    # navigation agents
+    Topic("target_tracker", "status", m.TargetStatus, doc="target location imprecision and at-target"),
+    Topic("rescuer", "target", m.TargetAnnouncement, doc="the target to be reached"),
+    Topic("map_manager", "locations", m.Sightings, doc="located landmarks, seen or computed"),
+    Topic("map_manager", "snapshot", m.MapSnapshot, doc="topological map snapshot"),
+    Topic("pilot", "blocked_edge", m.BlockedEdge, doc="a linear obstacle between two landmarks"),
+    # every service
+    Topic("*", "status", m.ServiceStatus, doc="service health and counters"),
+    Topic("*", "param", m.ParamRequest, doc="run-time parameter request"),
+    # lockstep clock
+    Topic("clock", "tick", m.Tick, doc="lockstep tick with the manifest of the previous tick"),
+    Topic("*", "done", m.TickDone, doc="a participant finished a lockstep tick"),
+]
+
+TOPICS: dict[str, Topic] = {t.path: t for t in _TOPICS}
+
+
+def topic_for_key(k: str) -> Topic | None:
+    """The topic a concrete key carries, or None if it is not ours."""
+    parts = k.split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        return None
+    _, _robot, service, name = parts
+    return TOPICS.get(f"{service}/{name}") or TOPICS.get(f"*/{name}")
+
+
+def parse_key(k: str) -> tuple[str, str, str] | None:
+    parts = k.split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        return None
+    return parts[1], parts[2], parts[3]
+
+
+def keyexpr_matches(expr: str, k: str) -> bool:
+    """Does the concrete key ``k`` match the key expression ``expr`` (``*``, ``**``)?"""
+    return _match(expr.split("/"), k.split("/"))
+
+
+def _match(e: list[str], k: list[str]) -> bool:
+    if not e:
+        return not k
+    if e[0] == "**":
+        return any(_match(e[1:], k[i:]) for i in range(len(k) + 1))
+    if not k:
+        return False
+    if e[0] == "*" or e[0] == k[0]:
+        return _match(e[1:], k[1:])
+    return False

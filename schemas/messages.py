@@ -1,0 +1,264 @@
+"""Every message that travels on the qnav bus (the wire contract).
+
+All messages are pydantic v2 models encoded as JSON, except camera frames,
+whose pixels travel as the raw payload with a :class:`CameraFrameHeader` as
+the zenoh attachment.  Every message carries a header: ``stamp`` (seconds on
+the clock the run uses: simulator time in lockstep, wall time on a robot),
+``sender`` (the publishing service instance) and ``seq`` (per sender and key).
+
+Units: metres, seconds, radians.  Egocentric frame: x forward, y left,
+angles counter-clockwise with 0 straight ahead.  Pan positive is left.
+NaN and infinity are refused everywhere.
+"""
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from schemas.fuzzy import FuzzyMsg
+
+PI = math.pi
+Angle = Annotated[float, Field(ge=-2 * PI, le=2 * PI)]
+Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
+
+
+class Msg(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    stamp: float = Field(ge=0.0, description="seconds on the run's clock")
+    sender: Name = Field(description="publishing service instance")
+    seq: int = Field(default=0, ge=0, description="sequence number per sender and key")
+
+
+# --------------------------------------------------------------- robot base
+class Odometry(Msg):
+    """Fuzzy wheel odometry: the motion since the previous message, in the
+    previous body frame (paper 4.2.1: imprecision higher when turning)."""
+
+    dx: FuzzyMsg
+    dy: FuzzyMsg
+    dyaw: FuzzyMsg
+    dt: float = Field(ge=0.0, le=10.0)
+
+
+class BumperContact(Msg):
+    side: Literal["front", "rear"]
+    x: float = Field(ge=-2.0, le=2.0, description="contact point, egocentric")
+    y: float = Field(ge=-2.0, le=2.0)
+
+
+class CameraState(Msg):
+    pan: Annotated[float, Field(ge=-PI, le=PI)]
+    tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
+
+
+class CameraFrameHeader(Msg):
+    """Header of a camera frame; the payload is ``height*width`` bytes, mono8."""
+
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    encoding: Literal["mono8"] = "mono8"
+    pan: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="pan when the frame was taken")
+    tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
+    hfov: float = Field(gt=0.0, lt=PI, description="horizontal field of view")
+
+
+class TrialEvent(Msg):
+    event: Literal["start", "end"]
+    scenario: str
+    start: int = Field(ge=0)
+    seed: int
+    reached: bool | None = None
+    failure: str | None = None
+
+
+# --------------------------------------------------------- executive commands
+class MotionCommand(Msg):
+    v: float = Field(ge=-2.0, le=2.0, description="forward speed, m/s")
+    w: float = Field(ge=-2 * PI, le=2 * PI, description="turn rate, rad/s")
+
+
+class CameraCommand(Msg):
+    pan: Annotated[float, Field(ge=-PI, le=PI)]
+    tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
+
+
+# ---------------------------------------------------------------- perception
+class LandmarkSighting(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    code: int = Field(ge=0, le=10_000_000)
+    distance: FuzzyMsg
+    heading: FuzzyMsg
+    source: Literal["vision", "memory", "map"] = "vision"
+    imprecision: float = Field(default=0.0, ge=0.0, le=1.0, description="paper eq. (3)")
+
+
+class Sightings(Msg):
+    """Landmarks at fuzzy egocentric polar locations (distance, heading)."""
+
+    sightings: tuple[LandmarkSighting, ...] = ()
+    pan: float | None = Field(default=None, ge=-PI, le=PI, description="camera pan of the view, if a view")
+    tilt: float | None = Field(default=None, ge=-PI / 2, le=PI / 2)
+
+
+class ObstaclePoint(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    x: FuzzyMsg
+    y: FuzzyMsg
+
+
+class Obstacles(Msg):
+    points: tuple[ObstaclePoint, ...] = ()
+
+
+# ------------------------------------------------------------------- bidding
+class Move(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    kind: Literal["move"] = "move"
+    direction: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="egocentric heading to move in")
+    speed: float = Field(default=1.0, ge=0.0, le=1.0, description="fraction of the Pilot's top speed")
+
+
+class Stop(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["stop"] = "stop"
+
+
+class Look(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    kind: Literal["look"] = "look"
+    pan: Annotated[float, Field(ge=-PI, le=PI)]
+    tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)] = 0.0
+
+
+Action = Annotated[Union[Move, Stop, Look], Field(discriminator="kind")]
+Resource = Literal["motion", "camera"]
+
+
+class Bid(Msg):
+    """A bid for a resource (paper section 4): urgency in [0, 1]."""
+
+    bidder: Name
+    resource: Resource
+    action: Action
+    value: float = Field(ge=0.0, le=1.0)
+    ttl: float = Field(default=0.5, gt=0.0, le=10.0, description="seconds the bid stays valid")
+    origin: Name | None = Field(default=None, description="agent whose bid a forwarder passes on")
+
+    @model_validator(mode="after")
+    def _action_fits_resource(self) -> "Bid":
+        if self.resource == "motion" and self.action.kind == "look":
+            raise ValueError("a motion bid cannot carry a look action")
+        if self.resource == "camera" and self.action.kind != "look":
+            raise ValueError(f"a camera bid must carry a look action, not {self.action.kind}")
+        return self
+
+
+class Decision(Msg):
+    """The result of one arbitration round for one resource."""
+
+    resource: Resource
+    winner: Name | None = None
+    origin: Name | None = None
+    action: Action | None = None
+    value: float | None = Field(default=None, ge=0.0, le=1.0)
+    ttl: float = Field(default=0.5, gt=0.0, le=10.0)
+    candidates: int = Field(default=0, ge=0)
+
+
+# ------------------------------------------------------------ navigation
+class EdgeTarget(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["edge"] = "edge"
+    left: int = Field(ge=0)
+    right: int = Field(ge=0)
+
+
+class LandmarkTarget(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    kind: Literal["landmark"] = "landmark"
+    code: int = Field(ge=0)
+
+
+TargetSpec = Annotated[Union[LandmarkTarget, EdgeTarget], Field(discriminator="kind")]
+
+
+class TargetAnnouncement(Msg):
+    target: TargetSpec
+    goal: int = Field(ge=0, description="the original target landmark")
+    diverting: int = Field(default=0, ge=0, description="diverting targets computed so far")
+
+
+class TargetStatus(Msg):
+    target: TargetSpec | None = None
+    imprecision: float = Field(ge=0.0, le=1.0, description="paper eq. (6)")
+    heading: float | None = Field(default=None, ge=-PI, le=PI)
+    distance: FuzzyMsg | None = None
+    at_target: bool = False
+
+
+class Arc(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    a: tuple[int, int, int]
+    b: tuple[int, int, int]
+    cost: float | None = Field(description="None is an infinite cost (blocked)")
+
+
+class MapSnapshot(Msg):
+    regions: tuple[tuple[int, int, int], ...] = ()
+    arcs: tuple[Arc, ...] = ()
+    beta_units: tuple[tuple[int, int, int, int], ...] = ()
+    blocked: tuple[tuple[int, int], ...] = ()
+    located: tuple[int, ...] = ()
+
+
+class BlockedEdge(Msg):
+    a: int = Field(ge=0)
+    b: int = Field(ge=0)
+
+
+# ---------------------------------------------------------------- operations
+class ServiceStatus(Msg):
+    service: Name
+    state: Literal["starting", "running", "stopping"]
+    pid: int = Field(ge=0)
+    clock: Literal["lockstep", "realtime"]
+    msgs_in: int = Field(ge=0)
+    msgs_out: int = Field(ge=0)
+    rejects: int = Field(ge=0)
+    rejects_by_reason: dict[str, int] = Field(default_factory=dict)
+    bids: int = Field(default=0, ge=0)
+    uptime_s: float = Field(ge=0.0)
+
+
+class ParamRequest(Msg):
+    op: Literal["get", "set"]
+    service: Name
+    name: str = Field(min_length=1, max_length=64)
+    value: float | int | bool | str | None = None
+
+
+# ---------------------------------------------------------------- lockstep
+class Tick(Msg):
+    """Lockstep tick t: consume the messages stamped t-1 listed in ``manifest``."""
+
+    tick: int = Field(ge=0)
+    dt: float = Field(gt=0.0, le=1.0)
+    manifest: dict[str, int] = Field(default_factory=dict, description="key -> messages published at tick-1")
+    stop: bool = False
+
+
+class TickDone(Msg):
+    tick: int = Field(ge=0)
+    published: dict[str, int] = Field(default_factory=dict, description="key -> messages published this tick")
+
+
+MODELS: tuple[type[Msg], ...] = (
+    Odometry, BumperContact, CameraState, CameraFrameHeader, TrialEvent, MotionCommand, CameraCommand,
+    Sightings, Obstacles, Bid, Decision, TargetAnnouncement, TargetStatus, MapSnapshot, BlockedEdge,
+    ServiceStatus, ParamRequest, Tick, TickDone,
+)

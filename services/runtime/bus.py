@@ -1,0 +1,149 @@
+"""Two buses with one API: in-process and Zenoh.
+
+A bus moves ``(key, payload, attachment)`` triples of bytes.  Subscribers
+are callbacks; the hosting event loop decides where they run (the Zenoh
+callbacks only enqueue).  Both buses encode and validate the same way, so
+the same service code, fed the same bytes, behaves the same on both.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections import deque
+from typing import Callable, Protocol
+
+from schemas.keys import keyexpr_matches
+
+log = logging.getLogger("qnav.bus")
+
+Callback = Callable[[str, bytes, "bytes | None"], None]
+
+
+class Bus(Protocol):
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None: ...
+    def subscribe(self, keyexpr: str, callback: Callback) -> None: ...
+    def declare_alive(self, key: str) -> None: ...
+    def close(self) -> None: ...
+
+
+class LocalBus:
+    """In-process bus: a publish appends the sample to each matching
+    subscriber's delivery, in subscription order, synchronously.  Used for
+    fast deterministic experiments and unit tests."""
+
+    def __init__(self) -> None:
+        self._subs: list[tuple[str, Callback]] = []
+        self._match_cache: dict[str, list[Callback]] = {}
+        self.alive: set[str] = set()
+        self.published = 0
+
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        self.published += 1
+        cbs = self._match_cache.get(key)
+        if cbs is None:
+            cbs = [cb for expr, cb in self._subs if keyexpr_matches(expr, key)]
+            self._match_cache[key] = cbs
+        for cb in cbs:
+            cb(key, payload, attachment)
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> None:
+        self._subs.append((keyexpr, callback))
+        self._match_cache.clear()
+
+    def declare_alive(self, key: str) -> None:
+        self.alive.add(key)
+
+    def close(self) -> None:
+        self._subs.clear()
+        self._match_cache.clear()
+        self.alive.clear()
+
+
+def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None,
+                 config_file: str | None = None, lease_ms: int | None = None):
+    """A Zenoh config with multicast scouting off and explicit endpoints."""
+    import zenoh
+
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if lease_ms:
+        conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    return conf
+
+
+class ZenohBus:
+    """The Zenoh bus.  Publishers are declared once per key, reliable and
+    with blocking congestion control (a lockstep run must not drop a
+    message).  ``close`` undeclares everything and closes the session; it is
+    safe to call twice and is called on every exit path by the host."""
+
+    def __init__(self, connect: list[str] | None = None, mode: str = "client", listen: list[str] | None = None,
+                 config_file: str | None = None, lease_ms: int | None = None) -> None:
+        import zenoh
+
+        zenoh.init_log_from_env_or("error")
+        self._zenoh = zenoh
+        self.session = zenoh.open(zenoh_config(mode, connect, listen, config_file, lease_ms))
+        self._pubs: dict[str, object] = {}
+        self._subs: list[object] = []
+        self._tokens: list[object] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._pubs.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(
+                        key, congestion_control=self._zenoh.CongestionControl.BLOCK,
+                        reliability=self._zenoh.Reliability.RELIABLE)
+                    self._pubs[key] = pub
+        if attachment is None:
+            pub.put(payload)
+        else:
+            pub.put(payload, attachment=attachment)
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> None:
+        def _cb(sample) -> None:
+            try:
+                att = sample.attachment
+                callback(str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None)
+            except Exception:  # a callback must never kill the zenoh thread
+                log.exception("subscriber callback failed for %s", sample.key_expr)
+
+        self._subs.append(self.session.declare_subscriber(keyexpr, _cb))
+
+    def declare_alive(self, key: str) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, keyexpr: str, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(key, alive)`` for every liveliness change (history included)."""
+        def _cb(sample) -> None:
+            callback(str(sample.key_expr), sample.kind == self._zenoh.SampleKind.PUT)
+
+        self._subs.append(self.session.liveliness().declare_subscriber(keyexpr, _cb, history=True))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for obj in self._tokens + self._subs + list(self._pubs.values()):
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        self._tokens.clear()
+        self._subs.clear()
+        self._pubs.clear()
+        try:
+            self.session.close()
+        except Exception:
+            log.exception("closing the zenoh session failed")

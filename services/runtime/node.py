@@ -1,0 +1,256 @@
+"""A node: one service bound to a bus and a clock.
+
+The node owns everything transport-related for its service: it subscribes
+to the service's inputs, decodes and validates every payload against the
+topic's model (a malformed or out-of-range message is dropped with one log
+line naming key, sender and reason, and counted), fills message headers,
+counts traffic, publishes the service's status and declares its liveliness.
+
+Clocks:
+
+``lockstep``
+    At tick t the node waits until it holds every message stamped t-1 that
+    the tick's manifest lists for its inputs, hands them to the service
+    sorted by (key, seq) - so arrival order never matters - calls
+    ``on_tick`` if due, publishes with stamp t*dt, then reports done.
+``realtime``
+    Messages are handed over as they arrive; ``on_tick`` runs on the wall
+    clock at the service's period.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections import Counter, defaultdict
+from typing import Any, Callable
+
+from pydantic import ValidationError
+
+from schemas import keys
+from schemas.messages import Msg, ServiceStatus, Tick, TickDone
+
+from .service import Context, Service, service_rng
+
+log = logging.getLogger("qnav.node")
+
+STATUS_PERIOD_S = 1.0
+
+
+class Node:
+    def __init__(self, service: Service, bus, *, robot: str = "r1", seed: int = 0, clock: str = "lockstep",
+                 dt: float = 0.05, instance: str | None = None,
+                 enqueue: Callable[["Node", str, bytes, bytes | None], None] | None = None) -> None:
+        if clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be 'lockstep' or 'realtime', not {clock!r}")
+        self.service = service
+        self.bus = bus
+        self.robot = keys.check_chunk(robot, "robot name")
+        self.name = keys.check_chunk(instance or service.name, "service name")
+        self.clock = clock
+        self.dt = dt
+        self.ctx = Context(self.name, robot, service_rng(seed, self.name), self._publish)
+        self.ctx.reject = self.reject  # services report semantic rejects (e.g. unknown bidder)
+        self.prefix = f"{keys.ROOT}/{robot}/"
+        self.input_exprs = [self.prefix + i for i in service.inputs]
+        self._enqueue = enqueue or (lambda node, k, p, a: node.handle(k, p, a))
+        self._seq: Counter[str] = Counter()
+        self._published_tick: Counter[str] = Counter()
+        self._wants_cache: dict[str, bool] = {}
+        # lockstep state
+        self._buf: dict[int, list] = defaultdict(list)
+        self._recv: dict[int, Counter[str]] = defaultdict(Counter)
+        self._ticks: dict[int, Tick] = {}
+        self.next_tick = 0
+        self.finished = False
+        self._waiting_since: float | None = None
+        # counters
+        self.msgs_in = 0
+        self.msgs_out = 0
+        self.rejects = 0
+        self.rejects_by_reason: Counter[str] = Counter()
+        self._started_wall = time.monotonic()
+        self._next_status = 0.0
+        self._next_tick_rt = 0.0
+        self._tick_every = 1 if service.period is None else max(1, round(service.period / dt))
+
+    # ------------------------------------------------------------ lifecycle
+    def open(self) -> None:
+        for expr in self.input_exprs:
+            self.bus.subscribe(expr, lambda k, p, a: self._enqueue(self, k, p, a))
+        if self.clock == "lockstep":
+            tick_key = keys.TOPICS["clock/tick"].key(self.robot)
+            self.bus.subscribe(tick_key, lambda k, p, a: self._enqueue(self, k, p, a))
+        self.ctx.now = 0.0 if self.clock == "lockstep" else time.time()
+        self.service.start(self.ctx)
+        self.bus.declare_alive(keys.alive_key(self.robot, self.name))
+
+    def close(self) -> None:
+        if not self.finished:
+            self.finished = True
+            try:
+                self.service.stop(self.ctx)
+            except Exception:
+                log.exception("%s: stop failed", self.name)
+
+    # ------------------------------------------------------------ publishing
+    def _publish(self, topic: str, model: type[Msg], payload: bytes | None, fields: dict[str, Any]) -> Msg:
+        k = keys.key(self.robot, self.name, topic)
+        seq = self._seq[k]
+        self._seq[k] = seq + 1
+        stamp = self.ctx.now
+        msg = model(stamp=stamp, sender=self.name, seq=seq, **fields)
+        data = msg.model_dump_json().encode()
+        if payload is not None:
+            self.bus.publish(k, payload, data)
+        else:
+            self.bus.publish(k, data)
+        self.msgs_out += 1
+        if self.clock == "lockstep" and topic != "done":
+            self._published_tick[k] += 1
+        return msg
+
+    # ------------------------------------------------------------ receiving
+    def reject(self, key: str, sender: str, reason: str, detail: str = "") -> None:
+        self.rejects += 1
+        self.rejects_by_reason[reason] += 1
+        log.warning("%s: dropped message key=%s sender=%s reason=%s %s", self.name, key, sender, reason, detail)
+
+    def decode(self, key: str, payload: bytes, attachment: bytes | None):
+        """Validate one sample; returns ``(topic_path, sender, msg, payload)`` or None (rejected)."""
+        parsed = keys.parse_key(key)
+        sender = parsed[1] if parsed else "?"
+        topic = keys.topic_for_key(key)
+        if topic is None:
+            self.reject(key, sender, "unknown_topic")
+            return None
+        try:
+            if topic.binary:
+                if attachment is None:
+                    self.reject(key, sender, "missing_header")
+                    return None
+                msg = topic.model.model_validate_json(attachment)
+            else:
+                msg = topic.model.model_validate_json(payload)
+                payload = None
+        except ValidationError as e:
+            err = e.errors()[0]
+            loc = ".".join(str(x) for x in err.get("loc", ()))
+            self.reject(key, sender, err.get("type", "invalid"), f"at {loc or '<root>'}: {err.get('msg', '')}")
+            return None
+        if msg.sender != sender:
+            self.reject(key, sender, "sender_mismatch", f"header says {msg.sender!r}")
+            return None
+        return f"{sender}/{topic.name}" if topic.service == "*" else topic.path, sender, msg, payload
+
+    def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        """One sample from the bus (called on the host's loop thread)."""
+        if self.finished:
+            return
+        if self.clock == "lockstep" and key.endswith("/clock/tick"):
+            dec = self.decode(key, payload, attachment)
+            if dec is not None:
+                tick = dec[2]
+                self._ticks[tick.tick] = tick
+            return
+        dec = self.decode(key, payload, attachment)
+        if dec is None:
+            return
+        self.msgs_in += 1
+        topic, sender, msg, raw = dec
+        if self.clock == "lockstep":
+            t = round(msg.stamp / self.dt)
+            if t < self.next_tick - 1:
+                self.reject(key, sender, "late", f"stamp tick {t} < {self.next_tick - 1}")
+                return
+            self._buf[t].append((key, msg.seq, topic, sender, msg, raw))
+            self._recv[t][key] += 1
+        else:
+            self.ctx.now = time.time()
+            self._deliver(topic, sender, msg, raw)
+
+    def _deliver(self, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
+        try:
+            self.service.on_message(self.ctx, topic, sender, msg, raw)
+        except Exception:
+            log.exception("%s: on_message(%s) failed", self.name, topic)
+
+    def _wants(self, key: str) -> bool:
+        w = self._wants_cache.get(key)
+        if w is None:
+            w = any(keys.keyexpr_matches(e, key) for e in self.input_exprs)
+            self._wants_cache[key] = w
+        return w
+
+    # ------------------------------------------------------------- lockstep
+    def missing(self, t: int) -> dict[str, int]:
+        tick = self._ticks[t]
+        got = self._recv.get(t - 1, Counter())
+        return {k: n - got[k] for k, n in tick.manifest.items() if self._wants(k) and got[k] < n}
+
+    def try_advance(self) -> bool:
+        """Run every tick whose inputs are complete; True if one ran."""
+        ran = False
+        while not self.finished and self.next_tick in self._ticks:
+            t = self.next_tick
+            if self.missing(t):
+                if self._waiting_since is None:
+                    self._waiting_since = time.monotonic()
+                elif time.monotonic() - self._waiting_since > 10.0:
+                    log.error("%s: tick %d still waiting for %s", self.name, t, self.missing(t))
+                    self._waiting_since = time.monotonic()
+                return ran
+            self._waiting_since = None
+            self._run_tick(self._ticks.pop(t))
+            ran = True
+        return ran
+
+    def _run_tick(self, tick: Tick) -> None:
+        t = tick.tick
+        self.ctx.tick = t
+        self.ctx.now = t * self.dt
+        self._published_tick = Counter()
+        for k, _seq, topic, sender, msg, raw in sorted(self._buf.pop(t - 1, []), key=lambda m: (m[0], m[1])):
+            self._deliver(topic, sender, msg, raw)
+        self._recv.pop(t - 1, None)
+        self.next_tick = t + 1
+        if tick.stop:
+            self.close()
+            self.ctx.publish("done", TickDone, tick=t, published={})
+            return
+        if t % self._tick_every == 0:
+            self._tick_service()
+        if self.ctx.now >= self._next_status:
+            self._next_status = self.ctx.now + STATUS_PERIOD_S
+            self.publish_status()
+        self.ctx.publish("done", TickDone, tick=t, published=dict(self._published_tick))
+
+    def _tick_service(self) -> None:
+        try:
+            self.service.on_tick(self.ctx)
+        except Exception:
+            log.exception("%s: on_tick failed", self.name)
+
+    # ------------------------------------------------------------- realtime
+    def poll(self, now: float) -> float:
+        """Real-time clock: run what is due at ``now`` (wall seconds); return the next due time."""
+        period = self.service.period or self.dt
+        if now >= self._next_tick_rt:
+            self.ctx.now = time.time()
+            self._tick_service()
+            self._next_tick_rt = max(self._next_tick_rt + period, now)
+        if now >= self._next_status:
+            self.ctx.now = time.time()
+            self._next_status = now + STATUS_PERIOD_S
+            self.publish_status()
+        return min(self._next_tick_rt, self._next_status)
+
+    # --------------------------------------------------------------- status
+    def status_fields(self, state: str = "running") -> dict[str, Any]:
+        extra = self.service.status_extra()
+        return dict(service=self.name, state=state, pid=os.getpid(), clock=self.clock, msgs_in=self.msgs_in,
+                    msgs_out=self.msgs_out, rejects=self.rejects, rejects_by_reason=dict(self.rejects_by_reason),
+                    bids=int(extra.get("bids", 0)), uptime_s=time.monotonic() - self._started_wall)
+
+    def publish_status(self, state: str = "running") -> None:
+        self.ctx.publish("status", ServiceStatus, **self.status_fields(state))

@@ -1,0 +1,82 @@
+"""The base class of every service's logic, with no transport in it.
+
+A service declares the topics it consumes (``inputs``: key expressions below
+``qnav/<robot>/``, e.g. ``"vision/sightings"`` or ``"*/nav_bid"``), handles
+each message in :meth:`Service.on_message`, and does its periodic work in
+:meth:`Service.on_tick`.  It publishes through the :class:`Context` it is
+given, which fills each message's header.  Its parameters are one typed
+pydantic model, ``Params``, with documented defaults.
+
+The runtime calls, in this order, ``start`` once, then for each step the
+messages of the previous step (in lockstep: all of them, sorted by key and
+sequence number) and ``on_tick`` when its period is due, and ``stop`` once.
+"""
+from __future__ import annotations
+
+import logging
+import zlib
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from schemas.messages import Msg
+
+
+class NoParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def service_rng(seed: int, name: str) -> np.random.Generator:
+    """The random generator of a service: seeded from the trial seed and the
+    service's name, so every run with one seed draws the same numbers."""
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
+
+
+class Context:
+    """What a service sees of the world: the clock, its generator, a logger,
+    and ``publish``.  Filled by the node that hosts the service."""
+
+    def __init__(self, name: str, robot: str, rng: np.random.Generator, publisher) -> None:
+        self.name = name
+        self.robot = robot
+        self.rng = rng
+        self.now = 0.0
+        self.tick: int | None = None
+        self.log = logging.getLogger(f"qnav.{name}")
+        self._publisher = publisher
+
+    def publish(self, topic: str, model: type[Msg], payload: bytes | None = None, **fields: Any) -> Msg:
+        """Publish ``model(**fields)`` on ``qnav/<robot>/<this service>/<topic>``."""
+        return self._publisher(topic, model, payload, fields)
+
+
+class Service:
+    """Subclass this; override what you need."""
+
+    name: ClassVar[str] = "service"
+    inputs: ClassVar[tuple[str, ...]] = ()
+    period: ClassVar[float | None] = None  # seconds between on_tick; None = every step
+    Params: ClassVar[type[BaseModel]] = NoParams
+
+    def __init__(self, params: BaseModel | dict | None = None) -> None:
+        if isinstance(params, BaseModel):
+            self.p = params
+        else:
+            self.p = self.Params(**(params or {}))
+
+    def start(self, ctx: Context) -> None:
+        pass
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg: Msg, payload: bytes | None) -> None:
+        """``topic`` is ``<service>/<topic>`` of the key, ``sender`` its service chunk."""
+
+    def on_tick(self, ctx: Context) -> None:
+        pass
+
+    def stop(self, ctx: Context) -> None:
+        pass
+
+    def status_extra(self) -> dict[str, int]:
+        """Counters a service adds to its status (e.g. bids)."""
+        return {}

@@ -79,7 +79,7 @@ _TOPICS = [
     Topic("coordinator", "decision", m.Decision, doc="robot-level arbitration result"),
     Topic("communicator", "decision", m.Decision, doc="navigation-level arbitration result"),
     # navigation agents
-    Topic("target_tracker", "status", m.TargetStatus, doc="target location imprecision and at-target"),
+    Topic("target_tracker", "tracking", m.TargetStatus, doc="target location imprecision and at-target"),
     Topic("rescuer", "target", m.TargetAnnouncement, doc="the target to be reached"),
     Topic("map_manager", "locations", m.Sightings, doc="located landmarks, seen or computed"),
     Topic("map_manager", "snapshot", m.MapSnapshot, doc="topological map snapshot"),

@@ -1,0 +1,56 @@
+"""The Coordinator: robot-level arbitration (paper section 4, Figs. 13-14).
+
+It takes the bids of the Pilot, of the Navigation system (forwarded by the
+Communicator) and of any other robot-level system (e.g. teleoperation) for
+the two resources, motion and camera, and at a fixed rate engages the
+Pilot's motion service and the Vision system's camera service with the
+highest live bid of each.  Each decision is published with its winner (and
+the agent the winner spoke for), so a run can count winning bids per agent.
+"""
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import Bid, Decision
+from services.core.arbiter import Arbiter
+from services.runtime.service import Context, Service
+
+
+class CoordinatorParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    caps: dict[str, float] = Field(
+        default_factory=lambda: {"pilot": 0.95, "communicator": 0.9, "teleop": 1.0},
+        description="robot-level bidders and the highest bid each may make; others are refused")
+
+
+class Coordinator(Service):
+    name = "coordinator"
+    inputs = ("*/bid",)
+    period = 0.1
+    Params = CoordinatorParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.arbiter = Arbiter(self.p.caps)
+        self.decisions = 0
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Bid):
+            reason = self.arbiter.offer(ctx.now, sender, msg)
+            if reason:
+                ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
+
+    def on_tick(self, ctx: Context) -> None:
+        for resource in ("motion", "camera"):
+            held, n = self.arbiter.winner(ctx.now, resource)
+            if held is None:
+                ctx.publish("decision", Decision, resource=resource, candidates=0)
+            else:
+                b = held.bid
+                ctx.publish("decision", Decision, resource=resource, winner=b.bidder, origin=b.origin or b.bidder,
+                            action=b.action, value=b.value, ttl=max(1e-3, held.expires - ctx.now), candidates=n)
+            self.decisions += 1
+        self.arbiter.prune(ctx.now)
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.arbiter.accepted}

@@ -1,0 +1,55 @@
+"""Bid arbitration shared by the Coordinator (robot level, paper Fig. 13-14)
+and the Communicator (navigation level, section 5.5).
+
+Per resource, the highest valid bid wins.  A bid is valid for its
+time-to-live after it was received, so an agent that dies stops steering
+within that time.  A bid from an unknown bidder, from a sender that is not
+the bidder, or above the bidder's cap (the paper's "selfish agent") is
+refused and logged.  Ties go to the bidder whose name sorts first.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from schemas.messages import Bid
+
+
+@dataclass
+class Held:
+    bid: Bid
+    expires: float
+
+
+class Arbiter:
+    def __init__(self, caps: dict[str, float]) -> None:
+        self.caps = dict(caps)
+        self.held: dict[tuple[str, str], Held] = {}
+        self.accepted = 0
+        self.refused = 0
+
+    def offer(self, now: float, sender: str, bid: Bid) -> str | None:
+        """Take a bid; return None if accepted, else the reason it was refused."""
+        if bid.bidder != sender:
+            reason = "bidder_mismatch"
+        elif bid.bidder not in self.caps:
+            reason = "unknown_bidder"
+        elif bid.value > self.caps[bid.bidder] + 1e-12:
+            reason = "over_cap"
+        else:
+            self.held[(bid.resource, bid.bidder)] = Held(bid, now + bid.ttl)
+            self.accepted += 1
+            return None
+        self.refused += 1
+        return reason
+
+    def winner(self, now: float, resource: str) -> tuple[Held | None, int]:
+        """The winning live bid for ``resource`` and the number of live candidates."""
+        live = [h for (res, _), h in self.held.items() if res == resource and h.expires > now + 1e-9]
+        if not live:
+            return None, 0
+        best = min(live, key=lambda h: (-h.bid.value, h.bid.bidder))
+        return best, len(live)
+
+    def prune(self, now: float) -> None:
+        for k in [k for k, h in self.held.items() if h.expires <= now]:
+            del self.held[k]

@@ -1,0 +1,165 @@
+"""The Target Tracker (paper section 5.2).
+
+It keeps the target located and moves towards it.  The imprecision of the
+target's location is equation (6), ``I = (eps/2pi)^beta``, where ``eps`` is 0
+while the target is in the camera's view, the width of the 70% alpha-cut of
+its fuzzy heading when the location comes from the Visual Memory or the
+Map Manager, and 2*pi (I = 1) when no location has come within a time
+limit.  It bids to move towards the target by equation (7),
+``kappa1 (1 - I^(1/alpha))``, and to look at it by equation (8),
+``kappa2 sin(pi I)``, broadcasts the imprecision, and decides whether the
+robot is at the target: the upper bound of the phi-cut of the fuzzy
+distance below delta times the robot's size.  For an edge target (a
+diverting target between landmarks L_l and L_r) it uses the larger of the
+two imprecisions, moves along the bearing between them, looks at the more
+imprecise one, and declares the edge crossed when the robot is on the left
+of the directed line L_l -> L_r.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
+from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, polar_to_cartesian, wrap_angle
+from services.runtime.service import Context, Service
+
+
+class TargetTrackerParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    target: int | None = Field(default=None, ge=0, description="initial target; else wait for the Rescuer's")
+    kappa1: float = Field(default=0.7, ge=0, le=1, description="eq. (7): highest move bid")
+    kappa2: float = Field(default=0.6, ge=0, le=1, description="eq. (8): highest look bid")
+    alpha: float = Field(default=2.0, gt=0, description="eq. (7): how fast move bids fall with imprecision")
+    beta: float = Field(default=1.0, gt=0, description="eq. (6): shape of the imprecision function")
+    phi: float = Field(default=0.5, ge=0, le=1, description="alpha-cut level of the at-target test")
+    delta: float = Field(default=1.0, gt=0, description="at target when the distance is below delta * robot_size")
+    robot_size: float = Field(default=0.5, gt=0, description="body size of the robot, m")
+    in_view_s: float = Field(default=0.25, gt=0, description="a Vision sighting this recent means 'in view'")
+    location_timeout_s: float = Field(default=1.5, gt=0, description="no location for this long: I = 1")
+    slow_distance: float = Field(default=1.2, gt=0, description="slow down within this distance of the target")
+    min_speed: float = Field(default=0.35, gt=0, le=1, description="speed fraction near the target")
+    look_tilt: float = Field(default=0.0, ge=-1.5, le=1.5, description="camera tilt when looking at the target")
+    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+
+
+class _Loc:
+    __slots__ = ("distance", "heading", "time", "source")
+
+    def __init__(self, distance: Fuzzy, heading: Fuzzy, time: float, source: str) -> None:
+        self.distance, self.heading, self.time, self.source = distance, heading, time, source
+
+
+class TargetTracker(Service):
+    name = "target_tracker"
+    inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target")
+    period = 0.1
+    Params = TargetTrackerParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.target = LandmarkTarget(code=self.p.target) if self.p.target is not None else None
+        self.locs: dict[int, dict[str, _Loc]] = {}
+        self.imprecision = 1.0
+        self.at_target = False
+        self.bids = 0
+
+    # ------------------------------------------------------------ inputs
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, TargetAnnouncement):
+            if msg.target != self.target:
+                self.target = msg.target
+                self.at_target = False
+            return
+        if isinstance(msg, Sightings):
+            source = {"vision/sightings": "vision", "visual_memory/sightings": "memory"}.get(topic, "map")
+            for s in msg.sightings:
+                self.locs.setdefault(s.code, {})[source] = _Loc(
+                    Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source)
+
+    def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
+        """Best current location of a landmark and its eps_theta (eq. 6)."""
+        srcs = self.locs.get(code, {})
+        v = srcs.get("vision")
+        if v is not None and now - v.time <= self.p.in_view_s:
+            return v, 0.0
+        best = None
+        for name in ("memory", "map"):
+            loc = srcs.get(name)
+            if loc is None or now - loc.time > self.p.location_timeout_s:
+                continue
+            eps = angle_width(loc.heading, 0.7)
+            if best is None or eps < best[1]:
+                best = (loc, eps)
+        return best if best is not None else (None, TWO_PI)
+
+    def imprecision_of(self, eps: float) -> float:
+        return min(1.0, max(0.0, eps / TWO_PI)) ** self.p.beta
+
+    # ------------------------------------------------------------ bidding
+    def move_bid(self, imp: float) -> float:
+        """Equation (7)."""
+        return self.p.kappa1 * (1.0 - imp ** (1.0 / self.p.alpha))
+
+    def look_bid(self, imp: float) -> float:
+        """Equation (8)."""
+        return self.p.kappa2 * math.sin(math.pi * imp)
+
+    def on_tick(self, ctx: Context) -> None:
+        tgt = self.target
+        heading = None
+        distance = None
+        look_at = None
+        if tgt is None:
+            imp = 1.0
+        elif tgt.kind == "landmark":
+            loc, eps = self.locate(ctx.now, tgt.code)
+            imp = self.imprecision_of(eps)
+            if loc is not None:
+                heading = wrap_angle(loc.heading.mid)
+                distance = loc.distance
+                look_at = heading
+                _, hi = loc.distance.cut(self.p.phi)
+                self.at_target = hi < self.p.delta * self.p.robot_size
+        else:  # edge target: cross between left and right
+            (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
+            il, ir = self.imprecision_of(el), self.imprecision_of(er)
+            imp = max(il, ir)
+            if ll is not None and lr is not None:
+                xl, yl = (f.mid for f in polar_to_cartesian(ll.distance, ll.heading))
+                xr, yr = (f.mid for f in polar_to_cartesian(lr.distance, lr.heading))
+                heading = math.atan2(0.5 * (yl + yr), 0.5 * (xl + xr))
+                look_at = wrap_angle((ll if il >= ir else lr).heading.mid)
+                # robot (origin) on the left of the directed line L_l -> L_r: crossed
+                cross = (xr - xl) * (0.0 - yl) - (yr - yl) * (0.0 - xl)
+                self.at_target = cross > 0.0
+            else:
+                missing = ll if ll is not None else lr
+                look_at = wrap_angle(missing.heading.mid) if missing is not None else None
+        self.imprecision = imp
+        ctx.publish("tracking", TargetStatus, target=tgt, imprecision=imp, heading=heading,
+                    distance=distance.to_msg() if distance is not None else None,
+                    at_target=self.at_target and tgt is not None)
+        if tgt is None:
+            return
+        if self.at_target and tgt.kind == "landmark":
+            self._bid(ctx, "motion", Stop(), self.p.kappa1)
+        elif heading is not None:
+            speed = 1.0
+            if distance is not None:
+                speed = min(1.0, max(self.p.min_speed, distance.mid / self.p.slow_distance))
+            self._bid(ctx, "motion", Move(direction=heading, speed=speed), self.move_bid(imp))
+        if look_at is not None:
+            pan = max(-math.radians(150), min(math.radians(150), look_at))
+            self._bid(ctx, "camera", Look(pan=pan, tilt=self.p.look_tilt), self.look_bid(imp))
+
+    def _bid(self, ctx: Context, resource: str, action, value: float) -> None:
+        value = min(1.0, max(0.0, value))
+        if value <= 0.0:
+            return
+        ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=value, ttl=self.p.bid_ttl)
+        self.bids += 1
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.bids}

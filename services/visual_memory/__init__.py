@@ -1,0 +1,120 @@
+"""The Visual Memory (paper section 4.2.1): a short-term memory of what was seen.
+
+It stores landmarks and bumped obstacles at fuzzy egocentric locations,
+moves them by every fuzzy odometry update, sharpens a landmark when Vision
+sees it again, and forgets one whose imprecision (equation 3) passes a
+threshold.  Its sightings reach the other systems like Vision's, but less
+precise.
+
+Representation: each item keeps its crisp egocentric centre, the fuzzy
+shape of its last sighting (distance and heading offsets about their
+cores, as Vision reported them) and an accumulated position-error radius
+per alpha level.  An odometry step moves the centre by the step's core and
+adds the step's spread to the radius: the translation spread, plus the
+heading spread times the item's distance - which is why the imprecision
+grows faster when the robot turns.  The reported distance and heading are
+the sighting's shape widened by that radius, an outer bound that does not
+suffer the wrapping effect of re-boxing a rotated interval every step.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import BumperContact, LandmarkSighting, ObstaclePoint, Obstacles, Odometry, Sightings
+from services.core.fuzzy import LEVELS, Fuzzy, imprecision, normalize_angle
+from services.runtime.service import Context, Service
+
+
+def _dev(f: Fuzzy) -> np.ndarray:
+    """Half-width of each cut about the core's midpoint."""
+    m = f.mid
+    return np.maximum(m - f.lo, f.hi - m)
+
+
+class Item:
+    __slots__ = ("x", "y", "dd", "dh", "err")
+
+    def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy) -> None:
+        self.x, self.y = x, y          # crisp egocentric centre
+        self.dd, self.dh = dd, dh      # distance / heading shape about 0
+        self.err = np.zeros(len(LEVELS))  # position error radius per alpha level
+
+    @classmethod
+    def from_polar(cls, d: Fuzzy, h: Fuzzy) -> "Item":
+        r, th = d.mid, h.mid
+        return cls(r * math.cos(th), r * math.sin(th), d.shift(-r), h.shift(-th))
+
+    def move(self, dx: Fuzzy, dy: Fuzzy, dyaw: Fuzzy) -> None:
+        r = math.hypot(self.x, self.y)
+        px, py = self.x - dx.mid, self.y - dy.mid
+        c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
+        self.x, self.y = c * px - s * py, s * px + c * py
+        self.err = self.err + _dev(dx) + _dev(dy) + (r + 1e-9) * _dev(dyaw)
+
+    def polar(self) -> tuple[Fuzzy, Fuzzy]:
+        r = max(1e-6, math.hypot(self.x, self.y))
+        th = math.atan2(self.y, self.x)
+        e = self.err
+        d = Fuzzy(np.maximum(0.0, r + self.dd.lo - e), r + self.dd.hi + e, check=False)
+        ang = np.where(e >= r, math.pi, np.arcsin(np.clip(e / r, 0.0, 1.0)))
+        h = normalize_angle(Fuzzy(th + self.dh.lo - ang, th + self.dh.hi + ang, check=False))
+        return d, h
+
+
+class VisualMemoryParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    forget_imprecision: float = Field(default=0.3, gt=0, le=1, description="forget a landmark above this eq. (3) value")
+    obstacle_forget_err: float = Field(default=1.0, gt=0, description="forget an obstacle whose error radius (support) passes this, m")
+    obstacle_spread: float = Field(default=0.05, ge=0, description="initial spread of a bumped point, m")
+    max_obstacles: int = Field(default=200, ge=1)
+
+
+class VisualMemory(Service):
+    name = "visual_memory"
+    inputs = ("vision/sightings", "base/odom", "base/bumper")
+    period = 0.1
+    Params = VisualMemoryParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.landmarks: dict[int, Item] = {}
+        self.obstacles: list[Item] = []
+        self.forgotten = 0
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Odometry):
+            dx, dy, dyaw = Fuzzy.from_msg(msg.dx), Fuzzy.from_msg(msg.dy), Fuzzy.from_msg(msg.dyaw)
+            for it in self.landmarks.values():
+                it.move(dx, dy, dyaw)
+            for it in self.obstacles:
+                it.move(dx, dy, dyaw)
+        elif isinstance(msg, Sightings):
+            for s in msg.sightings:
+                self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading))
+        elif isinstance(msg, BumperContact):
+            sp = Fuzzy.around(0.0, self.p.obstacle_spread)
+            it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
+            it.err = _dev(sp)
+            self.obstacles.append(it)
+            del self.obstacles[: max(0, len(self.obstacles) - self.p.max_obstacles)]
+
+    def on_tick(self, ctx: Context) -> None:
+        out = []
+        for code in sorted(self.landmarks):
+            d, h = self.landmarks[code].polar()
+            imp = imprecision(d, h)
+            if imp > self.p.forget_imprecision:
+                del self.landmarks[code]
+                self.forgotten += 1
+                continue
+            out.append(LandmarkSighting(code=code, distance=d.to_msg(), heading=h.to_msg(), source="memory",
+                                        imprecision=min(1.0, imp)))
+        ctx.publish("sightings", Sightings, sightings=tuple(out))
+        self.obstacles = [o for o in self.obstacles if o.err[0] <= self.p.obstacle_forget_err]
+        if self.obstacles:
+            pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
+                        for o in self.obstacles)
+            ctx.publish("obstacles", Obstacles, points=pts)

@@ -1,0 +1,472 @@
+"""A deterministic grayscale camera for the simulated arena.
+
+Renders what the robot's camera sees: landmark boxes with their bar-coded
+labels (``schemas/label.py``), grey occluding walls and boxes, a cluttered
+room behind them and the floor, with lighting that varies across the arena
+and over time, optical blur and sensor noise.  Everything random comes from
+the ``rng`` passed to :meth:`Camera.render`, so a frame is a pure function of
+its arguments (the room's clutter comes from ``world_seed``).
+
+Frames (world, metres): x right, y up, z up from the floor.  The camera sits
+at (cam_x, cam_y, cam_z) looking along world yaw ``yaw`` (robot yaw + pan),
+tilted ``tilt`` up.  Camera coordinates are (depth, left, up); pixel
+(u, v) = (cx - fx * left / depth, cy - fx * up / depth) (see
+:class:`schemas.label.CameraIntrinsics`).
+
+Speed: no per-pixel Python.  The room is one precomputed panorama that is
+sliced, the noise is a precomputed tile sliced at a random offset, each
+polygon is one ``cv2.fillConvexPoly`` and each label one
+``cv2.warpPerspective`` of a mip-mapped texture into its bounding box only.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable
+
+import cv2
+import numpy as np
+
+from schemas import label as L
+
+NEAR = 0.05                 # near clipping plane, metres
+MAX_DRAW = 20.0             # landmarks and walls farther than this are not drawn
+WALL_CHUNK = 0.4            # walls are cut into pieces this long for painter's order
+TEX_PPM = (4000.0, 2000.0, 1000.0, 500.0, 250.0, 125.0)   # label texture mip levels, texels per metre
+
+# reflectances (fraction of the white level 255 under light 1)
+R_PAPER = 0.86
+R_INK = 0.07
+R_BOX = 0.52
+R_WALL = 0.42
+LIGHT_DIR = np.array([0.6, 0.8])      # horizontal direction the room light comes from
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A landmark box (see ``schemas/label.py``).  ``label_z`` None: default."""
+
+    code: int
+    x: float
+    y: float
+    scale: float = 1.0
+    label_z: float | None = None
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A vertical wall segment from (x1, y1) to (x2, y2), ``height`` tall."""
+
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    height: float = 0.2
+
+
+def box_walls(x: float, y: float, w: float, h: float, height: float = 0.2) -> list[Wall]:
+    """The four sides of an axis-aligned box centred at (x, y), w along x, h along y."""
+    x0, x1, y0, y1 = x - w / 2, x + w / 2, y - h / 2, y + h / 2
+    return [Wall(x0, y0, x1, y0, height), Wall(x1, y0, x1, y1, height),
+            Wall(x1, y1, x0, y1, height), Wall(x0, y1, x0, y0, height)]
+
+
+def illumination(x, y):
+    """Spatial lighting of the arena at (x, y) (floats or arrays): lamps make it
+    vary by about +-25 % across the arena."""
+    return 1.0 + 0.18 * np.sin(0.83 * x + 0.4) * np.cos(0.61 * y - 0.3) + 0.07 * np.sin(0.37 * (x + y))
+
+
+class _Scene(tuple):
+    n_landmarks: int = 0
+
+
+def _scene(landmarks, occluders, cam_x: float, cam_y: float, cam_z: float):
+    """Every quad that may be drawn, as arrays: corners (K, 4, 3) in world
+    coordinates, painter's keys (distance, sub-order), kind (0 box side or top,
+    1 wall, 2 label), reflectance x shading x arena lighting, owner landmark,
+    code, scale.  None if there is nothing."""
+    lms = [_as_landmark(o) for o in landmarks]
+    wl = [_as_wall(o) for o in occluders]
+    parts = []
+    if lms:
+        A = np.array(lms, float)                       # code x y s lz yaw
+        n = len(A)
+        code, x, y, s, lz, lyaw = A.T
+        hs = 0.5 * L.BOX_SIDE_M * s
+        top = np.maximum(L.BOX_HEIGHT_M * s, lz + 0.5 * L.SHEET_H_M * s)
+        dist = np.hypot(x - cam_x, y - cam_y)
+        ill = illumination(x, y)
+        ang = lyaw[:, None] + 0.5 * np.pi * np.arange(4)[None, :]         # (n, 4)
+        nx, ny = np.cos(ang), np.sin(ang)
+        fcx, fcy = x[:, None] + hs[:, None] * nx, y[:, None] + hs[:, None] * ny
+        front = (cam_x - fcx) * nx + (cam_y - fcy) * ny > 1e-6            # (n, 4)
+        tx, ty = ny, -nx                                                   # the viewer's left, facing the side
+        shade = 0.72 + 0.28 * np.maximum(0.0, nx * LIGHT_DIR[0] + ny * LIGHT_DIR[1])
+        zero = np.zeros_like(nx)
+        T = np.broadcast_to(top[:, None], nx.shape)
+        hsb = hs[:, None]
+        side = np.stack([
+            np.stack([fcx + hsb * tx, fcy + hsb * ty, zero], -1),
+            np.stack([fcx - hsb * tx, fcy - hsb * ty, zero], -1),
+            np.stack([fcx - hsb * tx, fcy - hsb * ty, T], -1),
+            np.stack([fcx + hsb * tx, fcy + hsb * ty, T], -1)], axis=2)   # (n, 4, 4, 3)
+        sw, sh = (0.5 * L.SHEET_W_M * s)[:, None], (0.5 * L.SHEET_H_M * s)[:, None]
+        ox, oy = fcx + 0.002 * nx, fcy + 0.002 * ny
+        zt, zb = np.broadcast_to((lz[:, None] + sh), nx.shape), np.broadcast_to((lz[:, None] - sh), nx.shape)
+        lab = np.stack([
+            np.stack([ox + sw * tx, oy + sw * ty, zt], -1),
+            np.stack([ox - sw * tx, oy - sw * ty, zt], -1),
+            np.stack([ox - sw * tx, oy - sw * ty, zb], -1),
+            np.stack([ox + sw * tx, oy + sw * ty, zb], -1)], axis=2)      # TL TR BR BL as seen from the front
+        fi, fk = np.nonzero(front)
+        m = len(fi)
+        one = np.ones(m)
+        parts.append((side[fi, fk], dist[fi], one, np.zeros(m, int), R_BOX * ill[fi] * shade[fi, fk], fi, code[fi], s[fi]))
+        parts.append((lab[fi, fk], dist[fi], 2 * one, np.full(m, 2), R_PAPER * ill[fi] * shade[fi, fk], fi, code[fi], s[fi]))
+        above = np.nonzero(cam_z > top + 1e-3)[0]
+        if len(above):
+            cs, sn = np.cos(lyaw[above]), np.sin(lyaw[above])
+            hh = hs[above]
+            corners = [np.stack([x[above] + hh * (cs * a - sn * b), y[above] + hh * (sn * a + cs * b), top[above]], -1)
+                       for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+            k = len(above)
+            parts.append((np.stack(corners, 1), dist[above], np.zeros(k), np.zeros(k, int), 1.05 * R_BOX * ill[above],
+                          above, code[above], s[above]))
+    if wl:
+        Wa = np.array(wl, float)
+        x1, y1, x2, y2, hgt = Wa.T
+        seg = np.hypot(x2 - x1, y2 - y1)
+        nch = np.maximum(1, np.ceil(seg / WALL_CHUNK)).astype(int)
+        wi = np.repeat(np.arange(len(Wa)), nch)
+        kk = np.arange(len(wi)) - np.repeat(np.cumsum(nch) - nch, nch)
+        a0, a1 = kk / nch[wi], (kk + 1) / nch[wi]
+        dx, dy = (x2 - x1)[wi], (y2 - y1)[wi]
+        px0, py0 = x1[wi] + dx * a0, y1[wi] + dy * a0
+        px1, py1 = x1[wi] + dx * a1, y1[wi] + dy * a1
+        h = hgt[wi]
+        z0 = np.zeros_like(h)
+        q = np.stack([np.stack([px0, py0, z0], -1), np.stack([px1, py1, z0], -1),
+                      np.stack([px1, py1, h], -1), np.stack([px0, py0, h], -1)], axis=1)
+        mx, my = 0.5 * (px0 + px1), 0.5 * (py0 + py1)
+        nn = np.maximum(np.hypot(dx, dy), 1e-9)
+        shade = 0.75 + 0.25 * np.abs(dy * LIGHT_DIR[0] - dx * LIGHT_DIR[1]) / nn
+        k = len(wi)
+        parts.append((q, np.hypot(mx - cam_x, my - cam_y), np.zeros(k), np.ones(k, int),
+                      R_WALL * illumination(mx, my) * shade, np.full(k, -1), np.zeros(k), np.ones(k)))
+    if not parts:
+        return None
+    sc = _Scene(tuple(np.concatenate([p[j] for p in parts]) for j in range(8)))
+    sc.n_landmarks = len(lms)
+    return sc
+
+
+def _as_landmark(o: Any) -> tuple[int, float, float, float, float, float]:
+    if isinstance(o, (tuple, list)):
+        code, x, y = int(o[0]), float(o[1]), float(o[2])
+        scale = float(o[3]) if len(o) > 3 else 1.0
+        lz = o[4] if len(o) > 4 else None
+        yaw = float(o[5]) if len(o) > 5 else 0.0
+    else:
+        code, x, y = int(o.code), float(o.x), float(o.y)
+        scale = float(getattr(o, "scale", 1.0))
+        lz = getattr(o, "label_z", None)
+        yaw = float(getattr(o, "yaw", 0.0) or 0.0)
+    return code, x, y, scale, L.label_centre_z(scale, lz), yaw
+
+
+def _as_wall(o: Any) -> tuple[float, float, float, float, float]:
+    if isinstance(o, (tuple, list)):
+        return tuple(float(v) for v in o[:5])  # type: ignore[return-value]
+    return float(o.x1), float(o.y1), float(o.x2), float(o.y2), float(getattr(o, "height", 0.2))
+
+
+# --------------------------------------------------------------- textures
+_TEX_CACHE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def label_texture(code: int, level: int) -> np.ndarray:
+    """The label sheet as uint8 (255 paper, 0 ink) at mip ``level`` of TEX_PPM."""
+    key = (code, level)
+    t = _TEX_CACHE.get(key)
+    if t is None:
+        ppm = TEX_PPM[level]
+        w, h = int(round(L.SHEET_W_M * ppm)), int(round(L.SHEET_H_M * ppm))
+        if level == 0:
+            t = np.full((h, w), 255, np.uint8)
+            for x0, y0, x1, y1 in L.black_rects(code):
+                t[int(round(y0 * ppm)):int(round(y1 * ppm)), int(round(x0 * ppm)):int(round(x1 * ppm))] = 0
+        else:
+            t = cv2.resize(label_texture(code, 0), (w, h), interpolation=cv2.INTER_AREA)
+        _TEX_CACHE[key] = t
+    return t
+
+
+# --------------------------------------------------------------- the room
+_PANO_CACHE: dict[tuple, tuple[np.ndarray, int]] = {}
+
+
+def _make_panorama(width: int, height: int, fx: float, seed: int) -> tuple[np.ndarray, int]:
+    """A 360-degree backdrop: a cluttered room above the horizon, floor below.
+
+    Column p looks along azimuth -p / fx; row R0 is the horizon.  Extended by
+    ``width`` columns so any view is one slice."""
+    key = (width, height, round(fx, 6), seed)
+    if key in _PANO_CACHE:
+        return _PANO_CACHE[key]
+    g = np.random.default_rng(seed)
+    pw = int(round(2 * math.pi * fx))
+    ph = 4 * height
+    r0 = 2 * height
+    pano = np.empty((ph, pw), np.float32)
+    rows = np.arange(ph, dtype=np.float32)[:, None]
+    wall = 165.0 - 25.0 * np.clip((r0 - rows) / (1.5 * height), 0, 1)
+    floor = 85.0 + 45.0 * np.clip((rows - r0) / (1.2 * height), 0, 1)
+    pano[:] = np.where(rows < r0, wall, floor)
+    # low-frequency stains on walls and floor
+    lf = cv2.resize(g.normal(0, 10, (ph // 32, pw // 32)).astype(np.float32), (pw, ph), interpolation=cv2.INTER_CUBIC)
+    pano += lf
+    horizon_band = int(0.25 * height)
+    # furniture, doors, posters: rectangles standing near the horizon
+    for _ in range(int(pw / 12)):
+        w = int(g.integers(8, 260))
+        h = int(g.integers(10, 400))
+        x = int(g.integers(0, pw - w))
+        bottom = r0 + int(g.integers(-horizon_band, horizon_band // 2))
+        top = max(0, bottom - h)
+        cv2.rectangle(pano, (x, top), (x + w, bottom), float(g.uniform(30, 235)), -1)
+    # radiators / shelves: stripe groups of equal period (hard negatives),
+    # never five stripes, so a radiator is never a label
+    for _ in range(40):
+        n = int(g.choice([2, 3, 4, 6, 7, 8, 10, 12]))
+        p = int(g.integers(3, 16))
+        h = int(g.integers(15, 160))
+        x = int(g.integers(0, pw - 2 * n * p - 1))
+        bottom = r0 + int(g.integers(-horizon_band, horizon_band // 3))
+        c = float(g.uniform(20, 90))
+        for k in range(n):
+            cv2.rectangle(pano, (x + 2 * k * p, bottom - h), (x + 2 * k * p + p - 1, bottom), c, -1)
+    # small clutter (text-like blobs)
+    for _ in range(int(pw / 3)):
+        x = int(g.integers(0, pw - 10))
+        y = r0 + int(g.integers(-height, height // 4))
+        cv2.rectangle(pano, (x, y), (x + int(g.integers(1, 7)), y + int(g.integers(1, 9))), float(g.uniform(20, 240)), -1)
+    pano = cv2.GaussianBlur(pano, (0, 0), 1.1)
+    pano = np.clip(pano, 0, 255).astype(np.uint8)
+    pano = np.concatenate([pano, pano[:, :width]], axis=1)
+    _PANO_CACHE[key] = (pano, r0)
+    return pano, r0
+
+
+class Camera:
+    """A pinhole grayscale camera; see the module docstring."""
+
+    def __init__(self, width: int = L.IMAGE_W, height: int = L.IMAGE_H, hfov_deg: float = L.CAMERA_HFOV_DEG,
+                 *, world_seed: int = 7, noise_sigma: float = 3.5, blur_sigma: tuple[float, float] = (0.5, 0.95),
+                 exposure: float = 1.0):
+        self.intrinsics = L.CameraIntrinsics(width, height, hfov_deg)
+        self.width, self.height = width, height
+        self.fx = self.intrinsics.fx
+        self.cx, self.cy = self.intrinsics.cx, self.intrinsics.cy
+        self.noise_sigma = noise_sigma
+        self.blur_sigma = blur_sigma
+        self.exposure = exposure
+        self._pano, self._r0 = _make_panorama(width, height, self.fx, world_seed)
+        self._pano_w = self._pano.shape[1] - width
+        g = np.random.default_rng(world_seed + 1)
+        self._noise_margin = 64
+        self._noise = np.clip(128.0 + g.normal(0.0, noise_sigma, (height + 64, width + 64)), 0, 255).astype(np.uint8)
+        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+        r2 = ((xx - self.cx) ** 2 + (yy - self.cy) ** 2) / (self.cx ** 2 + self.cy ** 2)
+        self._vignette = np.clip(255.0 * (1.0 - 0.18 * r2), 0, 255).astype(np.uint8)
+
+    # ------------------------------------------------------------ geometry
+    @staticmethod
+    def basis(yaw: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World unit vectors of the camera's forward, left and up axes."""
+        cyw, syw, ct, st = math.cos(yaw), math.sin(yaw), math.cos(tilt), math.sin(tilt)
+        return (np.array([cyw * ct, syw * ct, st]), np.array([-syw, cyw, 0.0]), np.array([-cyw * st, -syw * st, ct]))
+
+    def to_camera(self, pts: np.ndarray, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float) -> np.ndarray:
+        """World points (N, 3) to camera coordinates (depth, left, up)."""
+        f, l, u = self.basis(yaw, tilt)
+        d = np.asarray(pts, float) - np.array([cam_x, cam_y, cam_z])
+        return np.stack([d @ f, d @ l, d @ u], axis=-1)
+
+    def project(self, pts, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N, 3) to pixels (N, 2) and depths (N,); points with
+        depth <= NEAR get NaN pixels."""
+        c = self.to_camera(np.atleast_2d(pts), cam_x, cam_y, cam_z, yaw, tilt)
+        return self._pix(c), c[:, 0]
+
+    def _pix(self, c: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(c[:, 0] > NEAR, c[:, 0], np.nan)
+            return np.stack([self.cx - self.fx * c[:, 1] / z, self.cy - self.fx * c[:, 2] / z], axis=-1)
+
+    def in_view(self, x: float, y: float, z: float, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
+                margin: float = 0.0) -> bool:
+        uv, d = self.project([[x, y, z]], cam_x, cam_y, cam_z, yaw, tilt)
+        if not d[0] > NEAR:
+            return False
+        u, v = uv[0]
+        return bool(-margin <= u <= self.width - 1 + margin and -margin <= v <= self.height - 1 + margin)
+
+    # ----------------------------------------------------------- rendering
+    def _background(self, yaw: float, tilt: float, gain: float) -> np.ndarray:
+        W, H = self.width, self.height
+        p0 = int(round(-self.cx - yaw * self.fx)) % self._pano_w
+        vh = self.cy + self.fx * math.tan(max(-1.5, min(1.5, tilt)))
+        vh = max(-H, min(2 * H, vh))
+        r = int(round(self._r0 - vh))
+        sl = self._pano[r:r + H, p0:p0 + W]
+        return cv2.convertScaleAbs(sl, alpha=gain)
+
+    def _clip_near(self, c: np.ndarray) -> np.ndarray:
+        """Clip a polygon (camera coordinates, (n, 3)) to depth >= NEAR."""
+        out = []
+        n = len(c)
+        for i in range(n):
+            a, b = c[i], c[(i + 1) % n]
+            ain, bin_ = a[0] >= NEAR, b[0] >= NEAR
+            if ain:
+                out.append(a)
+            if ain != bin_:
+                t = (NEAR - a[0]) / (b[0] - a[0])
+                out.append(a + t * (b - a))
+        return np.array(out) if out else np.zeros((0, 3))
+
+    def _poly(self, c: np.ndarray):
+        """Pixel polygon (int32, 4 fractional bits) of a camera-frame polygon, or None."""
+        if np.all(c[:, 0] < NEAR):
+            return None
+        if np.any(c[:, 0] < NEAR):
+            c = self._clip_near(c)
+            if len(c) < 3:
+                return None
+        z = np.maximum(c[:, 0], NEAR)
+        uv = np.stack([self.cx - self.fx * c[:, 1] / z, self.cy - self.fx * c[:, 2] / z], axis=-1)
+        if (uv[:, 0].max() < 0 or uv[:, 0].min() > self.width or uv[:, 1].max() < 0 or uv[:, 1].min() > self.height):
+            return None
+        uv = np.clip(uv, -4 * self.width, 5 * self.width)
+        return np.round(uv * 16.0).astype(np.int32)
+
+    def render(self, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
+               landmarks: Iterable = (), occluders: Iterable = (), rng: np.random.Generator | None = None,
+               light: float = 1.0, visibility: dict | None = None) -> np.ndarray:
+        """Render one frame, (height, width) uint8.
+
+        ``landmarks``: :class:`Landmark` or tuples (code, x, y[, scale[, label_z[, yaw]]]).
+        ``occluders``: :class:`Wall` or tuples (x1, y1, x2, y2, height) (see :func:`box_walls`).
+        ``light``: the room's light level over time (1 nominal; 0.35 dim to 1.4 bright).
+        ``rng``: all per-frame randomness (blur, noise, flicker).  None: a fixed seed.
+        ``visibility``: if a dict is given it is filled with {landmark index:
+        fraction of its best label's area that is in the frame and not occluded}.
+        """
+        if rng is None:
+            rng = np.random.default_rng(0)
+        W, H = self.width, self.height
+        # per-frame randomness, always drawn in the same order
+        rnd = rng.random(4)
+        blur = self.blur_sigma[0] + (self.blur_sigma[1] - self.blur_sigma[0]) * rnd[0]
+        flicker = 1.0 + 0.04 * (rnd[1] - 0.5)
+        oy = int(rnd[2] * self._noise_margin)
+        ox = int(rnd[3] * self._noise_margin)
+        gain0 = light * flicker * self.exposure
+        img = self._background(yaw, tilt, gain0 * illumination(cam_x, cam_y))
+
+        sc = _scene(landmarks, occluders, cam_x, cam_y, cam_z)
+        if sc is not None:
+            self._draw_scene(img, sc, cam_x, cam_y, cam_z, yaw, tilt, gain0, visibility)
+        elif visibility is not None:
+            visibility.clear()
+
+        # optics and sensor
+        k = 2 * int(math.ceil(2.5 * blur)) + 1
+        img = cv2.GaussianBlur(img, (k, k), blur)
+        img = cv2.multiply(img, self._vignette, scale=1.0 / 255.0)
+        img = cv2.addWeighted(img, 1.0, self._noise[oy:oy + H, ox:ox + W], 1.0, -128.0)
+        return img
+
+    def _draw_scene(self, img, sc, cam_x, cam_y, cam_z, yaw, tilt, gain0, visibility) -> None:
+        W, H = self.width, self.height
+        quads, dist, sub, kind, refl, owner, codes, scales = sc
+        n_lm = sc.n_landmarks
+        f, l, u = self.basis(yaw, tilt)
+        R = np.stack([f, l, u])
+        C = (quads - np.array([cam_x, cam_y, cam_z])) @ R.T              # (K, 4, 3)
+        depth = C[..., 0]
+        any_front = (depth >= NEAR).any(axis=1)
+        all_front = (depth >= NEAR).all(axis=1)
+        z = np.maximum(depth, NEAR)
+        uv = np.stack([self.cx - self.fx * C[..., 1] / z, self.cy - self.fx * C[..., 2] / z], axis=-1)   # (K, 4, 2)
+        on = any_front & (dist <= MAX_DRAW)
+        off = ((uv[..., 0].max(axis=1) < 0) | (uv[..., 0].min(axis=1) > W) | (uv[..., 1].max(axis=1) < 0)
+               | (uv[..., 1].min(axis=1) > H)) & all_front
+        on &= ~off
+        on &= (kind != 2) | all_front              # labels: whole sheet in front of the camera
+        # grey levels: reflectance x light x the arena's lighting where the thing is
+        grey = np.minimum(255.0, refl * 255.0 * gain0)
+        order = np.lexsort((sub, -dist))
+        order = order[on[order]]
+        pts = np.round(np.clip(uv, -4 * W, 5 * W) * 16.0).astype(np.int32)
+        ids = np.zeros((H, W), np.uint16) if visibility is not None else None
+        label_area: dict[int, list[tuple[int, float]]] = {}
+        lid = 0
+        for i in order:
+            kd = kind[i]
+            if kd == 2:
+                white = grey[i]
+                black = min(255.0, white * (R_INK / R_PAPER))
+                self._draw_label(img, int(codes[i]), uv[i], white, black)
+                if ids is not None:
+                    lid += 1
+                    q = uv[i]
+                    area = 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
+                    label_area.setdefault(int(owner[i]), []).append((lid, area))
+                    cv2.fillConvexPoly(ids, pts[i], lid, cv2.LINE_8, 4)
+                continue
+            if all_front[i]:
+                p = pts[i]
+            else:
+                p = self._poly(C[i])
+                if p is None:
+                    continue
+            cv2.fillConvexPoly(img, p, float(grey[i]), cv2.LINE_8, 4)
+            if ids is not None:
+                cv2.fillConvexPoly(ids, p, 65535, cv2.LINE_8, 4)
+        if visibility is not None:
+            visibility.clear()
+            counts = np.bincount(ids.ravel(), minlength=lid + 1)
+            for idx in range(n_lm):
+                best = 0.0
+                for j, area in label_area.get(idx, ()):
+                    if area > 1.0:
+                        best = max(best, min(1.0, counts[j] / area))
+                visibility[idx] = best
+
+    def _draw_label(self, img: np.ndarray, code: int, quv: np.ndarray, white: float, black: float) -> None:
+        W, H = self.width, self.height
+        x0 = max(0, int(math.floor(quv[:, 0].min())))
+        x1 = min(W, int(math.ceil(quv[:, 0].max())) + 1)
+        y0 = max(0, int(math.floor(quv[:, 1].min())))
+        y1 = min(H, int(math.ceil(quv[:, 1].max())) + 1)
+        if x1 <= x0 or y1 <= y0:
+            return
+        # mip level: about one to two texels per pixel along the sheet's width
+        wpx = max(1.0, float(np.hypot(*(quv[1] - quv[0])) + np.hypot(*(quv[2] - quv[3]))) * 0.5)
+        level = len(TEX_PPM) - 1
+        for i, ppm in enumerate(TEX_PPM):
+            if L.SHEET_W_M * ppm <= 2.0 * wpx:
+                level = i
+                break
+        tex = label_texture(code, level)
+        th, tw = tex.shape
+        src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32)
+        dst = (quv - np.array([x0, y0])).astype(np.float32)
+        M = cv2.getPerspectiveTransform(src, dst)
+        lit = cv2.convertScaleAbs(tex, alpha=(white - black) / 255.0, beta=black)
+        roi = img[y0:y1, x0:x1].copy()
+        cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+        img[y0:y1, x0:x1] = roi

@@ -66,7 +66,7 @@ _TOPICS = [
     Topic("base", "bumper", m.BumperContact, doc="a bumper touched something"),
     Topic("base", "camera_state", m.CameraState, doc="pan and tilt of the camera head"),
     Topic("base", "frame", m.CameraFrameHeader, binary=True, doc="grayscale camera frame"),
-    Topic("base", "trial", m.TrialEvent, doc="start and end of a simulated trial"),
+    Topic("referee", "trial", m.TrialEvent, doc="start and end of a simulated trial"),
     # executive systems
     Topic("pilot", "cmd_vel", m.MotionCommand, doc="velocity command to the robot base"),
     Topic("vision", "camera_cmd", m.CameraCommand, doc="pan and tilt command to the camera head"),

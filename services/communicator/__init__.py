@@ -26,6 +26,7 @@ class Communicator(Service):
     name = "communicator"
     inputs = ("*/nav_bid",)
     period = 0.1
+    triggers = ("*/nav_bid",)
     Params = CommunicatorParams
 
     def __init__(self, params=None) -> None:

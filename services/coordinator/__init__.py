@@ -27,6 +27,7 @@ class Coordinator(Service):
     name = "coordinator"
     inputs = ("*/bid",)
     period = 0.1
+    triggers = ("*/bid",)
     Params = CoordinatorParams
 
     def __init__(self, params=None) -> None:

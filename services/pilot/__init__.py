@@ -34,6 +34,7 @@ class Pilot(Service):
     name = "pilot"
     inputs = ("coordinator/decision", "base/odom", "base/camera_state")
     period = 0.1
+    triggers = ("coordinator/decision",)
     Params = PilotParams
 
     def __init__(self, params=None) -> None:

@@ -57,6 +57,7 @@ class Node:
         self._seq: Counter[str] = Counter()
         self._published_tick: Counter[str] = Counter()
         self._wants_cache: dict[str, bool] = {}
+        self._trigger_cache: dict[str, bool] = {}
         # lockstep state
         self._buf: dict[int, list] = defaultdict(list)
         self._recv: dict[int, Counter[str]] = defaultdict(Counter)
@@ -168,6 +169,16 @@ class Node:
         else:
             self.ctx.now = time.time()
             self._deliver(topic, sender, msg, raw)
+            if self._triggered(topic):
+                self._tick_service()
+                self._next_tick_rt = time.time() + (self.service.period or self.dt)
+
+    def _triggered(self, topic: str) -> bool:
+        t = self._trigger_cache.get(topic)
+        if t is None:
+            t = any(keys.keyexpr_matches(p, topic) for p in self.service.triggers)
+            self._trigger_cache[topic] = t
+        return t
 
     def _deliver(self, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
         try:

@@ -57,6 +57,9 @@ class Service:
     name: ClassVar[str] = "service"
     inputs: ClassVar[tuple[str, ...]] = ()
     period: ClassVar[float | None] = None  # seconds between on_tick; None = every step
+    # in real time, a message on one of these topics (``<service>/<topic>``
+    # patterns) runs on_tick at once, so reactions do not wait for the period
+    triggers: ClassVar[tuple[str, ...]] = ()
     Params: ClassVar[type[BaseModel]] = NoParams
 
     def __init__(self, params: BaseModel | dict | None = None) -> None:

@@ -55,6 +55,7 @@ class TargetTracker(Service):
     name = "target_tracker"
     inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target")
     period = 0.1
+    triggers = ("vision/sightings",)
     Params = TargetTrackerParams
 
     def __init__(self, params=None) -> None:

@@ -1,0 +1,30 @@
+"""Names of the services and where their logic lives (imported lazily, so a
+process loads only what its service uses: no OpenCV in an agent)."""
+from __future__ import annotations
+
+import importlib
+
+from services.runtime.service import Service
+
+SERVICES: dict[str, str] = {
+    "coordinator": "services.coordinator:Coordinator",
+    "communicator": "services.communicator:Communicator",
+    "pilot": "services.pilot:Pilot",
+    "vision": "services.vision.service:Vision",
+    "visual_memory": "services.visual_memory:VisualMemory",
+    "target_tracker": "services.target_tracker:TargetTracker",
+}
+
+# the services a trial runs, in the order they are started
+DEFAULT_SERVICES: tuple[str, ...] = (
+    "coordinator", "communicator", "pilot", "vision", "visual_memory", "target_tracker",
+)
+
+
+def load(name: str) -> type[Service]:
+    try:
+        spec = SERVICES[name]
+    except KeyError:
+        raise SystemExit(f"unknown service {name!r}; known: {', '.join(sorted(SERVICES))}") from None
+    mod, _, cls = spec.partition(":")
+    return getattr(importlib.import_module(mod), cls)

@@ -1,0 +1,106 @@
+"""Start service processes and stop them all, leaving nothing behind.
+
+Processes are started with subprocess (never forked from a process that has
+a Zenoh session open: the child would hang in ``zenoh.open``), each in its
+own process group, and stopped with SIGTERM then, after a grace period,
+SIGKILL.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+
+log = logging.getLogger("qnav.supervisor")
+
+
+def qnav_cmd(*args: str) -> list[str]:
+    """The command line that runs ``qnav ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "services.cli", *args]
+
+
+@dataclass
+class Child:
+    name: str
+    cmd: list[str]
+    proc: subprocess.Popen | None = None
+    log_path: str | None = None
+    _log_file: object = field(default=None, repr=False)
+
+
+class Supervisor:
+    def __init__(self, log_dir: str | None = None, env: dict[str, str] | None = None) -> None:
+        self.children: dict[str, Child] = {}
+        self.log_dir = log_dir
+        self.env = {**os.environ, **(env or {})}
+
+    def start(self, name: str, cmd: list[str]) -> Child:
+        child = Child(name, cmd)
+        out = subprocess.DEVNULL
+        if self.log_dir:
+            os.makedirs(self.log_dir, exist_ok=True)
+            child.log_path = os.path.join(self.log_dir, f"{name}.log")
+            child._log_file = out = open(child.log_path, "ab")
+        child.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                      env=self.env, start_new_session=True)
+        self.children[name] = child
+        log.info("started %s (pid %d)", name, child.proc.pid)
+        return child
+
+    def poll(self) -> dict[str, int]:
+        """Children that have exited, with their return codes."""
+        return {n: c.proc.returncode for n, c in self.children.items() if c.proc and c.proc.poll() is not None}
+
+    def stop(self, name: str, grace: float = 5.0, sig: int = signal.SIGTERM) -> int | None:
+        child = self.children.pop(name, None)
+        if child is None or child.proc is None:
+            return None
+        rc = _stop_proc(child.proc, grace, sig)
+        if child._log_file:
+            child._log_file.close()
+        return rc
+
+    def stop_all(self, grace: float = 5.0) -> dict[str, int | None]:
+        procs = list(self.children.items())
+        for _, c in procs:
+            if c.proc and c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + grace
+        rcs = {}
+        for name, c in procs:
+            try:
+                rcs[name] = c.proc.wait(timeout=max(0.05, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop on SIGTERM; killing it", name)
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                rcs[name] = c.proc.wait()
+            if c._log_file:
+                c._log_file.close()
+        self.children.clear()
+        return rcs
+
+
+def _stop_proc(proc: subprocess.Popen, grace: float, sig: int) -> int:
+    if proc.poll() is None:
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            pass
+        try:
+            return proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    return proc.wait()

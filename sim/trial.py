@@ -1,0 +1,134 @@
+"""One simulated trial, in one process or as separate processes over Zenoh.
+
+``run_trial`` is what ``qnav run`` does.  In-process, every service, the
+simulated base, the referee and the lockstep conductor share one local bus
+and one thread.  Over Zenoh, a router and every service run as their own OS
+processes; this process is the simulator (base, referee and conductor).
+Both run the very same service code on the same lockstep clock, so the same
+scenario and seed give the same trajectory, byte for byte.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+import time
+from typing import Any
+
+from services import registry
+from services.runtime.bus import LocalBus, ZenohBus
+from services.runtime.host import Host
+from services.runtime.lockstep import Conductor
+from services.runtime.node import Node
+from services.runtime.service import service_rng
+from sim.scenario import Scenario, load_scenario
+
+log = logging.getLogger("qnav.trial")
+
+DT = 0.05
+
+
+def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """What the services are told of a scenario: only what a user tells a
+    real robot (the target's code, which labels are printed larger)."""
+    scales = {str(lm.code): lm.scale for lm in scenario.landmarks if lm.scale != 1.0}
+    return {"target_tracker": {"target": scenario.target}, "vision": {"label_scales": scales}}
+
+
+def merge_params(*layers: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for layer in layers:
+        for svc, vals in (layer or {}).items():
+            out.setdefault(svc, {}).update(vals)
+    return out
+
+
+def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, on_end, clock: str = "lockstep",
+              dt: float = DT, driver_params: dict | None = None):
+    from sim.camera import Camera
+    from sim.driver import BaseDriver
+    from sim.odometry import Odometry
+    from sim.physics import World
+    from sim.referee import Referee
+
+    world = World(scenario, start, seed)
+    camera = Camera(world_seed=seed)
+    odometry = Odometry(service_rng(seed, "base/odometry"))
+    driver = BaseDriver(world, camera, odometry, scenario, driver_params)
+    referee = Referee(driver, scenario, start=start, seed=seed, max_time=max_time, on_end=on_end)
+    nodes = [Node(driver, bus, seed=seed, clock=clock, dt=dt), Node(referee, bus, seed=seed, clock=clock, dt=dt)]
+    return referee, nodes
+
+
+def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str = "inproc",
+              max_time: float = 120.0, params: dict | None = None, services: tuple[str, ...] | None = None,
+              log_dir: str | None = None, timeout: float | None = None) -> dict:
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
+    if not 0 <= start < len(scenario.starts):
+        raise ValueError(f"{scenario.path}: start {start} does not exist (it has {len(scenario.starts)})")
+    services = tuple(services or registry.DEFAULT_SERVICES)
+    params = merge_params(scenario_params(scenario), params)
+    max_ticks = int(round(max_time / DT)) + 10
+    wall0 = time.monotonic()
+    if mode == "inproc":
+        bus = LocalBus()
+        conductor = Conductor(bus, [*services, "base", "referee"], dt=DT, max_ticks=max_ticks)
+        referee, sim_nodes = build_sim(scenario, start, seed, max_time, bus, conductor.request_stop,
+                                       driver_params=params.get("base"))
+        nodes = [Node(registry.load(s)(params.get(s)), bus, seed=seed, clock="lockstep", dt=DT) for s in services]
+        ok = Host(bus, sim_nodes + nodes, conductor, local=True).run(timeout=timeout)
+    elif mode == "zenoh":
+        ok, referee = _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout)
+    else:
+        raise ValueError(f"mode must be 'inproc' or 'zenoh', not {mode!r}")
+    rec = referee.record(mode, time.monotonic() - wall0)
+    if not ok and rec["failure"] in (None, "aborted"):
+        rec["failure"] = "aborted"
+        rec["reached"] = False
+    return rec
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 20.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.02)
+    raise RuntimeError(f"the zenoh router did not listen on port {port} within {timeout} s")
+
+
+def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout):
+    from services.supervisor import Supervisor, qnav_cmd
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor(log_dir=log_dir)
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", endpoint))
+        wait_port(port)
+        for s in services:
+            sup.start(s, qnav_cmd("service", s, "--connect", endpoint, "--clock", "lockstep", "--seed", str(seed),
+                                  "--dt", str(DT), "--params-json", json.dumps(params.get(s, {}))))
+        bus = ZenohBus(connect=[endpoint])
+        conductor = Conductor(bus, [*services, "base", "referee"], dt=DT, max_ticks=max_ticks)
+        referee, sim_nodes = build_sim(scenario, start, seed, max_time, bus, conductor.request_stop,
+                                       driver_params=params.get("base"))
+        host = Host(bus, sim_nodes, conductor)
+        ok = host.run(timeout=timeout)
+        # the services leave by themselves on the stop tick
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and len(sup.poll()) < len(services):
+            time.sleep(0.02)
+        return ok, referee
+    finally:
+        sup.stop_all()

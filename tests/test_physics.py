@@ -235,6 +235,26 @@ def test_world_is_deterministic_for_a_seed():
     assert run(5)[0][-1] != run(6)[0][-1]
 
 
+@pytest.mark.parametrize("name,start", [("class4_walls.yaml", 2), ("class3_landmarks.yaml", 3),
+                                        ("class2_small_obstacles.yaml", 2)])
+def test_random_driving_never_sinks_or_leaves_the_arena(name, start):
+    s = load_scenario(SCENARIO_DIR / name)
+    world = World(s, start, seed=start)
+    rng = np.random.default_rng(start)
+    worst_pen = worst_out = 0.0
+    for k in range(600):                       # 60 s, a new command every 2 s
+        if k % 20 == 0:
+            v, w = rng.uniform(-0.5, 0.5), rng.uniform(-1.5, 1.5)
+        world.step(0.1, v, w)
+        world.bumps()
+        worst_pen = max(worst_pen, world.penetration())
+        fp = robot_footprint(*world.pose)
+        worst_out = max(worst_out, max(max(-x, x - s.arena.width, -y, y - s.arena.height)
+                                       for x, y in fp))
+    assert world.collisions >= 3               # it did meet things
+    assert worst_pen < 0.05 and worst_out < 0.05
+
+
 def test_fast_enough():
     import time
     s = load_scenario(SCENARIO_DIR / "class4_walls.yaml")

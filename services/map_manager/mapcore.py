@@ -1,0 +1,289 @@
+"""The Map Manager's core (paper sections 3 and 5.1), without any I/O.
+
+:class:`MapCore` ties together the fuzzy beta-coefficient network
+(:mod:`.beta`), the triangulated regions (:mod:`.triangulation`) and the
+topological graph with its diverting targets (:mod:`.topo`).  The service
+wrapper feeds it one viewframe at a time (:meth:`MapCore.update`) and asks it
+questions.  All locations are egocentric: x forward, y left, headings in
+radians counter-clockwise, 0 straight ahead; distance and heading are fuzzy.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Hashable
+
+import numpy as np
+
+from services.core.fuzzy import Fuzzy
+from services.map_manager.beta import (
+    DEFAULT_MARGIN,
+    DEFAULT_PHI_SAMPLES,
+    SIGHTED,
+    UNLOCATED,
+    BetaNetwork,
+    imprecision_loc,
+    loc_center_xy,
+    loc_to_fuzzy,
+)
+from services.map_manager.topo import TopoGraph, diverting_target
+from services.map_manager.triangulation import FastCheck, Triangulation, quality
+
+DEFAULTS: dict = {
+    "lam": 0.2,  # eq. (3)
+    "beta": 1.0,  # eq. (3)
+    "margin": DEFAULT_MARGIN,  # safety margin of the beta-vector alpha-cuts (see beta.box_margin)
+    "phi_samples": DEFAULT_PHI_SAMPLES,
+    "prefer_sighted": False,  # True: a sighted landmark keeps its sighting
+    "rel_tol": 1e-3,  # an estimate must be this much less imprecise to replace another
+    "min_landmarks": 4,  # the map starts with four located landmarks (3.3)
+    "col_hysteresis": 0.05,  # re-optimise when a flip would gain more collinearity than this
+    "full_check_every": 25,  # updates between full constraint checks (the paper's periodic check)
+    "beta_from_computed": False,  # create beta-units from computed locations too (default: sightings only)
+    "retry_improvement": 0.9,  # retry a refused configuration when its imprecision drops below this factor
+    "default_cost": 1.0,
+    "virtual_cost": 100.0,
+    "virtual_count": 8,
+    "virtual_margin": 1.0,
+}
+
+
+def _json_code(c):
+    return c if isinstance(c, (int, str, float)) else repr(c)
+
+
+class MapCore:
+    """Map Manager library facade.
+
+    ``params`` overrides :data:`DEFAULTS`."""
+
+    def __init__(self, params: dict | None = None):
+        self.p = dict(DEFAULTS)
+        if params:
+            unknown = set(params) - set(DEFAULTS)
+            if unknown:
+                raise ValueError(f"unknown MapCore parameters: {sorted(unknown)}")
+            self.p.update(params)
+        p = self.p
+        self.net = BetaNetwork(p["lam"], p["beta"], tuple(p["margin"]), p["phi_samples"], p["prefer_sighted"],
+                               p["rel_tol"])
+        self.tri = Triangulation()
+        self.blocked: set[frozenset] = set()
+        self.sighted: list[Hashable] = []
+        self.pos: dict[Hashable, tuple[float, float]] = {}
+        self._loc_cache: dict | None = None
+        self._check: FastCheck | None = None
+        self._graph: TopoGraph | None = None
+        self._graph_key = None
+        self._pairs_version = -1
+        self._todo: list[tuple[tuple, Hashable]] = []
+        self.counters = {"updates": 0, "rebuilds": 0, "reoptimisations": 0, "insertions": 0,
+                         "map_starts": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0}
+        self.last_violations: list[str] = []
+        self.timing = {"update_ms": 0.0, "propagate_ms": 0.0, "map_ms": 0.0, "beta_ms": 0.0}
+
+    # ------------------------------------------------------------- updating
+    def update(self, sightings: dict) -> None:
+        """One viewframe: ``sightings`` maps landmark code -> (distance, heading)
+        fuzzy numbers (seen by Vision or remembered by the Visual Memory).
+
+        Activates the object-units, propagates through the beta-units to a
+        fixed point (3.1, 3.2.2), updates the regions with the located
+        landmarks (3.3) and creates the twin beta-units of new adjacent
+        regions (eq. 1)."""
+        t0 = time.perf_counter()
+        self.counters["updates"] += 1
+        self.sighted = list(sightings)
+        self._loc_cache = None
+        self.net.activate(sightings)
+        t1 = time.perf_counter()
+        self.net.propagate()
+        t2 = time.perf_counter()
+        src = self.net.source[: self.net.n_obj]
+        li = np.nonzero(src != UNLOCATED)[0]
+        xy = loc_center_xy(self.net.est[li]).tolist()
+        codes = self.net.codes
+        self.pos = {codes[i]: (p[0], p[1]) for i, p in zip(li.tolist(), xy)}
+        self._maintain_map()
+        t3 = time.perf_counter()
+        self._create_beta_units()
+        t4 = time.perf_counter()
+        self.timing = {"update_ms": 1e3 * (t4 - t0), "propagate_ms": 1e3 * (t2 - t1), "map_ms": 1e3 * (t3 - t2),
+                       "beta_ms": 1e3 * (t4 - t3)}
+
+    def _fixed_for(self, pts) -> set[frozenset]:
+        return {e for e in self.blocked if all(v in pts for v in e)}
+
+    def _rebuild(self) -> None:
+        self.tri.build(self.pos, self._fixed_for(self.pos))
+        self.counters["rebuilds"] += 1
+
+    def _maintain_map(self) -> None:
+        tri, pos = self.tri, self.pos
+        if not tri.tris:
+            if len(pos) >= self.p["min_landmarks"]:
+                tri.build(pos, self._fixed_for(pos))
+                self.counters["map_starts"] += 1
+            return
+        members = tri.vertices | set(tri.pending)
+        missing = [c for c in members if c not in pos]
+        new = [c for c in pos if c not in members]
+        if new:
+            if missing:
+                # only located landmarks take part (3.3): rebuild without them
+                self.counters["dropped_unlocated"] += len(missing)
+                self._rebuild()
+                return
+            for c in sorted(new, key=_order):
+                tri.pos.update(pos)
+                tri.insert(c, pos[c])
+                self.counters["insertions"] += 1
+        else:
+            tri.pos.update(pos)
+        if missing:
+            return  # constraints only checkable over located landmarks
+        if self._check is None or self._check.version != tri.version:
+            self._check = FastCheck(tri)
+        bad, ncol = self._check.run(pos, self.p["col_hysteresis"])
+        if self.counters["updates"] % max(1, int(self.p["full_check_every"])) == 0:
+            self.counters["full_checks"] += 1
+            full = [v for v in tri.violations(pos, hysteresis=self.p["col_hysteresis"]) if not v.startswith("low")]
+            bad = bad + full
+        if bad:
+            self.last_violations = bad
+            self.counters["violations"] += 1
+            self._rebuild()
+        elif ncol:
+            tri.optimise(self.p["col_hysteresis"])
+            self.counters["reoptimisations"] += 1
+
+    def _create_beta_units(self) -> None:
+        """Twin beta-units ABC/D and ACD/B for each pair of adjacent regions."""
+        tri, net = self.tri, self.net
+        if self._pairs_version != tri.version:
+            self._pairs_version = tri.version
+            todo = []
+            for (a, b), r1, r2 in tri.adjacent_pairs():
+                d = Triangulation._third(r2, a, b)
+                c = Triangulation._third(r1, a, b)
+                for abc, t in ((r1, d), (r2, c)):
+                    if not net.has_unit(abc, t):
+                        todo.append((abc, t))
+            self._todo = todo
+        if not self._todo:
+            return
+        src = net.source
+        ok_src = (lambda i: src[i] != UNLOCATED) if self.p["beta_from_computed"] else (lambda i: src[i] == SIGHTED)
+        ready, keep = [], []
+        for abc, t in self._todo:
+            if net.has_unit(abc, t):
+                continue
+            ids = [net.index[c] for c in (*abc, t)]
+            if all(ok_src(i) for i in ids):
+                key = net.key(abc, t)
+                if key in net.refused:
+                    now = float(imprecision_loc(net.est[ids], self.p["lam"], self.p["beta"]).sum())
+                    if now >= net.refused[key][1] * self.p["retry_improvement"]:
+                        keep.append((abc, t))
+                        continue
+                ready.append((abc, t))
+            else:
+                keep.append((abc, t))
+        if ready:
+            res = net.create_units(ready)
+            keep += [cfg for cfg, (ok, _) in zip(ready, res) if not ok]
+        self._todo = keep
+
+    # ------------------------------------------------------------ questions
+    def locations(self) -> dict:
+        """Fuzzy egocentric (distance, heading) of every located landmark."""
+        if self._loc_cache is None:
+            net = self.net
+            src = net.source[: net.n_obj]
+            self._loc_cache = {net.codes[i]: loc_to_fuzzy(net.est[i]) for i in np.nonzero(src != UNLOCATED)[0].tolist()}
+        return self._loc_cache
+
+    def locate(self, code: Hashable) -> tuple[Fuzzy, Fuzzy] | None:
+        loc = self.net.location(code)
+        return None if loc is None else loc_to_fuzzy(loc)
+
+    def imprecision(self, code: Hashable) -> float | None:
+        """Equation (3) of the current estimate of ``code``."""
+        i = self.net.index.get(code)
+        if i is None or self.net.source[i] == UNLOCATED:
+            return None
+        return float(self.net.imp[i])
+
+    def block_edge(self, a: Hashable, b: Hashable) -> None:
+        """The Pilot reports an obstacle between landmarks a and b: the edge is
+        kept in the map (constraint 5) and its arc costs infinity."""
+        e = frozenset((a, b))
+        if len(e) != 2:
+            return
+        self.blocked.add(e)
+        self.tri.fixed.add(e)
+        verts = self.tri.vertices
+        if a in verts and b in verts and not self.tri.has_edge(a, b):
+            self.tri.enforce_edge(a, b)
+            self.tri.optimise()
+        self._graph = None
+
+    def graph(self) -> TopoGraph:
+        key = (self.tri.version, len(self.blocked))
+        if self._graph is None or self._graph_key != key:
+            self._graph = TopoGraph(self.tri, self.blocked, self.p["default_cost"], self.p["virtual_cost"])
+            self._graph_key = key
+        return self._graph
+
+    def diverting_target(self, target: Hashable) -> dict:
+        """Section 3.4: edge to cross, direction, landmark to approach or none."""
+        if not self.tri.tris:
+            return diverting_target(self.tri, target, self.blocked, self.sighted, self.pos)
+        missing = [v for v in self.tri.vertices if v not in self.pos]
+        tri = self.tri
+        if missing:  # regions with unlocated corners cannot be used geometrically
+            tri = self.tri.copy()
+            for t, r in list(tri.tris.items()):
+                if any(v not in self.pos for v in r):
+                    tri._remove(t)
+            if not tri.tris:
+                return diverting_target(tri, target, self.blocked, self.sighted, self.pos)
+            g = TopoGraph(tri, self.blocked, self.p["default_cost"], self.p["virtual_cost"])
+        else:
+            g = self.graph()
+        return diverting_target(tri, target, self.blocked, self.sighted, self.pos,
+                                self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
+                                self.p["virtual_margin"], graph=g)
+
+    def quality(self, codes: list) -> float:
+        """q_s = max over triples of 1 - Col (section 5.1), over the located
+        landmarks among ``codes``; 0 when fewer than 3."""
+        pts = [self.pos[c] for c in dict.fromkeys(codes) if c in self.pos]
+        return quality(np.array(pts).reshape(-1, 2))
+
+    def snapshot(self) -> dict:
+        """JSON-able map: regions, arcs with costs ("inf" for infinity),
+        beta-units (abc, d), refused configurations, blocked edges."""
+        g = self.graph()
+        regions = [[_json_code(v) for v in r] for r in g.regions]
+        arcs = [{"regions": [i, j], "edge": [_json_code(e[0]), _json_code(e[1])],
+                 "cost": c if math.isfinite(c) else "inf"} for i, j, e, c in g.arcs]
+        units = [{"abc": [_json_code(v) for v in abc], "d": _json_code(d)} for abc, d in self.net.unit_list()]
+        return {"regions": regions, "arcs": arcs, "beta_units": units,
+                "refused": len(self.net.refused), "refused_total": self.net.counters["beta_refused"],
+                "blocked": sorted([sorted(_json_code(v) for v in e) for e in self.blocked], key=repr),
+                "located": sorted((_json_code(c) for c in self.pos), key=repr)}
+
+    def stats(self) -> dict:
+        """Counters of the network, the triangulation and the core."""
+        s = dict(self.counters)
+        s.update({f"net_{k}": v for k, v in self.net.counters.items()})
+        s.update({f"tri_{k}": v for k, v in self.tri.counters.items()})
+        s.update({"object_units": self.net.n_obj, "beta_units": self.net.n_units, "refused_now": len(self.net.refused),
+                  "regions": len(self.tri.tris), "located": len(self.pos), "blocked": len(self.blocked)})
+        s.update(self.timing)
+        return s
+
+
+def _order(c):
+    return (type(c).__name__, c) if isinstance(c, (int, float, str)) else (type(c).__name__, repr(c))

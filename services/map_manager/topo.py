@@ -1,0 +1,208 @@
+"""Topological graph and diverting targets (paper sections 3.1, 3.4, 5.1).
+
+One node ("topological unit") per region, an arc between two regions that
+share an edge; an arc costs 1 by default and infinity when the Pilot has
+reported an obstacle on the shared edge.  A diverting target is the edge
+between the robot's region and the next region on the cheapest path to any
+region holding the target (Fig. 11), given as (left, right): the landmark the
+robot leaves on its left, and on its right, when crossing.  When the robot is
+in no region or the cheapest path is infinite, the map is enlarged with
+virtual landmarks and regions whose arcs cost high but finite (Fig. 12); an
+edge with a virtual landmark is given as the direction to its midpoint.  When
+the target is in no region, the diverting target is a visible landmark.
+
+Everything is in the robot's egocentric frame: the robot is the origin.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+from typing import Hashable, Iterable
+
+from services.map_manager.triangulation import Triangulation, orient
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class VirtualLandmark:
+    """A landmark placed around the map to enlarge it (Fig. 12); not real."""
+
+    k: int
+
+    def __repr__(self) -> str:
+        return f"V{self.k}"
+
+
+def is_virtual(code) -> bool:
+    return isinstance(code, VirtualLandmark)
+
+
+class TopoGraph:
+    """Region graph of a triangulation.
+
+    ``blocked``: undirected edges with an obstacle (cost inf); ``virtual_cost``:
+    cost of an arc between regions of which one has a virtual landmark;
+    ``costs``: optional explicit cost per undirected edge."""
+
+    def __init__(self, tri: Triangulation, blocked: Iterable[frozenset] = (), default_cost: float = 1.0,
+                 virtual_cost: float = 100.0, costs: dict | None = None):
+        self.tri = tri
+        self.ids = list(tri.tris.keys())
+        self.regions = [tri.tris[t] for t in self.ids]
+        pos_of = {t: i for i, t in enumerate(self.ids)}
+        blocked = {frozenset(e) for e in blocked}
+        costs = costs or {}
+        self.adj: list[list[tuple[int, float, tuple]]] = [[] for _ in self.ids]
+        self.arcs: list[tuple[int, int, tuple, float]] = []
+        for (a, b), t in tri.half.items():
+            t2 = tri.half.get((b, a))
+            if t2 is None or t > t2:
+                continue
+            e = frozenset((a, b))
+            i, j = pos_of[t], pos_of[t2]
+            virt = any(is_virtual(v) for v in self.regions[i]) or any(is_virtual(v) for v in self.regions[j])
+            if e in blocked:
+                cost = INF
+            elif e in costs:
+                cost = float(costs[e])
+            elif virt:
+                cost = float(virtual_cost)
+            else:
+                cost = float(default_cost)
+            self.arcs.append((i, j, (a, b), cost))
+            self.adj[i].append((j, cost, (a, b)))
+            self.adj[j].append((i, cost, (a, b)))
+
+    def region_of_point(self, p=(0.0, 0.0)) -> int | None:
+        t, _ = self.tri.locate(p)
+        return None if t is None else self.ids.index(t)
+
+    def regions_with(self, code: Hashable) -> list[int]:
+        return [i for i, r in enumerate(self.regions) if code in r]
+
+    def shortest_path(self, start: int, goals: Iterable[int]) -> tuple[float, list[int]]:
+        """Dijkstra from ``start`` to the nearest of ``goals``: (cost, regions).
+
+        Infinite arcs are usable but make the cost infinite (so a blocked
+        route is reported as such rather than as no route)."""
+        goals = set(goals)
+        if not goals:
+            return INF, []
+        dist = {start: 0.0}
+        prev: dict[int, int] = {}
+        heap = [(0.0, start)]
+        done = set()
+        found = None
+        while heap:
+            d, i = heapq.heappop(heap)
+            if i in done:
+                continue
+            done.add(i)
+            if i in goals:
+                found = i
+                break
+            for j, c, _ in self.adj[i]:
+                nd = d + c
+                if j not in dist or nd < dist[j]:
+                    dist[j] = nd
+                    prev[j] = i
+                    heapq.heappush(heap, (nd, j))
+        if found is None:
+            return INF, []
+        path = [found]
+        while path[-1] != start:
+            path.append(prev[path[-1]])
+        return dist[found], path[::-1]
+
+    def shared_edge(self, i: int, j: int) -> tuple:
+        for k, _, e in self.adj[i]:
+            if k == j:
+                return e
+        raise KeyError((i, j))
+
+
+def left_right(region: tuple, edge: tuple, pos: dict) -> tuple:
+    """(left, right) landmarks of ``edge`` for a robot leaving ``region``
+    across it: with w the region's third vertex, if w is left of u->v the
+    robot, moving away from w, has v on its left."""
+    u, v = edge
+    w = next(x for x in region if x != u and x != v)
+    if orient(pos[u], pos[v], pos[w]) > 0:
+        return v, u
+    return u, v
+
+
+def enlarge(tri: Triangulation, robot=(0.0, 0.0), count: int = 8, margin: float = 1.0) -> Triangulation:
+    """A copy of the map enlarged with ``count`` virtual landmarks on a circle
+    around the map and the robot (Fig. 12).  Every real edge is fixed, so the
+    real regions are kept; the virtual ones are made by the same incremental
+    algorithm."""
+    big = tri.copy()
+    big.fixed |= big.edges()
+    pts = [big.pos[v] for v in big.vertices] + [tuple(robot)]
+    cx = sum(p[0] for p in pts) / len(pts)
+    cy = sum(p[1] for p in pts) / len(pts)
+    rad = max(math.hypot(p[0] - cx, p[1] - cy) for p in pts)
+    rad = 1.5 * rad + margin
+    for k in range(count):
+        a = 2.0 * math.pi * (k + 0.5) / count
+        big.insert(VirtualLandmark(k), (cx + rad * math.cos(a), cy + rad * math.sin(a)))
+    return big
+
+
+def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[frozenset] = (),
+                     visible: Iterable[Hashable] = (), positions: dict | None = None,
+                     default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
+                     virtual_margin: float = 1.0, graph: TopoGraph | None = None) -> dict:
+    """Section 3.4.  Returns one of
+    ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
+    ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
+
+    ``positions``: egocentric crisp positions of located landmarks (default
+    the triangulation's); ``visible``: landmarks in the current sightings."""
+    pos = tri.pos if positions is None else positions
+    blocked = [frozenset(e) for e in blocked]
+    g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)
+    goals = g.regions_with(target)
+    if not goals:
+        return _visible_landmark(target, visible, pos)
+    start = g.region_of_point((0.0, 0.0))
+    if start is not None:
+        if start in goals:
+            return {"kind": "landmark", "code": target}
+        cost, path = g.shortest_path(start, goals)
+        if math.isfinite(cost) and len(path) >= 2:
+            e = g.shared_edge(path[0], path[1])
+            left, right = left_right(g.regions[path[0]], e, pos)
+            return {"kind": "edge", "left": left, "right": right}
+    # robot in no region, or every path blocked: virtual regions (Fig. 12)
+    big = enlarge(tri, (0.0, 0.0), virtual_count, virtual_margin)
+    gb = TopoGraph(big, blocked, default_cost, virtual_cost)
+    start = gb.region_of_point((0.0, 0.0))
+    if start is None:
+        return {"kind": "none", "reason": "robot outside even the enlarged map"}
+    goals = gb.regions_with(target)
+    if start in goals:
+        return {"kind": "landmark", "code": target}
+    cost, path = gb.shortest_path(start, goals)
+    if not math.isfinite(cost) or len(path) < 2:
+        return {"kind": "none", "reason": "every route to the target is blocked"}
+    e = gb.shared_edge(path[0], path[1])
+    if is_virtual(e[0]) or is_virtual(e[1]):
+        (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
+        return {"kind": "direction", "heading": math.atan2(0.5 * (ay + by), 0.5 * (ax + bx))}
+    left, right = left_right(gb.regions[path[0]], e, big.pos)
+    return {"kind": "edge", "left": left, "right": right}
+
+
+def _visible_landmark(target, visible, pos) -> dict:
+    """Target in no region: head for a visible landmark -- the one nearest
+    the target's estimated position if it is located, else the nearest one."""
+    vis = [v for v in visible if v in pos and v != target]
+    if not vis:
+        return {"kind": "none", "reason": "target in no region and no landmark visible"}
+    ref = pos.get(target, (0.0, 0.0))
+    vis.sort(key=lambda v: (math.hypot(pos[v][0] - ref[0], pos[v][1] - ref[1]), repr(v)))
+    return {"kind": "landmark", "code": vis[0]}

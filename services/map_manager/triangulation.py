@@ -1,0 +1,573 @@
+"""Regions of the map: triangles of located landmarks (paper section 3.3).
+
+The set of regions must satisfy the five constraints of 3.3:
+
+1. *low collinearity* -- Col(R) = 1 - alpha beta gamma / (pi/3)^3 (eq. 4),
+   optimised pairwise: no two adjacent regions forming a convex quadrilateral
+   would be less collinear (lower maximum Col) with the other diagonal;
+2. *connectivity* -- the regions sharing edges form one component;
+3. *convex hull covering* -- the regions tile the convex hull of the points;
+4. *non overlapping* -- no two regions' interiors intersect;
+5. *keep obstacles* -- an edge reported as an obstacle is an edge of the map
+   and is never flipped away.
+
+The algorithm is the paper's incremental one: a new landmark inside a region
+splits it in three (Fig. 8), one outside every region adds all the regions
+it makes with the visible hull edges (Fig. 9); then adjacent pairs are
+re-optimised by collinearity, i.e. the shared edge is flipped when that
+lowers the pair's maximum collinearity (Fig. 10).  Flips are checked
+recursively around the new landmark (Lawson's scheme), so the result is
+locally optimal.  Obstacle edges are inserted as constrained edges by flipping
+the edges they cross.
+
+Points are any hashable landmark ids with crisp positions (the cores of the
+fuzzy locations).  Triangles are stored counter-clockwise with a half-edge
+map (directed edge -> triangle), which makes adjacency O(1).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Hashable, Iterable
+
+import numpy as np
+
+PI3_CUBED = (math.pi / 3.0) ** 3
+AREA_EPS = 1e-9  # |cross| below this (m^2) counts as collinear
+
+
+# ---------------------------------------------------------------- geometry
+def orient(a, b, c) -> float:
+    """Twice the signed area of abc (> 0 counter-clockwise)."""
+    return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+
+
+def triangle_angles(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The three interior angles (..., 3) of triangles pqr (vectorised)."""
+    def ang(o, u, v):
+        ux, uy = u[..., 0] - o[..., 0], u[..., 1] - o[..., 1]
+        vx, vy = v[..., 0] - o[..., 0], v[..., 1] - o[..., 1]
+        return np.abs(np.arctan2(ux * vy - uy * vx, ux * vx + uy * vy))
+
+    return np.stack([ang(p, q, r), ang(q, r, p), ang(r, p, q)], axis=-1)
+
+
+def collinearity(p, q, r) -> np.ndarray:
+    """Col(R) of equation (4): 1 - alpha beta gamma / (pi/3)^3 (vectorised).
+
+    0 for an equilateral triangle, 1 when an angle is 0 (collinear)."""
+    a = triangle_angles(np.asarray(p, float), np.asarray(q, float), np.asarray(r, float))
+    return 1.0 - np.prod(a, axis=-1) / PI3_CUBED
+
+
+def quality(points: np.ndarray, exact_limit: int = 120) -> float:
+    """q_s = max over triples S' of 1 - Col(S') (section 5.1); 0 below 3 points.
+
+    Exact (all triples, vectorised in chunks) up to ``exact_limit`` points;
+    above, the triples are those of each point with pairs of its 12 nearest
+    neighbours (the best triangle of a large set is a local one), so the
+    result is a lower bound of the exact maximum."""
+    P = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = len(P)
+    if n < 3:
+        return 0.0
+    best = 0.0
+    if n <= exact_limit:
+        comb = np.array(list(itertools.combinations(range(n), 3)), dtype=np.int64)
+        for s in range(0, len(comb), 200_000):
+            c = comb[s:s + 200_000]
+            best = max(best, float(np.max(1.0 - collinearity(P[c[:, 0]], P[c[:, 1]], P[c[:, 2]]))))
+        return best
+    k = 12
+    d2 = ((P[:, None, :] - P[None, :, :]) ** 2).sum(-1) if n <= 3000 else None
+    pairs = np.array(list(itertools.combinations(range(k), 2)))
+    for i0 in range(0, n, 256):
+        rows = np.arange(i0, min(n, i0 + 256))
+        if d2 is not None:
+            dd = d2[rows]
+        else:
+            dd = ((P[rows, None, :] - P[None, :, :]) ** 2).sum(-1)
+        nb = np.argsort(dd, axis=1)[:, 1:k + 1]
+        j, l = nb[:, pairs[:, 0]], nb[:, pairs[:, 1]]
+        i = np.broadcast_to(rows[:, None], j.shape)
+        best = max(best, float(np.max(1.0 - collinearity(P[i], P[j], P[l]))))
+    return best
+
+
+class Triangulation:
+    """A set of counter-clockwise triangles over located landmarks.
+
+    ``pos`` maps id -> (x, y); ``fixed`` holds undirected edges that may not
+    be flipped (obstacles, or the real map while virtual landmarks are
+    added).  ``col_eps``: a flip must lower the pair's maximum collinearity by
+    more than this.
+    """
+
+    def __init__(self, col_eps: float = 1e-9):
+        self.col_eps = float(col_eps)
+        self.pos: dict[Hashable, tuple[float, float]] = {}
+        self.tris: dict[int, tuple] = {}
+        self.half: dict[tuple, int] = {}  # directed edge (a, b) -> triangle id
+        self.fixed: set[frozenset] = set()
+        self.pending: list = []  # points not yet triangulable (fewer than 3 non-collinear)
+        self._next = 0
+        self.version = 0  # bumped on every structural change
+        self.counters = {"inserted_inside": 0, "inserted_edge": 0, "inserted_outside": 0, "flips": 0,
+                         "skipped_duplicate": 0}
+
+    # ------------------------------------------------------------- structure
+    def copy(self) -> "Triangulation":
+        t = Triangulation(self.col_eps)
+        t.pos = dict(self.pos)
+        t.tris = dict(self.tris)
+        t.half = dict(self.half)
+        t.fixed = set(self.fixed)
+        t.pending = list(self.pending)
+        t._next = self._next
+        return t
+
+    @property
+    def vertices(self) -> set:
+        return {v for t in self.tris.values() for v in t}
+
+    def triangles(self) -> list[tuple]:
+        return list(self.tris.values())
+
+    def _add(self, a, b, c) -> int:
+        if orient(self.pos[a], self.pos[b], self.pos[c]) < 0:
+            b, c = c, b
+        t = self._next
+        self._next += 1
+        self.tris[t] = (a, b, c)
+        self.half[(a, b)] = t
+        self.half[(b, c)] = t
+        self.half[(c, a)] = t
+        self.version += 1
+        return t
+
+    def _remove(self, t: int) -> tuple:
+        a, b, c = self.tris.pop(t)
+        for e in ((a, b), (b, c), (c, a)):
+            if self.half.get(e) == t:
+                del self.half[e]
+        self.version += 1
+        return a, b, c
+
+    @staticmethod
+    def _third(tri: tuple, a, b):
+        for v in tri:
+            if v != a and v != b:
+                return v
+        raise ValueError("degenerate triangle")
+
+    def has_edge(self, a, b) -> bool:
+        return (a, b) in self.half or (b, a) in self.half
+
+    def edges(self) -> set[frozenset]:
+        return {frozenset(e) for e in self.half}
+
+    def adjacent_pairs(self) -> list[tuple[tuple, tuple, tuple]]:
+        """[(edge (a, b), region 1, region 2)] for each interior edge."""
+        out = []
+        for (a, b), t in self.half.items():
+            t2 = self.half.get((b, a))
+            if t2 is not None and t < t2:
+                out.append(((a, b), self.tris[t], self.tris[t2]))
+        return out
+
+    def boundary(self) -> list[tuple]:
+        """Directed boundary edges (interior on their left)."""
+        return [e for e in self.half if (e[1], e[0]) not in self.half]
+
+    # -------------------------------------------------------------- building
+    def build(self, points: dict, fixed: Iterable[frozenset] = ()) -> None:
+        """Rebuild from scratch: the paper's incremental algorithm over the
+        points in a fixed order (by position), then a global optimisation and
+        the obstacle edges."""
+        self.pos = {k: (float(v[0]), float(v[1])) for k, v in points.items()}
+        self.tris.clear()
+        self.half.clear()
+        self.pending = []
+        self.version += 1
+        self.fixed = {frozenset(e) for e in fixed}
+        order = sorted(self.pos, key=lambda k: (self.pos[k][0], self.pos[k][1]))
+        for k in order:
+            self._insert(k)
+        for e in list(self.fixed):
+            a, b = tuple(e)
+            if a in self.pos and b in self.pos and not self.has_edge(a, b):
+                self.enforce_edge(a, b)
+        self.optimise()
+
+    def insert(self, code: Hashable, p) -> str:
+        """Insert one landmark (Figs. 8 and 9) and re-optimise (Fig. 10).
+
+        Returns "inside", "edge", "outside", "pending" or "duplicate"."""
+        self.pos[code] = (float(p[0]), float(p[1]))
+        kind = self._insert(code)
+        verts = None
+        for e in list(self.fixed):
+            if code in e:
+                verts = self.vertices if verts is None else verts
+                a, b = tuple(e)
+                if a in verts and b in verts and not self.has_edge(a, b):
+                    self.enforce_edge(a, b)
+                    self.optimise()
+        return kind
+
+    def _insert(self, code) -> str:
+        p = self.pos[code]
+        if not self.tris:
+            self.pending.append(code)
+            return self._try_start()
+        # duplicate position
+        for v in self.vertices:
+            q = self.pos[v]
+            if abs(q[0] - p[0]) < 1e-9 and abs(q[1] - p[1]) < 1e-9:
+                self.counters["skipped_duplicate"] += 1
+                self.pending.append(code)
+                return "duplicate"
+        t, where = self.locate(p)
+        new: list[int] = []
+        if t is not None and where is None:  # strictly inside: Fig. 8
+            a, b, c = self._remove(t)
+            new = [self._add(a, b, code), self._add(b, c, code), self._add(c, a, code)]
+            kind = "inside"
+            self.counters["inserted_inside"] += 1
+        elif t is not None:  # on edge `where` of t
+            a, b = where
+            c = self._third(self.tris[t], a, b)
+            t2 = self.half.get((b, a))
+            self._remove(t)
+            new = [self._add(a, code, c), self._add(code, b, c)]
+            if t2 is not None:
+                d = self._third(self.tris[t2], a, b)
+                self._remove(t2)
+                new += [self._add(b, code, d), self._add(code, a, d)]
+            fe = frozenset((a, b))
+            if fe in self.fixed:  # an obstacle edge split by a landmark on it
+                self.fixed.discard(fe)
+                self.fixed |= {frozenset((a, code)), frozenset((code, b))}
+            kind = "edge"
+            self.counters["inserted_edge"] += 1
+        else:  # outside every region: Fig. 9, all the regions with visible edges
+            vis = [e for e in self.boundary() if orient(self.pos[e[0]], self.pos[e[1]], p) < -AREA_EPS]
+            if not vis:
+                self.pending.append(code)
+                return "pending"
+            new = [self._add(b, a, code) for a, b in vis]
+            kind = "outside"
+            self.counters["inserted_outside"] += 1
+        self._legalize(code, new)
+        if self.pending:
+            pend, self.pending = self.pending, []
+            for k in pend:
+                if k != code:
+                    self._insert(k)
+        return kind
+
+    def _try_start(self) -> str:
+        """First region: three non-collinear pending points."""
+        pts = self.pending
+        if len(pts) < 3:
+            return "pending"
+        for i, j, k in itertools.combinations(range(len(pts)), 3):
+            if abs(orient(self.pos[pts[i]], self.pos[pts[j]], self.pos[pts[k]])) > AREA_EPS:
+                a, b, c = pts[i], pts[j], pts[k]
+                rest = [q for q in pts if q not in (a, b, c)]
+                self.pending = []
+                self._add(a, b, c)
+                for q in rest:
+                    self._insert(q)
+                return "inside"
+        return "pending"
+
+    def locate(self, p) -> tuple[int | None, tuple | None]:
+        """Triangle containing p: (tid, None) strictly inside, (tid, (a, b))
+        on edge ab of tid, (None, None) outside every region."""
+        if not self.tris:
+            return None, None
+        ids = np.fromiter(self.tris.keys(), dtype=np.int64, count=len(self.tris))
+        tri = list(self.tris.values())
+        P = np.array([[self.pos[v] for v in t] for t in tri])  # (T, 3, 2)
+        px, py = float(p[0]), float(p[1])
+        x0, y0 = P[:, :, 0], P[:, :, 1]
+        x1, y1 = np.roll(x0, -1, axis=1), np.roll(y0, -1, axis=1)
+        o = (x1 - x0) * (py - y0) - (y1 - y0) * (px - x0)  # (T, 3): edge i = (v_i, v_i+1)
+        inside = np.all(o >= -AREA_EPS, axis=1)
+        hit = np.nonzero(inside)[0]
+        if hit.size == 0:
+            return None, None
+        # prefer a strict hit
+        strict = hit[np.all(o[hit] > AREA_EPS, axis=1)]
+        if strict.size:
+            return int(ids[strict[0]]), None
+        h = hit[0]
+        t = tri[h]
+        e = int(np.argmin(np.abs(o[h])))
+        return int(ids[h]), (t[e], t[(e + 1) % 3])
+
+    # ---------------------------------------------------------- optimisation
+    def _col(self, a, b, c) -> float:
+        pa, pb, pc = self.pos[a], self.pos[b], self.pos[c]
+        return float(collinearity(np.array(pa), np.array(pb), np.array(pc)))
+
+    def _flip_gain(self, a, b) -> tuple[float, tuple | None]:
+        """Gain of flipping edge ab (max Col before - after) and the new diagonal."""
+        t1 = self.half.get((a, b))
+        t2 = self.half.get((b, a))
+        if t1 is None or t2 is None or frozenset((a, b)) in self.fixed:
+            return 0.0, None
+        c = self._third(self.tris[t1], a, b)
+        d = self._third(self.tris[t2], a, b)
+        pa, pb, pc, pd = self.pos[a], self.pos[b], self.pos[c], self.pos[d]
+        # convex quadrilateral a, d, b, c: a and b strictly on both sides of cd
+        if not (orient(pc, pd, pa) < -AREA_EPS and orient(pc, pd, pb) > AREA_EPS):
+            return 0.0, None
+        P = np.array([pa, pb, pc, pa, pd, pb, pa, pd, pc, pd, pb, pc])
+        cols = collinearity(P[0::3], P[1::3], P[2::3])
+        before = max(cols[0], cols[1])
+        after = max(cols[2], cols[3])
+        return float(before - after), (c, d)
+
+    def _flip(self, a, b) -> tuple:
+        t1, t2 = self.half[(a, b)], self.half[(b, a)]
+        c = self._third(self.tris[t1], a, b)
+        d = self._third(self.tris[t2], a, b)
+        self._remove(t1)
+        self._remove(t2)
+        self._add(a, d, c)
+        self._add(d, b, c)
+        self.counters["flips"] += 1
+        return c, d
+
+    def _legalize(self, code, new: list[int]) -> None:
+        """Re-optimise the pairs around a new landmark (Fig. 10), recursively."""
+        stack = []
+        for t in new:
+            if t in self.tris:
+                tri = self.tris[t]
+                i = tri.index(code)
+                stack.append((tri[(i + 1) % 3], tri[(i + 2) % 3]))
+        guard = 0
+        while stack and guard < 100_000:
+            guard += 1
+            a, b = stack.pop()
+            gain, cd = self._flip_gain(a, b)
+            if cd is not None and gain > self.col_eps:
+                c, d = self._flip(a, b)
+                # the edges of the quadrilateral may now be improvable
+                stack.extend([(a, d), (d, b), (b, c), (c, a)])
+
+    def optimise(self, hysteresis: float | None = None) -> int:
+        """Flip until no adjacent pair can be improved (global re-optimisation).
+
+        Terminates: every flip lowers the maximum of the pair, so the sorted
+        vector of collinearities decreases lexicographically."""
+        eps = self.col_eps if hysteresis is None else hysteresis
+        flips = 0
+        changed = True
+        while changed and flips < 100_000:
+            changed = False
+            for (a, b) in list(self.half):
+                if (a, b) not in self.half or (b, a) not in self.half:
+                    continue
+                gain, cd = self._flip_gain(a, b)
+                if cd is not None and gain > eps:
+                    self._flip(a, b)
+                    flips += 1
+                    changed = True
+        return flips
+
+    def enforce_edge(self, u, v) -> bool:
+        """Make uv an edge (constrained insertion by flips); uv becomes fixed.
+
+        Fails (returns False) when uv passes through another landmark or
+        crosses another fixed edge."""
+        self.fixed.add(frozenset((u, v)))
+        if self.has_edge(u, v):
+            return True
+        if u not in self.vertices or v not in self.vertices:
+            return False
+        pu, pv = self.pos[u], self.pos[v]
+        for _ in range(10_000):
+            crossing = []
+            for (a, b) in self.half:
+                if (b, a) not in self.half or _key(a) > _key(b):
+                    continue
+                if a in (u, v) or b in (u, v):
+                    continue
+                pa, pb = self.pos[a], self.pos[b]
+                o1, o2 = orient(pu, pv, pa), orient(pu, pv, pb)
+                o3, o4 = orient(pa, pb, pu), orient(pa, pb, pv)
+                if o1 * o2 < 0 and o3 * o4 < 0:
+                    crossing.append((a, b))
+            if not crossing:
+                break
+            progressed = False
+            for a, b in crossing:
+                if frozenset((a, b)) in self.fixed:
+                    return False
+                if (a, b) not in self.half or (b, a) not in self.half:
+                    continue
+                t1, t2 = self.half[(a, b)], self.half[(b, a)]
+                c = self._third(self.tris[t1], a, b)
+                d = self._third(self.tris[t2], a, b)
+                pc, pd = self.pos[c], self.pos[d]
+                if orient(pc, pd, self.pos[a]) < -AREA_EPS and orient(pc, pd, self.pos[b]) > AREA_EPS:
+                    self._flip(a, b)
+                    progressed = True
+            if not progressed:
+                return False
+        # a vertex exactly on uv blocks it
+        return self.has_edge(u, v)
+
+    # ------------------------------------------------------------- checking
+    def violations(self, points: dict | None = None, hysteresis: float = 1e-6, full: bool = True) -> list[str]:
+        """The five constraints, checked at ``points`` (default: stored
+        positions).  Returns human-readable violations ([] if all hold)."""
+        pos = self.pos if points is None else points
+        out: list[str] = []
+        if not self.tris:
+            return out
+        tri = list(self.tris.values())
+        P = np.array([[pos[v] for v in t] for t in tri], dtype=float)
+        area = orient(P[:, 0].T, P[:, 1].T, P[:, 2].T)
+        if np.any(area <= AREA_EPS):
+            out.append(f"non overlapping: {int(np.sum(area <= AREA_EPS))} region(s) degenerate or reversed")
+        # hull covering: the boundary is convex and closed, and every point is a vertex
+        bnd = self.boundary()
+        nxt = {}
+        for a, b in bnd:
+            if a in nxt:
+                out.append(f"non overlapping: boundary vertex {a!r} is pinched")
+            nxt[a] = b
+        turns = [orient(pos[a], pos[b], pos[nxt[b]]) for a, b in bnd if b in nxt]
+        if len(turns) != len(bnd):
+            out.append("hull covering: boundary is not a closed polygon")
+        elif turns and min(turns) < -AREA_EPS:
+            out.append("hull covering: boundary is not convex (part of the hull is not represented)")
+        verts = self.vertices
+        missing = [k for k in pos if k not in verts and k not in self.pending]
+        if missing:
+            out.append(f"hull covering: landmarks {missing[:5]!r} are in no region")
+        if full:
+            total = float(np.sum(np.abs(area))) / 2.0
+            hull = _hull_area(np.array([pos[v] for v in verts]))
+            if abs(total - hull) > 1e-6 * max(1.0, hull):
+                out.append(f"non overlapping / hull covering: regions' area {total:.6g} != hull area {hull:.6g}")
+            # connectivity of the region graph
+            adj = {t: [] for t in self.tris}
+            for (a, b), t in self.half.items():
+                t2 = self.half.get((b, a))
+                if t2 is not None:
+                    adj[t].append(t2)
+            seen = set()
+            stack = [next(iter(self.tris))]
+            while stack:
+                t = stack.pop()
+                if t in seen:
+                    continue
+                seen.add(t)
+                stack.extend(adj[t])
+            if len(seen) != len(self.tris):
+                out.append(f"connectivity: {len(self.tris) - len(seen)} region(s) disconnected")
+        # low collinearity: no adjacent pair improvable by more than hysteresis
+        pairs = self.adjacent_pairs()
+        if pairs:
+            Q = np.array([[pos[a], pos[b], pos[self._third(t1, a, b)], pos[self._third(t2, a, b)]]
+                          for (a, b), t1, t2 in pairs if frozenset((a, b)) not in self.fixed]).reshape(-1, 4, 2)
+            if len(Q):
+                g = _flip_gains(Q)
+                if np.any(g > hysteresis):
+                    out.append(f"low collinearity: {int(np.sum(g > hysteresis))} adjacent pair(s) improvable by a flip")
+        # keep obstacles
+        for e in self.fixed:
+            a, b = tuple(e)
+            if a in verts and b in verts and not self.has_edge(a, b):
+                out.append(f"keep obstacles: obstacle edge {a!r}-{b!r} is not in the map")
+        return out
+
+
+def _key(x):
+    return (type(x).__name__, repr(x))
+
+
+def _flip_gains(Q: np.ndarray) -> np.ndarray:
+    """Vectorised flip gain of quadrilaterals Q (E, 4, 2) = a, b, c, d with
+    regions abc and bad (edge ab); 0 where the quadrilateral is not convex."""
+    a, b, c, d = Q[:, 0], Q[:, 1], Q[:, 2], Q[:, 3]
+    o1 = orient(c.T, d.T, a.T)
+    o2 = orient(c.T, d.T, b.T)
+    convex = (o1 * o2) < -AREA_EPS * AREA_EPS
+    before = np.maximum(collinearity(a, b, c), collinearity(b, a, d))
+    after = np.maximum(collinearity(a, d, c), collinearity(d, b, c))
+    return np.where(convex, before - after, 0.0)
+
+
+def _hull_area(P: np.ndarray) -> float:
+    """Area of the convex hull (Andrew's monotone chain)."""
+    if len(P) < 3:
+        return 0.0
+    pts = sorted(map(tuple, P))
+    def half(seq):
+        h = []
+        for p in seq:
+            while len(h) >= 2 and orient(h[-2], h[-1], p) <= 0:
+                h.pop()
+            h.append(p)
+        return h
+    lower, upper = half(pts), half(reversed(pts))
+    hull = np.array(lower[:-1] + upper[:-1])
+    x, y = hull[:, 0], hull[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+class FastCheck:
+    """Vectorised per-update check of the geometric constraints.
+
+    Index arrays are built once per structural version of the triangulation;
+    each call then only gathers the current positions.  It checks that every
+    region is counter-clockwise and non-degenerate and the boundary convex
+    (with the half-edge structure this is non-overlap and hull covering),
+    and counts adjacent pairs a flip would improve by more than
+    ``hysteresis`` (low collinearity).  Connectivity and obstacle edges only
+    change with the structure, which :meth:`Triangulation.violations` checks."""
+
+    def __init__(self, tri: Triangulation):
+        self.version = tri.version
+        self.codes = list(tri.vertices)
+        ix = {c: i for i, c in enumerate(self.codes)}
+        self.T = np.array([[ix[v] for v in t] for t in tri.tris.values()], dtype=np.int64).reshape(-1, 3)
+        quads = []
+        for (a, b), t1, t2 in tri.adjacent_pairs():
+            if frozenset((a, b)) in tri.fixed:
+                continue
+            quads.append([ix[a], ix[b], ix[Triangulation._third(t1, a, b)], ix[Triangulation._third(t2, a, b)]])
+        self.Q = np.array(quads, dtype=np.int64).reshape(-1, 4)
+        bnd = tri.boundary()
+        nxt = {a: b for a, b in bnd}
+        self.B = np.array([[ix[a], ix[b], ix[nxt[b]]] for a, b in bnd if b in nxt], dtype=np.int64).reshape(-1, 3)
+        self.closed = len(self.B) == len(bnd) and len(nxt) == len(bnd)
+
+    def run(self, pos: dict, hysteresis: float) -> tuple[list[str], int]:
+        P = np.array([pos[c] for c in self.codes], dtype=float).reshape(-1, 2)
+        bad: list[str] = []
+        if len(self.T):
+            a, b, c = P[self.T[:, 0]], P[self.T[:, 1]], P[self.T[:, 2]]
+            area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+            n = int(np.sum(area <= AREA_EPS))
+            if n:
+                bad.append(f"non overlapping: {n} region(s) degenerate or reversed")
+        if not self.closed:
+            bad.append("hull covering: boundary is not a closed polygon")
+        elif len(self.B):
+            a, b, c = P[self.B[:, 0]], P[self.B[:, 1]], P[self.B[:, 2]]
+            turn = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+            if np.any(turn < -AREA_EPS):
+                bad.append("hull covering: boundary is not convex")
+        ncol = 0
+        if len(self.Q):
+            g = _flip_gains(P[self.Q])
+            ncol = int(np.sum(g > hysteresis))
+        return bad, ncol

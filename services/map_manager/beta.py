@@ -20,11 +20,14 @@ multiplies the widths) and most good configurations then hold 0 in the
 determinant.  Instead, per alpha-cut, we bound the exact image of the input
 boxes (the extension principle):
 
-* **creation (eq. 1).**  beta is evaluated exactly (barycentric formula) on
-  a grid of the 8-dimensional polar input box of A, B, C, D: both distance
-  end points (beta is linear-fractional in each point, hence monotone along
-  the radial segment, so the radial extremes are at the end points) and
-  ``phi_samples`` headings per point (the only curved direction).  The
+* **creation (eq. 1).**  Any projection <beta, d> is linear-fractional in
+  each of the points A, B, C, D separately (numerator and denominator are
+  affine in it), hence quasi-linear: over a product of convex sets its
+  extremes are at products of extreme points.  So beta is evaluated exactly
+  (barycentric formula) on the grid of each polar box's spanning points:
+  its two inner corners and ``phi_samples`` points of its outer arc (the
+  hull of an annular sector; the only error is the outer arc's bulge between
+  samples).  The
   set of betas (a 2-D set, since beta_A + beta_B + beta_C = 1 exactly) is
   enclosed in a convex polygon: the intersection of ``K_BETA`` half-planes
   whose offsets are the samples' support function, widened by a safety margin
@@ -126,12 +129,18 @@ def _interval_cos(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def _sector_samples(loc: np.ndarray, phi_samples: int) -> tuple[np.ndarray, np.ndarray]:
-    """Grid points of polar boxes ``(..., 4, L)`` -> x, y of shape (..., L, S)."""
-    t = np.linspace(0.0, 1.0, phi_samples)
-    r = np.stack([loc[..., 0, :], loc[..., 1, :]], axis=-1)  # (..., L, 2)
-    p = loc[..., 2, :, None] + (loc[..., 3, :, None] - loc[..., 2, :, None]) * t  # (..., L, P)
-    r = np.repeat(r, phi_samples, axis=-1)
-    p = np.tile(p, (1,) * (p.ndim - 1) + (2,))
+    """Sample points of polar boxes ``(..., 4, L)`` -> x, y of shape (..., L, S).
+
+    The points are the two inner corners and ``phi_samples`` points of the
+    outer arc: the convex hull of an annular sector is the hull of its inner
+    corners and its outer arc (the inner arc bulges inwards), so these points
+    span it up to the outer arc's bulge between samples (see
+    :func:`det_margin`).  S = 2 + phi_samples."""
+    t = np.linspace(0.0, 1.0, max(phi_samples, 2))
+    lo, hi = loc[..., 2, :, None], loc[..., 3, :, None]
+    p = np.concatenate([lo, hi, lo + (hi - lo) * t], axis=-1)  # (..., L, S)
+    n_out = t.size
+    r = np.concatenate([np.repeat(loc[..., 0, :, None], 2, axis=-1), np.repeat(loc[..., 1, :, None], n_out, axis=-1)], axis=-1)
     return r * np.cos(p), r * np.sin(p)
 
 
@@ -212,7 +221,6 @@ def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, ph
     the unit is created.  See the module docstring for the method."""
     loc4 = np.asarray(loc4, dtype=float)
     U = loc4.shape[0]
-    S = 2 * phi_samples
     polys = np.empty((U, NL, K_BETA, 2))
     det_lo = np.empty(U)
     det_hi = np.empty(U)
@@ -238,7 +246,7 @@ def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, ph
         ba = (na / safe).reshape(u, NL, -1)
         bb = (nb / safe).reshape(u, NL, -1)
         # support function of the sample set in K_BETA directions
-        h = np.max(ba[..., None] * _DB[:, 0] + bb[..., None] * _DB[:, 1], axis=2)  # (u, L, K)
+        h = np.matmul(np.stack([ba, bb], axis=-1), _DB.T).max(axis=2)  # (u, L, K)
         w = h + np.roll(h, K_BETA // 2, axis=-1)
         h = h + mg[..., None] * w + 1e-12
         polys[sl] = _halfplane_vertices(h, np.broadcast_to(_TB, h.shape))

@@ -38,6 +38,8 @@ DEFAULTS: dict = {
     "rel_tol": 1e-3,  # an estimate must be this much less imprecise to replace another
     "min_landmarks": 4,  # the map starts with four located landmarks (3.3)
     "col_hysteresis": 0.05,  # re-optimise when a flip would gain more collinearity than this
+    "repair": True,  # try a local repair of noise-broken hull constraints before rebuilding
+    "flip_tolerance": 0.03,  # sine of the angle a region may turn over (noise) before the map is rebuilt
     "full_check_every": 25,  # updates between full constraint checks (the paper's periodic check)
     "beta_from_computed": False,  # create beta-units from computed locations too (default: sightings only)
     "retry_improvement": 0.9,  # retry a refused configuration when its imprecision drops below this factor
@@ -78,7 +80,7 @@ class MapCore:
         self._pairs_version = -1
         self._todo: list[tuple[tuple, Hashable]] = []
         self.counters = {"updates": 0, "rebuilds": 0, "reoptimisations": 0, "insertions": 0,
-                         "map_starts": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0}
+                         "map_starts": 0, "repairs": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0}
         self.last_violations: list[str] = []
         self.timing = {"update_ms": 0.0, "propagate_ms": 0.0, "map_ms": 0.0, "beta_ms": 0.0}
 
@@ -144,15 +146,23 @@ class MapCore:
             return  # constraints only checkable over located landmarks
         if self._check is None or self._check.version != tri.version:
             self._check = FastCheck(tri)
-        bad, ncol = self._check.run(pos, self.p["col_hysteresis"])
+        bad, ncol = self._check.run(pos, self.p["col_hysteresis"], self.p["flip_tolerance"])
         if self.counters["updates"] % max(1, int(self.p["full_check_every"])) == 0:
             self.counters["full_checks"] += 1
-            full = [v for v in tri.violations(pos, hysteresis=self.p["col_hysteresis"]) if not v.startswith("low")]
+            full = [v for v in tri.violations(pos, hysteresis=self.p["col_hysteresis"], tolerance=self.p["flip_tolerance"])
+                    if not v.startswith("low")]
             bad = bad + full
         if bad:
             self.last_violations = bad
             self.counters["violations"] += 1
-            self._rebuild()
+            if self.p["repair"] and tri.repair() >= 0:
+                self._check = FastCheck(tri)
+                bad, ncol = self._check.run(pos, self.p["col_hysteresis"], self.p["flip_tolerance"])
+                if not bad:
+                    self.counters["repairs"] += 1
+            if bad:
+                self._rebuild()
+                return
         elif ncol:
             tri.optimise(self.p["col_hysteresis"])
             self.counters["reoptimisations"] += 1

@@ -60,6 +60,15 @@ def collinearity(p, q, r) -> np.ndarray:
     return 1.0 - np.prod(a, axis=-1) / PI3_CUBED
 
 
+def col_scalar(p, q, r) -> float:
+    """Equation (4) for one triangle (pure Python, for the flip tests)."""
+    def ang(o, u, v):
+        ux, uy, vx, vy = u[0] - o[0], u[1] - o[1], v[0] - o[0], v[1] - o[1]
+        return abs(math.atan2(ux * vy - uy * vx, ux * vx + uy * vy))
+
+    return 1.0 - ang(p, q, r) * ang(q, r, p) * ang(r, p, q) / PI3_CUBED
+
+
 def quality(points: np.ndarray, exact_limit: int = 120) -> float:
     """q_s = max over triples S' of 1 - Col(S') (section 5.1); 0 below 3 points.
 
@@ -199,6 +208,16 @@ class Triangulation:
                 self.enforce_edge(a, b)
         self.optimise()
 
+    @classmethod
+    def from_triangles(cls, points: dict, triangles: Iterable[tuple], fixed: Iterable = ()) -> "Triangulation":
+        """A map with the given regions (e.g. a figure of the paper), as is."""
+        t = cls()
+        t.pos = {k: (float(v[0]), float(v[1])) for k, v in points.items()}
+        for a, b, c in triangles:
+            t._add(a, b, c)
+        t.fixed = {frozenset(e) for e in fixed}
+        return t
+
     def insert(self, code: Hashable, p) -> str:
         """Insert one landmark (Figs. 8 and 9) and re-optimise (Fig. 10).
 
@@ -324,11 +343,9 @@ class Triangulation:
         # convex quadrilateral a, d, b, c: a and b strictly on both sides of cd
         if not (orient(pc, pd, pa) < -AREA_EPS and orient(pc, pd, pb) > AREA_EPS):
             return 0.0, None
-        P = np.array([pa, pb, pc, pa, pd, pb, pa, pd, pc, pd, pb, pc])
-        cols = collinearity(P[0::3], P[1::3], P[2::3])
-        before = max(cols[0], cols[1])
-        after = max(cols[2], cols[3])
-        return float(before - after), (c, d)
+        before = max(col_scalar(pa, pb, pc), col_scalar(pb, pa, pd))
+        after = max(col_scalar(pa, pd, pc), col_scalar(pd, pb, pc))
+        return before - after, (c, d)
 
     def _flip(self, a, b) -> tuple:
         t1, t2 = self.half[(a, b)], self.half[(b, a)]
@@ -379,6 +396,51 @@ class Triangulation:
                     changed = True
         return flips
 
+    def repair(self, max_steps: int = 1000) -> int:
+        """Local repair of the breaks that position noise causes at the hull.
+
+        A sliver region on the hull whose apex has crossed its hull edge is
+        removed (the apex becomes a hull vertex), and a hull vertex that has
+        moved inside its neighbours' chord gets the region with them (Fig. 9
+        applied to the hull).  Returns the number of changes, or -1 when a
+        break is not of these kinds (the caller then rebuilds)."""
+        steps = 0
+        while steps < max_steps:
+            changed = False
+            bverts = {a for a, _ in self.boundary()}
+            for t, (a, b, c) in list(self.tris.items()):
+                if t not in self.tris or orient(self.pos[a], self.pos[b], self.pos[c]) > AREA_EPS:
+                    continue
+                bnd = [e for e in ((a, b), (b, c), (c, a)) if (e[1], e[0]) not in self.half]
+                if len(bnd) != 1:
+                    return -1
+                w = self._third((a, b, c), *bnd[0])
+                if w in bverts:
+                    return -1
+                self._remove(t)
+                changed = True
+                steps += 1
+                bverts = {x for x, _ in self.boundary()}
+            bnd = self.boundary()
+            nxt = {x: y for x, y in bnd}
+            for a, b in bnd:
+                c = nxt.get(b)
+                if c is None or c == a or (a, b) not in self.half or (b, c) not in self.half:
+                    continue
+                pa, pb, pc = self.pos[a], self.pos[b], self.pos[c]
+                if orient(pa, pb, pc) >= -AREA_EPS or self.has_edge(a, c):
+                    continue
+                if any(_strictly_inside(self.pos[v], pa, pc, pb) for v in self.vertices if v not in (a, b, c)):
+                    return -1
+                new = self._add(a, c, b)
+                self._legalize(b, [new])
+                changed = True
+                steps += 1
+                break
+            if not changed:
+                break
+        return steps
+
     def enforce_edge(self, u, v) -> bool:
         """Make uv an edge (constrained insertion by flips); uv becomes fixed.
 
@@ -423,9 +485,13 @@ class Triangulation:
         return self.has_edge(u, v)
 
     # ------------------------------------------------------------- checking
-    def violations(self, points: dict | None = None, hysteresis: float = 1e-6, full: bool = True) -> list[str]:
+    def violations(self, points: dict | None = None, hysteresis: float = 1e-6, full: bool = True,
+                   tolerance: float = 0.0) -> list[str]:
         """The five constraints, checked at ``points`` (default: stored
-        positions).  Returns human-readable violations ([] if all hold)."""
+        positions).  Returns human-readable violations ([] if all hold).
+
+        ``hysteresis``: a flip gaining more collinearity than this breaks
+        constraint 1; ``tolerance``: see :meth:`FastCheck.run`."""
         pos = self.pos if points is None else points
         out: list[str] = []
         if not self.tris:
@@ -433,20 +499,13 @@ class Triangulation:
         tri = list(self.tris.values())
         P = np.array([[pos[v] for v in t] for t in tri], dtype=float)
         area = orient(P[:, 0].T, P[:, 1].T, P[:, 2].T)
-        if np.any(area <= AREA_EPS):
-            out.append(f"non overlapping: {int(np.sum(area <= AREA_EPS))} region(s) degenerate or reversed")
-        # hull covering: the boundary is convex and closed, and every point is a vertex
-        bnd = self.boundary()
+        geo, _ = FastCheck(self).run(pos, hysteresis, tolerance)
+        out += geo
         nxt = {}
-        for a, b in bnd:
+        for a, b in self.boundary():
             if a in nxt:
                 out.append(f"non overlapping: boundary vertex {a!r} is pinched")
             nxt[a] = b
-        turns = [orient(pos[a], pos[b], pos[nxt[b]]) for a, b in bnd if b in nxt]
-        if len(turns) != len(bnd):
-            out.append("hull covering: boundary is not a closed polygon")
-        elif turns and min(turns) < -AREA_EPS:
-            out.append("hull covering: boundary is not convex (part of the hull is not represented)")
         verts = self.vertices
         missing = [k for k in pos if k not in verts and k not in self.pending]
         if missing:
@@ -454,7 +513,7 @@ class Triangulation:
         if full:
             total = float(np.sum(np.abs(area))) / 2.0
             hull = _hull_area(np.array([pos[v] for v in verts]))
-            if abs(total - hull) > 1e-6 * max(1.0, hull):
+            if abs(total - hull) > (1e-6 + tolerance) * max(1.0, hull):
                 out.append(f"non overlapping / hull covering: regions' area {total:.6g} != hull area {hull:.6g}")
             # connectivity of the region graph
             adj = {t: [] for t in self.tris}
@@ -550,24 +609,50 @@ class FastCheck:
         self.B = np.array([[ix[a], ix[b], ix[nxt[b]]] for a, b in bnd if b in nxt], dtype=np.int64).reshape(-1, 3)
         self.closed = len(self.B) == len(bnd) and len(nxt) == len(bnd)
 
-    def run(self, pos: dict, hysteresis: float) -> tuple[list[str], int]:
+    def run(self, pos: dict, hysteresis: float, tolerance: float = 0.0) -> tuple[list[str], int]:
+        """(structural violations, number of improvable pairs) at ``pos``.
+
+        ``tolerance``: sine of the angle by which a region may be reversed, or
+        the boundary bent inwards, before it counts as a violation (position
+        noise makes slivers of nearly collinear landmarks flicker)."""
         P = np.array([pos[c] for c in self.codes], dtype=float).reshape(-1, 2)
         bad: list[str] = []
+
+        def signed_sine(a, b, c):
+            # twice the signed area over the longest edge squared: the
+            # sine-like height ratio of the vertex across its opposite edge
+            ux, uy, vx, vy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], c[:, 0] - a[:, 0], c[:, 1] - a[:, 1]
+            cr = ux * vy - uy * vx
+            l2 = np.maximum(np.maximum(ux * ux + uy * uy, vx * vx + vy * vy), (vx - ux) ** 2 + (vy - uy) ** 2)
+            return cr, cr / np.maximum(l2, 1e-300)
+
         if len(self.T):
-            a, b, c = P[self.T[:, 0]], P[self.T[:, 1]], P[self.T[:, 2]]
-            area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-            n = int(np.sum(area <= AREA_EPS))
+            cr, sn = signed_sine(P[self.T[:, 0]], P[self.T[:, 1]], P[self.T[:, 2]])
+            n = int(np.sum((sn < -tolerance) | ((cr <= AREA_EPS) & (tolerance == 0.0))))
             if n:
                 bad.append(f"non overlapping: {n} region(s) degenerate or reversed")
         if not self.closed:
             bad.append("hull covering: boundary is not a closed polygon")
         elif len(self.B):
             a, b, c = P[self.B[:, 0]], P[self.B[:, 1]], P[self.B[:, 2]]
-            turn = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-            if np.any(turn < -AREA_EPS):
+            # turn at b of the boundary a -> b -> c (interior on the left)
+            if np.any(-_turn(a, b, c) > np.maximum(tolerance * _len(a, b) * _len(b, c), AREA_EPS)):
                 bad.append("hull covering: boundary is not convex")
         ncol = 0
         if len(self.Q):
             g = _flip_gains(P[self.Q])
             ncol = int(np.sum(g > hysteresis))
         return bad, ncol
+
+
+def _turn(a, b, c):
+    return (b[:, 0] - a[:, 0]) * (c[:, 1] - b[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - b[:, 0])
+
+
+def _len(a, b):
+    return np.hypot(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1])
+
+
+def _strictly_inside(p, a, b, c) -> bool:
+    """p strictly inside the counter-clockwise triangle abc."""
+    return orient(a, b, p) > AREA_EPS and orient(b, c, p) > AREA_EPS and orient(c, a, p) > AREA_EPS

@@ -362,7 +362,8 @@ class Camera:
         ``light``: the room's light level over time (1 nominal; 0.35 dim to 1.4 bright).
         ``rng``: all per-frame randomness (blur, noise, flicker).  None: a fixed seed.
         ``visibility``: if a dict is given it is filled with {landmark index:
-        fraction of its best label's area that is in the frame and not occluded}.
+        fraction of the area of its largest (most head-on) label in view that
+        is in the frame and not occluded} (0 if no label of it is in view).
         """
         if rng is None:
             rng = np.random.default_rng(0)
@@ -440,11 +441,12 @@ class Camera:
             visibility.clear()
             counts = np.bincount(ids.ravel(), minlength=lid + 1)
             for idx in range(n_lm):
-                best = 0.0
-                for j, area in label_area.get(idx, ()):
-                    if area > 1.0:
-                        best = max(best, min(1.0, counts[j] / area))
-                visibility[idx] = best
+                labs = label_area.get(idx)
+                if not labs:
+                    visibility[idx] = 0.0
+                    continue
+                j, area = max(labs, key=lambda t: t[1])      # the most head-on side
+                visibility[idx] = float(min(1.0, counts[j] / area)) if area > 1.0 else 0.0
 
     def _draw_label(self, img: np.ndarray, code: int, quv: np.ndarray, white: float, black: float) -> None:
         W, H = self.width, self.height

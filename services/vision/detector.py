@@ -1,0 +1,555 @@
+"""The Vision system's label detector (paper section 6.2) and its geometry.
+
+Detection, for each of several binarisation thresholds:
+
+1. binarise (ink -> foreground) and *close* with a vertical 1 x 3 element,
+   which fills noise holes in the bars without ever joining two bars (done
+   as one grey-level opening, which is the same at every threshold);
+2. scan every ``row_step``-th row for runs: a window of five dark runs
+   alternating with four light runs whose widths are equal (within a
+   tolerance), with light on both sides, is a candidate (vectorised run-length
+   scan of all rows at once: no Python loop over pixels or rows).
+
+The candidates of all thresholds are grouped (connected components of their
+spans), and each group is verified once on the grey image:
+
+3. the bar centre lines are fitted over the group's rows; black and white
+   levels are measured at the bars and gaps, and their midpoint is the local
+   threshold;
+4. each bar is followed up and down to its ends (sub-pixel); the five bars
+   must have consistent heights on straight top and bottom lines, a height /
+   width ratio a real label can show, white gaps all the way down, and white
+   quiet zones left, right, above and below;
+5. the code column is read to the right of the bars at the position the label
+   standard gives, three samples per square, all of which must agree and be
+   clearly black or white; codes outside 1..30 are rejected.
+
+Geometry: the distance from the bars' height in pixels (their top and bottom
+rays' elevations, exact with tilt, for the label standard's ``BAR_HEIGHT_M``
+times the landmark's scale), the heading from the label centre's column and
+the pan; both as fuzzy numbers whose spread grows with distance (as a stereo
+estimate's would: as d^2 / scale for distance).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import cv2
+import numpy as np
+
+from schemas import label as L
+from services.core.fuzzy import Fuzzy, wrap_angle
+
+_CLOSE_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (1, 3))
+
+
+@dataclass(frozen=True)
+class DetectorParams:
+    thresholds: tuple[int, ...] = (25, 40, 60, 85, 115, 150, 190)
+    row_step: int = 3                 # scan every row_step-th row
+    close: bool = True
+    min_module_px: float = 1.6        # narrowest bar width read
+    max_module_px: float = 90.0
+    width_tol: float = 0.34           # each bar (gap) within this fraction of the bars' (gaps') mean
+    abs_tol_px: float = 1.3           # ... or within this many pixels
+    min_contrast: float = 18.0        # white - black grey levels
+    cell_margin: float = 0.22         # a code sample must be this fraction of the contrast from the threshold
+    min_thresholds: int = 1           # thresholds at which the pattern must be found
+    max_view_deg: float = 78.0        # most oblique label accepted (foreshortening)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One label found in one image (pixels: u right, v down, centres at integers)."""
+
+    code: int
+    u: float                  # label centre (the sheet's centre), column
+    v: float                  # label centre, row
+    bar_height_px: float      # height of the bars at the label centre column
+    bar_width_px: float       # bar (module) width along the rows
+    threshold_count: int      # how many thresholds found the bar pattern
+    top_v: float = 0.0        # bars' top and bottom rows at column u
+    bottom_v: float = 0.0
+    cos_view: float = 1.0     # foreshortening: cos of the angle between the view and the label's normal
+    skew: float = 0.0         # (last bar height - first bar height) / height: > 0 when the left side is farther
+    contrast: float = 0.0     # white - black grey levels
+    bars_u: tuple[float, float] = (0.0, 0.0)   # first bar's left edge, last bar's right edge (at v)
+
+
+# ------------------------------------------------------------ row scanning
+def _scan(rows: np.ndarray, t: int, p: DetectorParams, pad: np.ndarray):
+    """Bar-pattern candidates in a stack of grey rows binarised at ``t``.
+
+    ``pad`` is a (R, W + 2) uint8 scratch buffer whose first and last columns
+    are 0.  Returns (row index, first bar start, last bar end (exclusive),
+    bar centres (M, 5)) or None."""
+    R, W = rows.shape
+    cv2.threshold(rows, t, 1, cv2.THRESH_BINARY_INV, dst=pad[:, 1:-1])   # ink -> 1
+    tr = np.flatnonzero(pad[:, 1:] != pad[:, :-1])    # run starts and ends alternate, row by row
+    if len(tr) < 10:
+        return None
+    st, en = tr[0::2], tr[1::2]
+    r = st // (W + 1)
+    s = st - r * (W + 1)                 # column of a run's first ink pixel
+    e = en - r * (W + 1)                 # column after its last
+    n = len(s)
+    # every window of five consecutive runs, tested with shifted slices
+    bw = (e - s).astype(np.float32)
+    gp = (s[1:] - e[:-1]).astype(np.float32)
+    nw = n - 4
+    bs = [bw[i:i + nw] for i in range(5)]
+    gs = [gp[i:i + nw] for i in range(4)]
+    bmax, bmin = np.maximum.reduce(bs), np.minimum.reduce(bs)
+    gmax, gmin = np.maximum.reduce(gs), np.minimum.reduce(gs)
+    bsum, gsum = np.add.reduce(bs), np.add.reduce(gs)
+    mb, mg = bsum / 5.0, gsum / 4.0
+    tb = np.maximum(p.abs_tol_px, p.width_tol * mb)
+    tg = np.maximum(p.abs_tol_px, p.width_tol * mg)
+    m = (bsum + gsum) / 9.0
+    ok = r[:-4] == r[4:]
+    ok &= (bmax - mb <= tb) & (mb - bmin <= tb) & (gmax - mg <= tg) & (mg - gmin <= tg)
+    ok &= (mb <= 2.0 * mg) & (mg <= 2.0 * mb) & (m >= p.min_module_px) & (m <= p.max_module_px)
+    k = np.nonzero(ok)[0]
+    if len(k) == 0:
+        return None
+    mg = mg[k]
+    S0, E4 = s[k], e[k + 4]
+    # light on both sides, at least half a module, not cut by the image edge
+    km = np.maximum(k - 1, 0)
+    left = np.where((k > 0) & (r[km] == r[k]), S0 - e[km], S0)
+    kr = np.minimum(k + 5, n - 1)
+    right = np.where((k + 5 < n) & (r[kr] == r[k]), s[kr] - E4, W - E4)
+    ok = (S0 > 0) & (E4 < W) & (left >= 0.5 * mg) & (right >= 0.5 * mg)
+    if not ok.any():
+        return None
+    k = k[ok]
+    idx = k[:, None] + np.arange(5)[None, :]
+    centres = 0.5 * (s[idx] + e[idx] - 1).astype(np.float32)
+    return r[k], s[k], e[k + 4], centres
+
+
+def _candidates(gray: np.ndarray, p: DetectorParams):
+    # Closing the binary image (ink as foreground) with a vertical element is
+    # the same, at every threshold, as binarising the grey-level *opening*
+    # with that element: do it once for all thresholds.
+    g = cv2.morphologyEx(gray, cv2.MORPH_OPEN, _CLOSE_KERNEL) if p.close else gray
+    rows = np.ascontiguousarray(g[::p.row_step])
+    R, W = rows.shape
+    pad = np.zeros((R, W + 2), np.uint8)
+    out = []
+    for ti, t in enumerate(p.thresholds):
+        res = _scan(rows, t, p, pad)
+        if res is not None:
+            out.append(res + (np.full(len(res[0]), ti),))
+    if not out:
+        return None
+    return tuple(np.concatenate([o[j] for o in out]) for j in range(5))
+
+
+# -------------------------------------------------------------- verification
+#: Why candidate groups were rejected (counts), when ``STATS`` is not None:
+#: set ``detector.STATS = collections.Counter()`` to collect them.
+STATS = None
+
+
+def _reject(reason: str) -> None:
+    if STATS is not None:
+        STATS[reason] += 1
+    return None
+
+
+def _sample(gray: np.ndarray, vs, us) -> np.ndarray:
+    """Grey levels (float32) at fractional points, nearest pixel; NaN outside."""
+    H, W = gray.shape
+    vi = np.rint(vs).astype(np.int64)
+    ui = np.rint(us).astype(np.int64)
+    inside = (vi >= 0) & (vi < H) & (ui >= 0) & (ui < W)
+    if inside.all():
+        return gray[vi, ui].astype(np.float32)
+    out = np.full(vi.shape, np.nan, np.float32)
+    out[inside] = gray[vi[inside], ui[inside]]
+    return out
+
+
+def _med(x: np.ndarray) -> float:
+    """Median (upper for even sizes), cheaper than np.median on small arrays."""
+    x = np.ravel(x)
+    k = len(x) // 2
+    return float(np.partition(x, k)[k])
+
+
+def _light(vals: np.ndarray, T: float, frac: float) -> bool:
+    """All samples in the image and at least ``frac`` of them light, per row of ``vals``."""
+    if np.isnan(vals).any():
+        return False
+    return bool((np.mean(vals > T, axis=-1) >= frac).all())
+
+
+def _crossing(prof: np.ndarray, i0: int, T: float) -> tuple[float, float] | None:
+    """Sub-pixel ends of the dark run (prof < T) through index i0."""
+    if prof[i0] >= T:
+        for di in (1, -1, 2, -2):        # the scan row may sit on a noisy pixel
+            j = i0 + di
+            if 0 <= j < len(prof) and prof[j] < T:
+                i0 = j
+                break
+        else:
+            return None
+    light = prof >= T
+    up = np.flatnonzero(light[:i0])
+    dn = np.flatnonzero(light[i0 + 1:])
+    if len(up) == 0 or len(dn) == 0:
+        return None                      # the bar runs off the image or the reach
+    a = up[-1]                           # last light sample above
+    b = i0 + 1 + dn[0]                   # first light sample below
+    pa, pa1 = prof[a], prof[a + 1]
+    pb, pb1 = prof[b - 1], prof[b]
+    return a + (pa - T) / max(pa - pa1, 1e-6), (b - 1) + (T - pb) / max(pb1 - pb, 1e-6)
+
+
+_BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])     # bar centres, modules from bar 1's left edge
+
+
+def _fit_xmap(a: np.ndarray, m: float):
+    """The row's map from label position X (modules from the first bar's left
+    edge) to image column: a 1-D projective map u = (p X + q) / (r X + 1)
+    fitted to the five bar centres ``a`` (perspective makes the far side's
+    modules narrower; an affine extrapolation to the code would drift).
+    None if the centres are not evenly spaced under any such map."""
+    X = _BAR_X
+    A = np.stack([X, np.ones(5), -X * a], 1)
+    try:
+        sol = np.linalg.lstsq(A, a, rcond=None)[0]
+    except np.linalg.LinAlgError:
+        return None
+    pp, q, r = (float(v) for v in sol)
+    # at most about 1:2 change of scale across the sheet (a very oblique,
+    # very near label); beyond that the fit is noise: fall back to affine
+    if not abs(r) * 13.0 < 0.4:
+        pp, q, r = m, a[0] - 0.5 * m, 0.0
+    fit = (pp * X + q) / (r * X + 1.0)
+    if np.abs(fit - a).max() > max(1.0, 0.15 * m):
+        return None
+
+    def xmap(Xq):
+        return (pp * Xq + q) / (r * Xq + 1.0)
+    return xmap
+
+
+def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, cen: np.ndarray,
+            thr: np.ndarray, p: DetectorParams) -> Detection | None:
+    """Verify one group of row candidates on the grey image; see the module docstring."""
+    H, W = gray.shape
+    # keep the candidates that agree with the group's median position
+    mx0, mx1 = _med(x0), _med(x1)
+    m_est = (mx1 - mx0) / 9.0
+    keep = (np.abs(x0 - mx0) <= max(1.0, 0.8 * m_est)) & (np.abs(x1 - mx1) <= max(1.0, 0.8 * m_est))
+    rows, cen, thr = rows[keep], cen[keep], thr[keep]
+    n_thr = int(np.count_nonzero(np.bincount(thr)))
+    if n_thr < p.min_thresholds:
+        return _reject("thresholds")
+    v0 = _med(rows)
+    # bar centre lines: x_i(v) = a_i + b (v - v0), one slope for all bars
+    dv = rows.astype(np.float64) - v0
+    a = cen.mean(0).astype(np.float64)
+    b = 0.0
+    var = float(np.sum((dv - dv.mean()) ** 2))
+    if np.ptp(rows) >= 6 and var > 0:
+        b = float(np.sum((cen - a[None, :]) * (dv - dv.mean())[:, None]) / (5.0 * var))
+        a = a - b * dv.mean()
+    m = (a[4] - a[0]) / 8.0                       # mean module width in pixels
+    if not (p.min_module_px <= m <= p.max_module_px):
+        return _reject("module")
+    xmap = _fit_xmap(a, m)
+    if xmap is None:
+        return _reject("spacing")
+
+    # grey levels at the group's rows: bars, gaps, then the columns beside
+    # the bars (left quiet zone, the gap before the code, the code, the right
+    # quiet zone), in modules from the first bar's left edge
+    rr = np.unique(rows).astype(np.float64)
+    offs = np.array([0.5, 2.5, 4.5, 6.5, 8.5, 1.5, 3.5, 5.5, 7.5,
+                     -0.5 * L.QUIET_X_M / L.MODULE_M, 9.0 + 0.5 * L.CODE_GAP_M / L.MODULE_M,
+                     L.CODE_CENTRE_MODULES, L.RIGHT_QUIET_CENTRE_MODULES])
+    cols = xmap(offs)[:, None] + b * (rr[None, :] - v0)
+    vals = _sample(gray, np.broadcast_to(rr, cols.shape), cols)
+    if np.isnan(vals).any():
+        return _reject("edge")
+    black, white = _med(vals[:5]), _med(vals[5:9])
+    contrast = white - black
+    if contrast < p.min_contrast:
+        return _reject("contrast")
+    T = 0.5 * (black + white)
+    if not _light(vals[9:11], T, 0.7) or not _light(vals[12:13], T, 0.7):
+        return _reject("quiet")
+    code_dark = vals[11] < T
+    if code_dark.all() or not code_dark.any():
+        return _reject("code 0/31")
+
+    # bar ends, along each bar's centre line (3 columns averaged if wide enough)
+    cos_min = math.cos(math.radians(p.max_view_deg))
+    reach = int(math.ceil(0.65 * L.BAR_HEIGHT_MODULES * m / cos_min)) + 3
+    va = int(round(v0))
+    lo, hi = max(0, va - reach), min(H - 1, va + reach)
+    vs = np.arange(lo, hi + 1, dtype=np.float64)
+    xs_b = a[:, None] + b * (vs[None, :] - v0)
+    prof = _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b)
+    if m >= 3.0:
+        prof = (prof + _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b - 1)
+                + _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b + 1)) / 3.0
+    tops, bots = np.empty(5), np.empty(5)
+    for i in range(5):
+        ext = _crossing(prof[i], va - lo, T)
+        if ext is None:
+            return _reject("bar ends")
+        tops[i], bots[i] = lo + ext[0], lo + ext[1]
+    hts = bots - tops
+    h_med = _med(hts)
+    if h_med < 4.0 or np.abs(hts - h_med).max() > 0.15 * h_med + 1.5:
+        return _reject("bar heights")
+    ratio = h_med / m
+    if ratio < 0.78 * L.BAR_HEIGHT_MODULES or ratio > 1.25 * L.BAR_HEIGHT_MODULES / cos_min:
+        return _reject("aspect")
+    # straight top and bottom lines (perspective keeps them straight)
+    xs = a + b * (0.5 * (tops + bots) - v0)
+    xm = xs.mean()
+    dx = xs - xm
+    sxx = float(np.sum(dx * dx))
+    st, sb = float(np.sum(dx * tops) / sxx), float(np.sum(dx * bots) / sxx)
+    ct, cb = float(tops.mean()), float(bots.mean())
+    tol = 0.06 * h_med + 1.2
+    if np.abs(ct + st * dx - tops).max() > tol or np.abs(cb + sb * dx - bots).max() > tol:
+        return _reject("bar lines")
+
+    def top_at(x):
+        return ct + st * (x - xm)
+
+    def bot_at(x):
+        return cb + sb * (x - xm)
+
+    def col_at(off_modules, frac):
+        """Points at ``off_modules`` from bar 1's left edge, at fractions of the bars' height."""
+        x = xmap(np.asarray(off_modules, float))
+        t, bt = top_at(x), bot_at(x)
+        v = t + np.multiply.outer(frac, bt - t) if np.ndim(frac) else t + frac * (bt - t)
+        return v, x + b * (v - v0)
+
+    # white gaps between the bars (inner 70 %), the quiet zone left, the gap
+    # before the code and the quiet zone right, all the way down
+    fr = np.linspace(0.15, 0.85, 9)
+    offs = np.array([1.5, 3.5, 5.5, 7.5, -0.5 * L.QUIET_X_M / L.MODULE_M, 9.0 + 0.5 * L.CODE_GAP_M / L.MODULE_M,
+                     L.RIGHT_QUIET_CENTRE_MODULES])
+    v, u = col_at(offs, fr)                       # (9, 7)
+    g = _sample(gray, v, u).T
+    if not _light(g[:4], T, 0.85):
+        return _reject("gaps")
+    if not _light(g[4:], T, 0.8):
+        return _reject("quiet sides")
+    # above and below the bars: the sheet's margins
+    qy = 0.5 * L.QUIET_Y_M / L.BAR_HEIGHT_M
+    v, u = col_at(np.arange(9) + 0.5, np.array([-qy, 1.0 + qy]))
+    if not _light(_sample(gray, v, u), T, 0.8):
+        return _reject("quiet top/bottom")
+
+    # the code: five squares, three samples each, MSB at the top
+    xc = float(xmap(L.CODE_CENTRE_MODULES))
+    tc, bc = top_at(xc), bot_at(xc)
+    cell = (bc - tc) / L.CODE_BITS
+    hw = max(0, int(0.3 * L.CODE_SQUARE_M / L.MODULE_M * m))
+    hh = max(0, int(0.08 * cell))
+    fr = (np.arange(L.CODE_BITS)[:, None] + np.array([0.28, 0.5, 0.72])[None, :]).ravel() / L.CODE_BITS
+    vv = tc + fr * (bc - tc)
+    uu = xc + b * (vv - v0)
+    vi, ui = np.rint(vv).astype(int), np.rint(uu).astype(int)
+    if vi.min() - hh < 0 or vi.max() + hh >= H or ui.min() - hw < 0 or ui.max() + hw >= W:
+        return _reject("edge")
+    if hw == 0 and hh == 0:
+        means = gray[vi, ui].astype(np.float32)
+    else:
+        ry, rx = vi.min() - hh, ui.min() - hw    # patch means from the integral image of the code's ROI
+        ii = cv2.integral(gray[ry:vi.max() + hh + 1, rx:ui.max() + hw + 1])
+        y0, y1, x0_, x1_ = vi - hh - ry, vi + hh + 1 - ry, ui - hw - rx, ui + hw + 1 - rx
+        sums = ii[y1, x1_] - ii[y0, x1_] - ii[y1, x0_] + ii[y0, x0_]
+        means = sums / float((2 * hh + 1) * (2 * hw + 1))
+    means = means.reshape(L.CODE_BITS, 3)
+    if np.abs(means - T).min() < p.cell_margin * contrast:
+        return _reject("code ambiguous")  # a sample neither clearly black nor clearly white
+    dark = means < T
+    if (dark.any(1) != dark.all(1)).any():
+        return _reject("code misaligned")  # a square that is not uniform
+    code = L.bits_to_code(dark[:, 0])
+    if not L.valid_code(code):
+        return _reject("code invalid")
+
+    uc = float(xmap(L.SHEET_CENTRE_MODULES))
+    t_u, b_u = float(top_at(uc)), float(bot_at(uc))
+    vc = 0.5 * (t_u + b_u)
+    uc = uc + b * (vc - v0)
+    return Detection(
+        code=code, u=float(uc), v=vc, bar_height_px=b_u - t_u, bar_width_px=float(m),
+        threshold_count=int(n_thr), top_v=t_u, bottom_v=b_u,
+        cos_view=float(min(1.0, m * L.BAR_HEIGHT_MODULES / h_med)),
+        skew=float((hts[4] - hts[0]) / h_med), contrast=contrast,
+        bars_u=(float(xmap(0.0) + b * (vc - v0)), float(xmap(9.0) + b * (vc - v0))))
+
+
+def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detection]:
+    """All labels found in a grayscale (H, W) uint8 image."""
+    p = params or DetectorParams()
+    if gray.dtype != np.uint8 or gray.ndim != 2:
+        raise ValueError(f"detect needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
+    cand = _candidates(gray, p)
+    if cand is None:
+        return []
+    rows, x0, x1, cen, thr = cand
+    step = p.row_step
+    # group the candidates: same centre column (within a fraction of a
+    # module), then contiguous rows
+    xc = 0.5 * (x0 + x1).astype(np.float32)
+    mod = (x1 - x0).astype(np.float32) / 9.0
+    o = np.argsort(xc, kind="stable")
+    brk = np.diff(xc[o]) > np.maximum(1.5, 0.35 * mod[o[1:]])
+    colgrp = np.empty(len(o), np.int64)
+    colgrp[o] = np.concatenate([[0], np.cumsum(brk)])
+    o = np.lexsort((rows, colgrp))
+    brk = (np.diff(colgrp[o]) != 0) | (np.diff(rows[o]) > 3)
+    starts = np.concatenate([[0], np.nonzero(brk)[0] + 1])
+    ends = np.concatenate([starts[1:], [len(o)]])
+    # a label's bars cover about 7.3 modules of rows: drop groups too short
+    ro = rows[o]
+    n_rows = ro[ends - 1] - ro[starts] + 1            # rows sorted within a group
+    m_mean = np.add.reduceat(mod[o], starts) / (ends - starts)
+    big = np.nonzero(n_rows >= np.maximum(3.0, 0.3 * L.BAR_HEIGHT_MODULES * m_mean / step))[0]
+    out: list[Detection] = []
+    for g in big:
+        sel = o[starts[g]:ends[g]]
+        det = _verify(gray, rows[sel] * step, x0[sel], x1[sel], cen[sel], thr[sel], p)
+        if det is not None:
+            out.append(det)
+    return _dedupe(out)
+
+
+def _dedupe(dets: list[Detection]) -> list[Detection]:
+    """One detection per label: groups split by a noisy row give the same
+    label twice (same code, overlapping bars)."""
+    dets = sorted(dets, key=lambda d: -d.threshold_count)
+    out: list[Detection] = []
+    for d in dets:
+        if any(o.code == d.code and abs(o.u - d.u) < 0.5 * (o.bars_u[1] - o.bars_u[0])
+               and abs(o.v - d.v) < 0.5 * o.bar_height_px for o in out):
+            continue
+        out.append(d)
+    return out
+
+
+# -------------------------------------------------------------------- geometry
+def pixel_ray(K: L.CameraIntrinsics, u: float, v: float, tilt: float) -> tuple[float, float, float]:
+    """Direction of pixel (u, v) in the camera's pan frame (forward, left, up),
+    horizontal axes level, for a camera tilted ``tilt`` up (not normalised)."""
+    left_c = -(u - K.cx)
+    up_c = -(v - K.cy)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    return K.fx * ct - up_c * st, left_c, K.fx * st + up_c * ct
+
+
+def elevation_tan(K: L.CameraIntrinsics, u: float, v: float, tilt: float) -> float:
+    f, l, up = pixel_ray(K, u, v, tilt)
+    return up / math.hypot(f, l)
+
+
+def bearing(K: L.CameraIntrinsics, u: float, v: float, pan: float, tilt: float = 0.0) -> float:
+    """Egocentric heading (radians CCW, 0 ahead) of pixel (u, v) for a camera
+    panned ``pan`` (left positive) and tilted ``tilt``."""
+    f, l, _ = pixel_ray(K, u, v, tilt)
+    return wrap_angle(pan + math.atan2(l, f))
+
+
+def label_distance(K: L.CameraIntrinsics, det: Detection, tilt: float, scale: float = 1.0) -> float:
+    """Horizontal distance from the camera to the label's centre line, from
+    the elevations of the bars' top and bottom at the label centre (exact for
+    a vertical label with any tilt)."""
+    tt = elevation_tan(K, det.u, det.top_v, tilt)
+    tb = elevation_tan(K, det.u, det.bottom_v, tilt)
+    if tt - tb <= 1e-9:
+        return math.inf
+    return L.BAR_HEIGHT_M * scale / (tt - tb)
+
+
+@dataclass(frozen=True)
+class RangeParams:
+    """What Vision reports: the range limits and the fuzzy spreads."""
+
+    max_range: float = 3.0            # a landmark is reported within this distance
+    max_range_large: float = 8.0      # ... a large (scale >= large_scale) one within this
+    large_scale: float = 1.5
+    dist_spread0: float = 0.06        # support half-width of the distance: s0 + k d^2 / scale
+    dist_spread_k: float = 0.035
+    head_spread0: float = math.radians(2.5)    # support half-width of the heading: h0 + h1 d
+    head_spread_k: float = math.radians(0.8)
+    to_box_centre: bool = True        # report the box's centre (True) or the label's centre
+
+    def limit(self, scale: float) -> float:
+        return self.max_range_large if scale >= self.large_scale else self.max_range
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """A label seen: where the landmark is, egocentric, as fuzzy numbers."""
+
+    code: int
+    distance: Fuzzy            # metres, horizontal, from the camera's pan axis
+    heading: Fuzzy             # radians CCW, 0 straight ahead of the robot body
+    range_m: float             # the crisp estimates
+    heading_rad: float
+    detection: Detection = field(compare=False)
+
+
+def locate(det: Detection, K: L.CameraIntrinsics, pan: float, tilt: float, scale: float = 1.0,
+           rp: RangeParams | None = None) -> tuple[float, float]:
+    """Crisp (distance, heading) of the landmark of a detection."""
+    rp = rp or RangeParams()
+    d = label_distance(K, det, tilt, scale)
+    hd = bearing(K, det.u, det.v, pan, tilt)
+    if rp.to_box_centre and math.isfinite(d):
+        # the box's centre is half a side behind the label, along the label's
+        # normal: foreshortening gives the angle, the bars' heights its side
+        off = 0.5 * L.BOX_SIDE_M * scale
+        c = det.cos_view
+        s = math.sqrt(max(0.0, 1.0 - c * c))
+        if abs(det.skew) * det.bar_height_px < 1.0:
+            s = 0.0
+        s = math.copysign(s, det.skew)
+        fx, fy = d + off * c, -off * s
+        d, hd = math.hypot(fx, fy), wrap_angle(hd + math.atan2(fy, fx))
+    return d, hd
+
+
+def sighting(det: Detection, K: L.CameraIntrinsics, pan: float, tilt: float,
+             scale_of: Callable[[int], float] = lambda code: 1.0, rp: RangeParams | None = None) -> Sighting | None:
+    """The fuzzy sighting of a detection, or None if beyond the range limit."""
+    rp = rp or RangeParams()
+    scale = float(scale_of(det.code))
+    d, hd = locate(det, K, pan, tilt, scale, rp)
+    if not math.isfinite(d) or d > rp.limit(scale) or d <= 0.0:
+        return None
+    ds = rp.dist_spread0 + rp.dist_spread_k * d * d / scale
+    hs = rp.head_spread0 + rp.head_spread_k * d / scale
+    dist = Fuzzy.triangular(max(0.0, d - ds), d, d + ds)
+    return Sighting(det.code, dist, Fuzzy.around(hd, hs), d, hd, det)
+
+
+def sightings(dets: Sequence[Detection], K: L.CameraIntrinsics, pan: float, tilt: float,
+              scale_of: Callable[[int], float] = lambda code: 1.0, rp: RangeParams | None = None) -> list[Sighting]:
+    """Sightings of all detections within range, one per code (the most
+    head-on view of a box whose two sides are seen)."""
+    best: dict[int, Sighting] = {}
+    for det in dets:
+        s = sighting(det, K, pan, tilt, scale_of, rp)
+        if s is None:
+            continue
+        o = best.get(s.code)
+        if o is None or det.cos_view * det.bar_height_px > o.detection.cos_view * o.detection.bar_height_px:
+            best[s.code] = s
+    return sorted(best.values(), key=lambda s: s.code)

@@ -94,6 +94,8 @@ class LandmarkSighting(BaseModel):
     heading: FuzzyMsg
     source: Literal["vision", "memory", "map"] = "vision"
     imprecision: float = Field(default=0.0, ge=0.0, le=1.0, description="paper eq. (3)")
+    elevation: float | None = Field(default=None, ge=-PI / 2, le=PI / 2,
+                                    description="elevation of the label's centre above the camera's horizon")
 
 
 class Sightings(Msg):

@@ -77,6 +77,79 @@ def cmd_service(a) -> int:
     return 0
 
 
+def cmd_sim(a) -> int:
+    from sim.scenario import ScenarioError, load_scenario
+    from sim.trial import run_sim_process
+
+    try:
+        scenario = load_scenario(a.scenario)
+    except ScenarioError as e:
+        print(e, file=sys.stderr)
+        return 2
+    rec = run_sim_process(scenario, a.start, a.seed, a.connect, clock=a.clock, max_time=a.max_time,
+                          params=_load_params(a.params), record_path=a.record)
+    print(json.dumps(rec), flush=True)
+    return 0 if rec["reached"] else 1
+
+
+def cmd_up(a) -> int:
+    from services import registry
+    from sim.scenario import ScenarioError, load_scenario
+    from sim.trial import free_port, scenario_params, merge_params, wait_port
+    from services.supervisor import Supervisor, qnav_cmd
+    import time
+
+    try:
+        scenario = load_scenario(a.scenario)
+    except ScenarioError as e:
+        print(e, file=sys.stderr)
+        return 2
+    port = a.port or free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    params = merge_params(scenario_params(scenario), _load_params(a.params))
+    log_dir = os.path.join(a.out, "logs") if a.out else None
+    sup = Supervisor(log_dir=log_dir)
+    record = os.path.join(a.out, "trial.json") if a.out else None
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+    rc = 1
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        for s in registry.DEFAULT_SERVICES:
+            sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime", "--seed", str(a.seed),
+                                  "--params-json", json.dumps(params.get(s, {}))))
+        sim_cmd = qnav_cmd("sim", a.scenario, "--start", str(a.start), "--seed", str(a.seed), "--connect", ep,
+                           "--clock", "realtime", "--max-time", str(a.max_time))
+        if a.params:
+            sim_cmd += ["--params", a.params]
+        if record:
+            sim_cmd += ["--record", record]
+        sup.start("sim", sim_cmd)
+        print(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
+              f"{' (logs in ' + log_dir + ')' if log_dir else ''}; Ctrl-C stops everything", file=sys.stderr)
+        while True:
+            exited = sup.poll()
+            if "sim" in exited:
+                rc = exited["sim"]
+                break
+            crashed = {n: c for n, c in exited.items() if n != "sim"}
+            if crashed:
+                print(f"qnav up: {crashed} exited", file=sys.stderr)
+                break
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        rc = 130
+    finally:
+        sup.stop_all()
+    if record and os.path.exists(record):
+        with open(record) as f:
+            rec = json.load(f)
+        outcome = "reached the target" if rec["reached"] else f"failed ({rec['failure']})"
+        print(f"{rec['scenario']} start {rec['start']}: {outcome} in {rec['sim_time_s']:.1f} s")
+    return rc
+
+
 def cmd_router(a) -> int:
     import signal
     import threading
@@ -150,6 +223,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     s.add_argument("--params-json", help="this service's parameters as a JSON object")
     s.set_defaults(func=cmd_service)
+
+    sm = sub.add_parser("sim", help="run the simulated robot as its own process over Zenoh")
+    sm.add_argument("scenario")
+    sm.add_argument("--start", type=int, default=0)
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--connect", action="append", default=None)
+    sm.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    sm.add_argument("--max-time", type=float, default=300.0)
+    sm.add_argument("--params")
+    sm.add_argument("--record", help="write the trial record here")
+    sm.set_defaults(func=cmd_sim)
+
+    up = sub.add_parser("up", help="start router, simulator and every service as processes, in real time")
+    up.add_argument("scenario")
+    up.add_argument("--start", type=int, default=0)
+    up.add_argument("--seed", type=int, default=0)
+    up.add_argument("--port", type=int, help="router port (default: a free one)")
+    up.add_argument("--max-time", type=float, default=300.0)
+    up.add_argument("--params")
+    up.add_argument("--out", help="directory for logs and the trial record")
+    up.set_defaults(func=cmd_up)
 
     ro = sub.add_parser("router", help="run an embedded zenoh router")
     ro.add_argument("--listen", action="append", default=None)

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
 from schemas.messages import BumperContact, CameraCommand, CameraFrameHeader, CameraState, MotionCommand, Odometry
-from services.core.fuzzy import Fuzzy, wrap_angle
+from services.core.fuzzy import Fuzzy
 from services.runtime.service import Context, Service
 from sim.camera import box_walls
 
@@ -76,14 +76,10 @@ class BaseDriver(Service):
         if dt > 0.0:
             live = self.cmd is not None and now - self.cmd_time <= self.p.watchdog_s + 1e-9
             v, w = (self.cmd.v, self.cmd.w) if live else (0.0, 0.0)
-            x0, y0, yaw0 = self.world.pose
             self.world.step(dt, v, w)
-            x1, y1, yaw1 = self.world.pose
-            self.trajectory.append((x1, y1, yaw1))
-            # true motion in the previous body frame, then what the encoders make of it
-            c, s = math.cos(yaw0), math.sin(yaw0)
-            tdx, tdy = c * (x1 - x0) + s * (y1 - y0), -s * (x1 - x0) + c * (y1 - y0)
-            mdx, mdy, myaw, sx, sy, syaw = self.odometry.measure(tdx, tdy, wrap_angle(yaw1 - yaw0))
+            self.trajectory.append(self.world.pose)
+            # the true motion in the previous body frame, and what the encoders make of it
+            mdx, mdy, myaw, sx, sy, syaw = self.odometry.measure(*self.world.take_true_motion())
             ctx.publish("odom", Odometry, dx=Fuzzy.around(mdx, sx).to_msg(), dy=Fuzzy.around(mdy, sy).to_msg(),
                         dyaw=Fuzzy.around(myaw, syaw).to_msg(), dt=dt)
             for b in self.world.bumps():

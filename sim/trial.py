@@ -14,7 +14,7 @@ import logging
 import os
 import socket
 import time
-from typing import Any
+from typing import Any, Callable
 
 from services import registry
 from services.runtime.bus import LocalBus, ZenohBus
@@ -33,7 +33,7 @@ def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
     """What the services are told of a scenario: only what a user tells a
     real robot (the target's code, which labels are printed larger)."""
     scales = {str(lm.code): lm.scale for lm in scenario.landmarks if lm.scale != 1.0}
-    return {"target_tracker": {"target": scenario.target}, "vision": {"label_scales": scales}}
+    return {"target_tracker": {"target": scenario.target, "label_scales": scales}, "vision": {"label_scales": scales}}
 
 
 def merge_params(*layers: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
@@ -63,7 +63,10 @@ def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, o
 
 def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str = "inproc",
               max_time: float = 120.0, params: dict | None = None, services: tuple[str, ...] | None = None,
-              log_dir: str | None = None, timeout: float | None = None) -> dict:
+              log_dir: str | None = None, timeout: float | None = None,
+              taps: list[tuple[str, "Callable[[str, bytes, bytes | None], None]"]] | None = None) -> dict:
+    """Run one trial; ``taps`` (in-process only) are extra bus subscribers
+    ``(keyexpr, callback(key, payload, attachment))`` that see every message."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     if not 0 <= start < len(scenario.starts):
@@ -74,6 +77,8 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
     wall0 = time.monotonic()
     if mode == "inproc":
         bus = LocalBus()
+        for expr, cb in taps or ():
+            bus.subscribe(expr, cb)
         conductor = Conductor(bus, [*services, "base", "referee"], dt=DT, max_ticks=max_ticks)
         referee, sim_nodes = build_sim(scenario, start, seed, max_time, bus, conductor.request_stop,
                                        driver_params=params.get("base"))
@@ -132,3 +137,35 @@ def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log
         return ok, referee
     finally:
         sup.stop_all()
+
+
+def run_sim_process(scenario: Scenario, start: int, seed: int, connect: list[str], clock: str = "realtime",
+                    max_time: float = 300.0, params: dict | None = None, participants: list[str] | None = None,
+                    record_path: str | None = None) -> dict:
+    """The simulator as its own process (``qnav sim``): the base and the
+    referee on a Zenoh bus.  In real time it runs until the trial ends or it
+    is stopped; in lockstep it also conducts the clock for ``participants``."""
+    params = merge_params(scenario_params(scenario), params)
+    bus = ZenohBus(connect=connect)
+    wall0 = time.monotonic()
+    conductor = None
+    holder: dict[str, Host] = {}
+
+    def on_end() -> None:
+        if conductor is not None:
+            conductor.request_stop()
+        else:
+            holder["host"].request_stop()
+
+    if clock == "lockstep":
+        conductor = Conductor(bus, [*(participants or registry.DEFAULT_SERVICES), "base", "referee"], dt=DT,
+                              max_ticks=int(round(max_time / DT)) + 10)
+    referee, nodes = build_sim(scenario, start, seed, max_time, bus, on_end, clock=clock,
+                               driver_params=params.get("base"))
+    host = holder["host"] = Host(bus, nodes, conductor)
+    host.run()
+    rec = referee.record(f"zenoh-{clock}", time.monotonic() - wall0)
+    if record_path:
+        with open(record_path, "w") as f:
+            json.dump(rec, f, indent=2)
+    return rec

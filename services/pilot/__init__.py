@@ -26,6 +26,8 @@ class PilotParams(BaseModel):
     max_dist_not_looking: float = Field(default=1.0, gt=0, description="eq. (5), metres")
     exp: float = Field(default=2.0, gt=0, description="eq. (5) exponent")
     look_ahead_tol_deg: float = Field(default=10.0, ge=0, description="a pan within this counts as looking ahead")
+    look_ahead_max_tilt_deg: float = Field(default=20.0, ge=0, le=90,
+                                           description="looking ahead keeps the head's tilt up to this")
     look_bid_max: float = Field(default=0.9, ge=0, le=1, description="the look-ahead bid is clipped here")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
@@ -42,6 +44,7 @@ class Pilot(Service):
         self.motion: Decision | None = None
         self.motion_expires = -1.0
         self.dist_since_look = 0.0
+        self.tilt = 0.0
         self.bids = 0
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -53,7 +56,8 @@ class Pilot(Service):
         elif isinstance(msg, Odometry):
             self.dist_since_look += math.hypot(0.5 * (msg.dx.lo[-1] + msg.dx.hi[-1]), 0.5 * (msg.dy.lo[-1] + msg.dy.hi[-1]))
         elif isinstance(msg, CameraState):
-            if abs(msg.pan) <= math.radians(self.p.look_ahead_tol_deg) and abs(msg.tilt) <= math.radians(20):
+            self.tilt = msg.tilt
+            if abs(msg.pan) <= math.radians(self.p.look_ahead_tol_deg) and abs(msg.tilt) <= math.radians(self.p.look_ahead_max_tilt_deg):
                 self.dist_since_look = 0.0
 
     def velocity_for(self, action) -> tuple[float, float]:
@@ -77,7 +81,9 @@ class Pilot(Service):
             ctx.publish("cmd_vel", MotionCommand, v=v, w=w)
         value = self.look_ahead_bid()
         if value > 0.0:
-            ctx.publish("bid", Bid, bidder=ctx.name, resource="camera", action=Look(pan=0.0, tilt=0.0), value=value,
+            lim = math.radians(self.p.look_ahead_max_tilt_deg)
+            ahead = Look(pan=0.0, tilt=max(-lim, min(lim, self.tilt)))
+            ctx.publish("bid", Bid, bidder=ctx.name, resource="camera", action=ahead, value=value,
                         ttl=self.p.bid_ttl)
             self.bids += 1
 

@@ -21,6 +21,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from schemas import label as L
 from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
 from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, polar_to_cartesian, wrap_angle
 from services.runtime.service import Context, Service
@@ -34,21 +35,23 @@ class TargetTrackerParams(BaseModel):
     alpha: float = Field(default=2.0, gt=0, description="eq. (7): how fast move bids fall with imprecision")
     beta: float = Field(default=1.0, gt=0, description="eq. (6): shape of the imprecision function")
     phi: float = Field(default=0.5, ge=0, le=1, description="alpha-cut level of the at-target test")
-    delta: float = Field(default=1.0, gt=0, description="at target when the distance is below delta * robot_size")
+    delta: float = Field(default=1.0, gt=0, description="at target when the phi-cut of the distance is below "
+                         "delta * robot_size (plus half the target box's side: distances are to box centres)")
+    label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
     robot_size: float = Field(default=0.5, gt=0, description="body size of the robot, m")
     in_view_s: float = Field(default=0.25, gt=0, description="a Vision sighting this recent means 'in view'")
     location_timeout_s: float = Field(default=1.5, gt=0, description="no location for this long: I = 1")
-    slow_distance: float = Field(default=1.2, gt=0, description="slow down within this distance of the target")
-    min_speed: float = Field(default=0.35, gt=0, le=1, description="speed fraction near the target")
-    look_tilt: float = Field(default=0.0, ge=-1.5, le=1.5, description="camera tilt when looking at the target")
+    slow_distance: float = Field(default=2.0, gt=0, description="slow down within this distance of the target")
+    min_speed: float = Field(default=0.25, gt=0, le=1, description="speed fraction near the target")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
 
 class _Loc:
-    __slots__ = ("distance", "heading", "time", "source")
+    __slots__ = ("distance", "heading", "time", "source", "elevation")
 
-    def __init__(self, distance: Fuzzy, heading: Fuzzy, time: float, source: str) -> None:
+    def __init__(self, distance: Fuzzy, heading: Fuzzy, time: float, source: str, elevation: float | None) -> None:
         self.distance, self.heading, self.time, self.source = distance, heading, time, source
+        self.elevation = elevation
 
 
 class TargetTracker(Service):
@@ -77,7 +80,7 @@ class TargetTracker(Service):
             source = {"vision/sightings": "vision", "visual_memory/sightings": "memory"}.get(topic, "map")
             for s in msg.sightings:
                 self.locs.setdefault(s.code, {})[source] = _Loc(
-                    Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source)
+                    Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
 
     def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
         """Best current location of a landmark and its eps_theta (eq. 6)."""
@@ -94,6 +97,11 @@ class TargetTracker(Service):
             if best is None or eps < best[1]:
                 best = (loc, eps)
         return best if best is not None else (None, TWO_PI)
+
+    def arrival_distance(self, code: int) -> float:
+        """delta times the robot's size from the box's surface, as a distance to its centre."""
+        half_side = 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(code), 1.0))
+        return self.p.delta * self.p.robot_size + half_side
 
     def imprecision_of(self, eps: float) -> float:
         return min(1.0, max(0.0, eps / TWO_PI)) ** self.p.beta
@@ -112,6 +120,7 @@ class TargetTracker(Service):
         heading = None
         distance = None
         look_at = None
+        tilt = 0.0
         if tgt is None:
             imp = 1.0
         elif tgt.kind == "landmark":
@@ -121,8 +130,9 @@ class TargetTracker(Service):
                 heading = wrap_angle(loc.heading.mid)
                 distance = loc.distance
                 look_at = heading
+                tilt = loc.elevation or 0.0
                 _, hi = loc.distance.cut(self.p.phi)
-                self.at_target = hi < self.p.delta * self.p.robot_size
+                self.at_target = hi < self.arrival_distance(tgt.code)
         else:  # edge target: cross between left and right
             (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
             il, ir = self.imprecision_of(el), self.imprecision_of(er)
@@ -153,7 +163,7 @@ class TargetTracker(Service):
             self._bid(ctx, "motion", Move(direction=heading, speed=speed), self.move_bid(imp))
         if look_at is not None:
             pan = max(-math.radians(150), min(math.radians(150), look_at))
-            self._bid(ctx, "camera", Look(pan=pan, tilt=self.p.look_tilt), self.look_bid(imp))
+            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), self.look_bid(imp))
 
     def _bid(self, ctx: Context, resource: str, action, value: float) -> None:
         value = min(1.0, max(0.0, value))

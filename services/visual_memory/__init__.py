@@ -35,17 +35,24 @@ def _dev(f: Fuzzy) -> np.ndarray:
 
 
 class Item:
-    __slots__ = ("x", "y", "dd", "dh", "err")
+    __slots__ = ("x", "y", "dd", "dh", "err", "height")
 
-    def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy) -> None:
+    def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy, height: float | None = None) -> None:
         self.x, self.y = x, y          # crisp egocentric centre
         self.dd, self.dh = dd, dh      # distance / heading shape about 0
         self.err = np.zeros(len(LEVELS))  # position error radius per alpha level
+        self.height = height           # label centre above the camera, from the sighting's elevation
 
     @classmethod
-    def from_polar(cls, d: Fuzzy, h: Fuzzy) -> "Item":
+    def from_polar(cls, d: Fuzzy, h: Fuzzy, elevation: float | None = None) -> "Item":
         r, th = d.mid, h.mid
-        return cls(r * math.cos(th), r * math.sin(th), d.shift(-r), h.shift(-th))
+        height = None if elevation is None else r * math.tan(elevation)
+        return cls(r * math.cos(th), r * math.sin(th), d.shift(-r), h.shift(-th), height)
+
+    def elevation(self) -> float | None:
+        if self.height is None:
+            return None
+        return math.atan2(self.height, max(0.05, math.hypot(self.x, self.y)))
 
     def move(self, dx: Fuzzy, dy: Fuzzy, dyaw: Fuzzy) -> None:
         r = math.hypot(self.x, self.y)
@@ -93,7 +100,8 @@ class VisualMemory(Service):
                 it.move(dx, dy, dyaw)
         elif isinstance(msg, Sightings):
             for s in msg.sightings:
-                self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading))
+                self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),
+                                                         s.elevation)
         elif isinstance(msg, BumperContact):
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
@@ -111,7 +119,7 @@ class VisualMemory(Service):
                 self.forgotten += 1
                 continue
             out.append(LandmarkSighting(code=code, distance=d.to_msg(), heading=h.to_msg(), source="memory",
-                                        imprecision=min(1.0, imp)))
+                                        imprecision=min(1.0, imp), elevation=self.landmarks[code].elevation()))
         ctx.publish("sightings", Sightings, sightings=tuple(out))
         self.obstacles = [o for o in self.obstacles if o.err[0] <= self.p.obstacle_forget_err]
         if self.obstacles:

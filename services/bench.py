@@ -1,0 +1,199 @@
+"""``qnav bench``: benchmarks that print measured figures.
+
+* ``latency`` - end to end, from a camera frame published by the simulator
+  to the motion command that reacts to it, over Zenoh with every service a
+  separate real-time process, next to the raw Zenoh round trip through the
+  same router measured in the same run, and the peak resident memory of
+  every service process.
+* ``vision`` - see :mod:`services.vision.bench`.
+* ``map`` - see :mod:`services.map_manager.bench`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+import sys
+import threading
+import time
+from typing import Callable
+
+BENCHES: dict[str, str] = {
+    "latency": "services.bench:bench_latency",
+    "vision": "services.vision.bench:run_bench",
+    "map": "services.map_manager.bench:run_bench",
+}
+
+
+def run_benches(names: list[str] | None, quick: bool = False) -> dict[str, dict]:
+    import importlib
+
+    out = {}
+    for name in names or list(BENCHES):
+        if name not in BENCHES:
+            raise SystemExit(f"unknown benchmark {name!r}; known: {', '.join(BENCHES)}")
+        mod, _, fn = BENCHES[name].partition(":")
+        out[name] = getattr(importlib.import_module(mod), fn)(quick=quick)
+    return out
+
+
+def _pct(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    i = min(len(xs) - 1, max(0, int(math.ceil(q * len(xs))) - 1))
+    return xs[i]
+
+
+def peak_rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def _echo(endpoint: str) -> int:
+    """The far end of the round-trip measurement: answer every ping."""
+    import signal
+
+    from services.runtime.bus import ZenohBus
+
+    bus = ZenohBus(connect=[endpoint])
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        bus.subscribe("qnav/bench/ping", lambda k, p, a: bus.publish("qnav/bench/pong", p))
+        bus.declare_alive("qnav/bench/alive/echo")
+        while not stop.wait(0.2):
+            pass
+    finally:
+        bus.close()
+    return 0
+
+
+def bench_latency(quick: bool = False) -> dict:
+    from schemas import keys
+    from schemas import label as L
+    from schemas.messages import CameraFrameHeader, CameraState, MotionCommand
+    from services.runtime.bus import ZenohBus
+    from services.supervisor import Supervisor, qnav_cmd
+    from sim.camera import Camera
+    from sim.trial import free_port, wait_port
+
+    services = ("coordinator", "communicator", "pilot", "vision", "visual_memory", "target_tracker")
+    n_switch = 30 if quick else 120
+    n_ping = 200 if quick else 1000
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor()
+    bus = None
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        params = {"target_tracker": {"target": 5}}
+        for s in services:
+            sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime",
+                                  "--params-json", json.dumps(params.get(s, {}))))
+        sup.start("echo", [sys.executable, "-m", "services.bench", "echo", ep])
+        bus = ZenohBus(connect=[ep])
+        alive: set[str] = set()
+        bus.watch_alive("qnav/**", lambda k, up: (alive.add if up else alive.discard)(k))
+        want = {keys.alive_key("r1", s) for s in services} | {"qnav/bench/alive/echo"}
+        end = time.monotonic() + 60
+        while not want <= alive and time.monotonic() < end:
+            time.sleep(0.05)
+        if not want <= alive:
+            raise RuntimeError(f"services not alive: {sorted(want - alive)}")
+
+        # raw round trip through the same router
+        pongs: dict[bytes, float] = {}
+        got = threading.Event()
+        bus.subscribe("qnav/bench/pong", lambda k, p, a: (pongs.__setitem__(p, time.perf_counter()), got.set()))
+        rtt = []
+        for i in range(n_ping + 20):
+            tag = str(i).encode()
+            got.clear()
+            t0 = time.perf_counter()
+            bus.publish("qnav/bench/ping", tag)
+            if got.wait(1.0) and tag in pongs:
+                if i >= 20:
+                    rtt.append((pongs[tag] - t0) * 1e3)
+        # end to end: the target landmark alternates left and right of the view;
+        # the reaction is the first velocity command that turns towards its new side
+        cam = Camera(world_seed=1)
+        frames = {}
+        for side in (+1, -1):
+            bearing = math.radians(12.0) * side
+            frames[side] = cam.render(0.0, 0.0, L.CAMERA_HEIGHT, 0.0, 0.0,
+                                      [(5, 2.0 * math.cos(bearing), 2.0 * math.sin(bearing), 1.0, 0.30)], [],
+                                      rng=None).tobytes()
+        state = {"side": 0, "t_pub": 0.0, "done": True}
+        e2e: list[float] = []
+        lock = threading.Lock()
+
+        def on_cmd(k, p, a):
+            t = time.perf_counter()
+            cmd = MotionCommand.model_validate_json(p)
+            with lock:
+                if not state["done"] and cmd.w * state["side"] > 0:
+                    e2e.append((t - state["t_pub"]) * 1e3)
+                    state["done"] = True
+
+        bus.subscribe(keys.key("r1", "pilot", "cmd_vel"), on_cmd)
+        seq = 0
+        fkey = keys.key("r1", "base", "frame")
+        skey = keys.key("r1", "base", "camera_state")
+        hdr = dict(width=L.IMAGE_W, height=L.IMAGE_H, pan=0.0, tilt=0.0, hfov=math.radians(L.CAMERA_HFOV_DEG))
+
+        def publish_frame(side: int) -> float:
+            nonlocal seq
+            now = time.time()
+            h = CameraFrameHeader(stamp=now, sender="base", seq=seq, **hdr)
+            bus.publish(skey, CameraState(stamp=now, sender="base", seq=seq, pan=0.0, tilt=0.0).model_dump_json().encode())
+            t = time.perf_counter()
+            bus.publish(fkey, frames[side], h.model_dump_json().encode())
+            seq += 1
+            return t
+
+        side = 1
+        # warm up: let Vision confirm the landmark
+        for _ in range(10):
+            publish_frame(side)
+            time.sleep(0.1)
+        for _ in range(n_switch):
+            side = -side
+            with lock:
+                state.update(side=side, done=False)
+                state["t_pub"] = publish_frame(side)
+            for _ in range(4):  # keep the camera running at 10 Hz on the same side
+                time.sleep(0.1)
+                publish_frame(side)
+        rss = {n: peak_rss_mb(c.proc.pid) for n, c in sup.children.items() if n in services}
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop_all()
+    if not e2e or not rtt:
+        raise RuntimeError(f"latency bench got {len(e2e)} reactions and {len(rtt)} round trips")
+    med_e2e, med_rtt = statistics.median(e2e), statistics.median(rtt)
+    return {
+        "e2e_median_ms": round(med_e2e, 3),
+        "e2e_p99_ms": round(_pct(e2e, 0.99), 3),
+        "zenoh_rtt_median_ms": round(med_rtt, 3),
+        "zenoh_rtt_p99_ms": round(_pct(rtt, 0.99), 3),
+        "ratio_median": round(med_e2e / med_rtt, 2),
+        "rss_mb_max": round(max(v for v in rss.values() if v is not None), 1),
+        "rss_mb": {k: round(v, 1) for k, v in rss.items() if v is not None},
+        "reactions": len(e2e),
+        "switches": n_switch,
+    }
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "echo":
+        sys.exit(_echo(sys.argv[2]))
+    raise SystemExit("usage: python -m services.bench echo ENDPOINT")

@@ -1,0 +1,80 @@
+"""The Vision system (paper sections 4.2 and 6.2) as a service.
+
+It offers the camera service: the Coordinator engages it with the winning
+look(pan, tilt), which it sends to the camera head.  It finds the bar-coded
+labels in every grayscale frame (:mod:`services.vision.detector`), turns
+them into fuzzy egocentric sightings, and reports a landmark only once it
+has been recognised with the same code in ``confirmations`` frames running
+(the paper's guard against misidentification).  It does not bid.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas import label as L
+from schemas.messages import CameraCommand, CameraFrameHeader, Decision, LandmarkSighting, Sightings
+from services.core.fuzzy import imprecision
+from services.runtime.service import Context, Service
+from services.vision import detector as D
+
+
+class VisionParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    confirmations: int = Field(default=2, ge=1, le=20, description="frames in a row a code must be seen in")
+    max_range: float = Field(default=3.0, gt=0, description="report landmarks within this distance, m")
+    max_range_large: float = Field(default=8.0, gt=0, description="... and large (scale >= 1.5) ones within this")
+    label_scales: dict[str, float] = Field(default_factory=dict,
+                                           description="code -> printed scale of labels that are not standard")
+    thresholds: tuple[int, ...] = Field(default=D.DetectorParams().thresholds, min_length=1)
+
+
+class Vision(Service):
+    name = "vision"
+    inputs = ("base/frame", "coordinator/decision")
+    period = 1.0  # nothing periodic but the status
+    Params = VisionParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.det_params = D.DetectorParams(thresholds=tuple(self.p.thresholds))
+        self.range_params = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large)
+        self.scales = {int(k): float(v) for k, v in self.p.label_scales.items()}
+        self.streak: dict[int, int] = {}
+        self.frames = 0
+        self._K: L.CameraIntrinsics | None = None
+
+    def scale_of(self, code: int) -> float:
+        return self.scales.get(code, 1.0)
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, CameraFrameHeader):
+            self.on_frame(ctx, msg, payload)
+        elif isinstance(msg, Decision) and msg.resource == "camera" and msg.action is not None:
+            ctx.publish("camera_cmd", CameraCommand, pan=msg.action.pan, tilt=msg.action.tilt)
+
+    def on_frame(self, ctx: Context, hdr: CameraFrameHeader, payload: bytes | None) -> None:
+        n = hdr.width * hdr.height
+        if payload is None or len(payload) != n:
+            ctx.reject(f"{ctx.robot}/base/frame", hdr.sender, "bad_frame_size",
+                       f"{0 if payload is None else len(payload)} bytes for {hdr.width}x{hdr.height}")
+            return
+        img = np.frombuffer(payload, dtype=np.uint8).reshape(hdr.height, hdr.width)
+        K = self._K
+        if K is None or K.width != hdr.width or K.height != hdr.height or abs(math.radians(K.hfov_deg) - hdr.hfov) > 1e-9:
+            K = self._K = L.CameraIntrinsics(hdr.width, hdr.height, math.degrees(hdr.hfov))
+        self.frames += 1
+        found = D.sightings(D.detect(img, self.det_params), K, hdr.pan, hdr.tilt, self.scale_of, self.range_params)
+        seen = {s.code for s in found}
+        self.streak = {c: self.streak.get(c, 0) + 1 for c in seen}
+        out = []
+        for s in found:
+            if self.streak[s.code] >= self.p.confirmations:
+                det = s.detection
+                el = math.atan(D.elevation_tan(K, det.u, det.v, hdr.tilt))
+                out.append(LandmarkSighting(code=s.code, distance=s.distance.to_msg(), heading=s.heading.to_msg(),
+                                            source="vision", imprecision=min(1.0, imprecision(s.distance, s.heading)),
+                                            elevation=el))
+        ctx.publish("sightings", Sightings, sightings=tuple(out), pan=hdr.pan, tilt=hdr.tilt)

@@ -21,18 +21,19 @@ ink.  Seen from the front, left to right (all x from the sheet's left edge,
 all y from its top edge, metres, scale 1)::
 
     quiet | B w B w B w B w B | gap | code | quiet
-    0.0225  9 x 0.022 = 0.198  0.022  0.032  0.0225   = 0.297
+    0.040   9 x 0.020 = 0.180  0.020  0.032  0.025   = 0.297
 
-* five vertical black bars, each ``MODULE_M`` = 0.022 wide, alternating with
+* five vertical black bars, each ``MODULE_M`` = 0.020 wide, alternating with
   four white gaps of the same width (bar i spans
-  ``QUIET_X_M + 2 i MODULE_M`` .. ``+ MODULE_M``);
-* a white gap ``CODE_GAP_M`` = 0.022 (one module) after the fifth bar;
+  ``QUIET_LEFT_M + 2 i MODULE_M`` .. ``+ MODULE_M``);
+* a white gap ``CODE_GAP_M`` = 0.020 (one module) after the fifth bar;
 * the code column, ``CODE_SQUARE_M`` = 0.032 wide: five squares
   0.032 x 0.032 stacked with no gaps, black meaning 1, white 0, the **most
   significant bit at the top** (code 21 = 10101 is black, white, black,
   white, black from the top);
-* quiet zones: ``QUIET_X_M`` = 0.0225 white left of the first bar and right
-  of the code column; ``QUIET_Y_M`` = 0.025 white above and below.
+* quiet zones: ``QUIET_LEFT_M`` = 0.040 (two modules, so that a sixth bar
+  would show) white left of the first bar, ``QUIET_RIGHT_M`` = 0.025 right of
+  the code column, ``QUIET_Y_M`` = 0.025 above and below.
 * the bars and the code column share the same vertical span,
   ``BAR_HEIGHT_M`` = 0.160 (= 5 code squares), centred on the sheet, so the
   bars' vertical centre is at ``label_z``.  **``BAR_HEIGHT_M`` (times scale)
@@ -64,34 +65,37 @@ DEFAULT_LABEL_Z = 0.30
 
 # ------------------------------------------------------------ label layout
 N_BARS = 5
-MODULE_M = 0.022            # bar width = white gap width between bars
+MODULE_M = 0.020            # bar width = white gap width between bars
 BAR_WIDTH_M = MODULE_M
 GAP_WIDTH_M = MODULE_M
-CODE_GAP_M = 0.022          # white gap between the fifth bar and the code
+CODE_GAP_M = 0.020          # white gap between the fifth bar and the code
 CODE_BITS = 5
 CODE_SQUARE_M = 0.032
 BAR_HEIGHT_M = CODE_BITS * CODE_SQUARE_M    # 0.160: bars and code column
-QUIET_X_M = 0.0225
+QUIET_LEFT_M = 0.040
+QUIET_RIGHT_M = 0.025
 QUIET_Y_M = 0.025
 
-BARS_W_M = (2 * N_BARS - 1) * MODULE_M      # 0.198, first bar's left to last bar's right
-CODE_X0_M = QUIET_X_M + BARS_W_M + CODE_GAP_M           # 0.2425
-CODE_X1_M = CODE_X0_M + CODE_SQUARE_M                   # 0.2745
+BARS_W_M = (2 * N_BARS - 1) * MODULE_M      # 0.180, first bar's left to last bar's right
+CODE_X0_M = QUIET_LEFT_M + BARS_W_M + CODE_GAP_M        # 0.240
+CODE_X1_M = CODE_X0_M + CODE_SQUARE_M                   # 0.272
 BARS_Y0_M = QUIET_Y_M                                   # top of bars / code column
 BARS_Y1_M = QUIET_Y_M + BAR_HEIGHT_M                    # bottom
 
 # The same layout in modules, measured from the first bar's left edge: what a
 # reader that has found the bars needs.
-CODE_CENTRE_MODULES = (CODE_X0_M + CODE_X1_M) / 2.0 / MODULE_M - QUIET_X_M / MODULE_M   # 10.727
-CODE_HALF_WIDTH_MODULES = CODE_SQUARE_M / 2.0 / MODULE_M                               # 0.727
-SHEET_CENTRE_MODULES = (SHEET_W_M / 2.0 - QUIET_X_M) / MODULE_M                        # 5.727
-RIGHT_QUIET_CENTRE_MODULES = (CODE_X1_M + SHEET_W_M) / 2.0 / MODULE_M - QUIET_X_M / MODULE_M
-BAR_HEIGHT_MODULES = BAR_HEIGHT_M / MODULE_M                                           # 7.27
+CODE_CENTRE_MODULES = ((CODE_X0_M + CODE_X1_M) / 2.0 - QUIET_LEFT_M) / MODULE_M     # 10.8
+CODE_HALF_WIDTH_MODULES = CODE_SQUARE_M / 2.0 / MODULE_M                            # 0.8
+CODE_GAP_CENTRE_MODULES = (BARS_W_M + CODE_GAP_M / 2.0) / MODULE_M                   # 9.5
+SHEET_CENTRE_MODULES = (SHEET_W_M / 2.0 - QUIET_LEFT_M) / MODULE_M                  # 5.425
+LEFT_QUIET_MODULES = QUIET_LEFT_M / MODULE_M                                        # 2.0
+RIGHT_QUIET_CENTRE_MODULES = ((CODE_X1_M + SHEET_W_M) / 2.0 - QUIET_LEFT_M) / MODULE_M   # 12.225
+BAR_HEIGHT_MODULES = BAR_HEIGHT_M / MODULE_M                                        # 8.0
 
 MIN_CODE = 1
 MAX_CODE = 30
 
-assert abs(CODE_X1_M + QUIET_X_M - SHEET_W_M) < 1e-9
+assert abs(CODE_X1_M + QUIET_RIGHT_M - SHEET_W_M) < 1e-9
 assert abs(BARS_Y1_M + QUIET_Y_M - SHEET_H_M) < 1e-9
 
 # --------------------------------------------------------------- the camera
@@ -128,7 +132,7 @@ def black_rects(code: int) -> list[tuple[float, float, float, float]]:
     at the sheet's top-left corner, x right, y down (as seen from the front)."""
     rects = []
     for i in range(N_BARS):
-        x0 = QUIET_X_M + 2 * i * MODULE_M
+        x0 = QUIET_LEFT_M + 2 * i * MODULE_M
         rects.append((x0, BARS_Y0_M, x0 + MODULE_M, BARS_Y1_M))
     for i, b in enumerate(code_bits(code)):
         if b:

@@ -271,8 +271,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # quiet zone), in modules from the first bar's left edge
     rr = np.unique(rows).astype(np.float64)
     offs = np.array([0.5, 2.5, 4.5, 6.5, 8.5, 1.5, 3.5, 5.5, 7.5,
-                     -0.5 * L.QUIET_X_M / L.MODULE_M, 9.0 + 0.5 * L.CODE_GAP_M / L.MODULE_M,
-                     L.CODE_CENTRE_MODULES, L.RIGHT_QUIET_CENTRE_MODULES])
+                     -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES, L.CODE_CENTRE_MODULES,
+                     L.RIGHT_QUIET_CENTRE_MODULES])
     cols = xmap(offs)[:, None] + b * (rr[None, :] - v0)
     vals = _sample(gray, np.broadcast_to(rr, cols.shape), cols)
     if np.isnan(vals).any():
@@ -282,9 +282,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     if contrast < p.min_contrast:
         return _reject("contrast")
     T = 0.5 * (black + white)
-    if not _light(vals[9:11], T, 0.7) or not _light(vals[12:13], T, 0.7):
+    if not _light(vals[9:12], T, 0.7) or not _light(vals[13:14], T, 0.7):
         return _reject("quiet")
-    code_dark = vals[11] < T
+    code_dark = vals[12] < T
     if code_dark.all() or not code_dark.any():
         return _reject("code 0/31")
 
@@ -339,7 +339,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # white gaps between the bars (inner 70 %), the quiet zone left, the gap
     # before the code and the quiet zone right, all the way down
     fr = np.linspace(0.15, 0.85, 9)
-    offs = np.array([1.5, 3.5, 5.5, 7.5, -0.5 * L.QUIET_X_M / L.MODULE_M, 9.0 + 0.5 * L.CODE_GAP_M / L.MODULE_M,
+    offs = np.array([1.5, 3.5, 5.5, 7.5, -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
                      L.RIGHT_QUIET_CENTRE_MODULES])
     v, u = col_at(offs, fr)                       # (9, 7)
     g = _sample(gray, v, u).T

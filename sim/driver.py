@@ -53,7 +53,7 @@ class BaseDriver(Service):
         self.pan = self.tilt = 0.0
         self.pan_goal = self.tilt_goal = 0.0
         self.last_now: float | None = None
-        self.next_frame = 0.0
+        self.next_frame: float | None = None
         self.trajectory: list[tuple[float, float, float]] = [world.pose]
         self.frames = 0
 
@@ -88,8 +88,11 @@ class BaseDriver(Service):
             self.pan = self._slew(self.pan, self.pan_goal, math.radians(self.p.pan_speed_dps), dt)
             self.tilt = self._slew(self.tilt, self.tilt_goal, math.radians(self.p.tilt_speed_dps), dt)
         ctx.publish("camera_state", CameraState, pan=self.pan, tilt=self.tilt)
+        if self.next_frame is None:
+            self.next_frame = now
         if now + 1e-9 >= self.next_frame:
-            self.next_frame += 1.0 / self.p.camera_rate_hz
+            # on a real-time clock a late frame does not make the next ones come sooner
+            self.next_frame = max(self.next_frame + 1.0 / self.p.camera_rate_hz, now - 0.5 / self.p.camera_rate_hz)
             self._publish_frame(ctx)
 
     def light(self, t: float) -> float:

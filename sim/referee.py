@@ -47,8 +47,10 @@ class Referee(Service):
         self.ended = False
         self.end_time = 0.0
         self.declared = False
+        self.t0 = 0.0  # the clock at the start (wall time on a real-time clock)
 
     def start(self, ctx: Context) -> None:
+        self.t0 = ctx.now
         ctx.publish("trial", TrialEvent, event="start", scenario=self.scenario.name, start=self.start_index,
                     seed=self.seed)
 
@@ -72,13 +74,13 @@ class Referee(Service):
         return float(self.driver.world.distance_to_landmark(self.scenario.target))
 
     def on_tick(self, ctx: Context) -> None:
-        if not self.ended and ctx.now >= self.max_time:
+        if not self.ended and ctx.now - self.t0 >= self.max_time:
             self._end(ctx, "timeout")
 
     def _end(self, ctx: Context, failure: str | None) -> None:
         self.ended = True
         self.failure = failure
-        self.end_time = ctx.now
+        self.end_time = ctx.now - self.t0
         ctx.publish("trial", TrialEvent, event="end", scenario=self.scenario.name, start=self.start_index,
                     seed=self.seed, reached=self.reached, failure=failure)
         self.on_end()

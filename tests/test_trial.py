@@ -1,0 +1,146 @@
+"""End to end: a robot reaches a landmark, in one process and over Zenoh."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.messages import Odometry
+from services import registry
+from services.runtime.bus import ZenohBus
+from services.supervisor import Supervisor, qnav_cmd
+from sim.scenario import load_scenario
+from sim.trial import free_port, run_trial, wait_port
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLASS1 = os.path.join(ROOT, "sim", "scenarios", "class1_single.yaml")
+N_STARTS = len(load_scenario(CLASS1).starts)
+
+
+@pytest.mark.parametrize("start", range(N_STARTS))
+def test_class1_reaches_target_inproc(start):
+    rec = run_trial(CLASS1, start=start, seed=start, mode="inproc", max_time=60, timeout=120)
+    assert rec["reached"], rec
+    assert rec["failure"] is None and rec["final_distance_m"] <= 0.6
+    assert rec["winning_bids"]["motion"].get("target_tracker", 0) > 0
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("start", range(N_STARTS))
+def test_class1_reaches_target_over_zenoh(start):
+    rec = run_trial(CLASS1, start=start, seed=start, mode="zenoh", max_time=60, timeout=180)
+    assert rec["reached"], rec
+
+
+@pytest.mark.timeout(240)
+def test_same_seed_gives_byte_identical_trajectory_inproc_and_over_zenoh():
+    a = run_trial(CLASS1, start=1, seed=42, mode="inproc", max_time=60)
+    b = run_trial(CLASS1, start=1, seed=42, mode="zenoh", max_time=60, timeout=180)
+    c = run_trial(CLASS1, start=1, seed=43, mode="inproc", max_time=60)
+    assert a["trajectory_sha256"] == b["trajectory_sha256"]
+    assert a["winning_bids"] == b["winning_bids"] and a["sim_time_s"] == b["sim_time_s"]
+    assert c["trajectory_sha256"] != a["trajectory_sha256"]  # the seed matters
+
+
+def test_run_cli_json_record(tmp_path):
+    out = subprocess.run(qnav_cmd("run", CLASS1, "--start", "0", "--json", "--out", str(tmp_path)),
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    rec = json.loads(out.stdout.strip().splitlines()[-1])
+    for k in ("scenario", "class", "start", "seed", "mode", "reached", "failure", "sim_time_s", "wall_time_s",
+              "path_length_m", "final_distance_m", "collisions", "diverting_targets", "winning_bids",
+              "trajectory_sha256"):
+        assert k in rec
+    assert rec["class"] == 1 and rec["reached"] is True
+    assert json.load(open(tmp_path / "trial.json")) == rec
+
+
+def test_bad_scenario_file_names_file_and_key(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(open(CLASS1).read().replace("target: 21", "target: 99"))
+    out = subprocess.run(qnav_cmd("run", str(bad)), capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 2
+    assert "bad.yaml" in out.stderr and "target" in out.stderr
+
+
+@pytest.mark.timeout(240)
+def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
+    """Real time, every service its own process: SIGKILL the Target Tracker
+    mid-run; its bids go stale, the base's watchdog stops the robot, nothing
+    else crashes; a new Target Tracker resumes the run to the target."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor(log_dir=str(tmp_path / "logs"))
+    bus = None
+    record = tmp_path / "trial.json"
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        tt_params = json.dumps({"target": 21, "label_scales": {"21": 2.0}})
+        vision_params = json.dumps({"label_scales": {"21": 2.0}})
+
+        def start(name):
+            p = {"target_tracker": tt_params, "vision": vision_params}.get(name, "{}")
+            sup.start(name, qnav_cmd("service", name, "--connect", ep, "--clock", "realtime", "--params-json", p))
+
+        for s in registry.DEFAULT_SERVICES:
+            start(s)
+        speeds: list[tuple[float, float]] = []
+        lock = threading.Lock()
+        bus = ZenohBus(connect=[ep])
+
+        def on_odom(k, p, a):
+            m = Odometry.model_validate_json(p)
+            v = math.hypot(0.5 * (m.dx.lo[-1] + m.dx.hi[-1]), 0.5 * (m.dy.lo[-1] + m.dy.hi[-1])) / max(m.dt, 1e-3)
+            with lock:
+                speeds.append((time.monotonic(), v))
+
+        bus.subscribe(keys.key("r1", "base", "odom"), on_odom)
+        time.sleep(1.0)  # services up
+        sup.start("sim", qnav_cmd("sim", CLASS1, "--start", "0", "--connect", ep, "--clock", "realtime",
+                                  "--max-time", "90", "--record", str(record)))
+
+        def speed_now(window=0.25):
+            now = time.monotonic()
+            with lock:
+                vs = [v for t, v in speeds if t > now - window]
+            return max(vs) if vs else None
+
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not (speed_now() or 0) > 0.15:
+            time.sleep(0.05)
+        assert (speed_now() or 0) > 0.15, "the robot never started moving"
+        time.sleep(1.0)
+        sup.stop("target_tracker", sig=9)
+        t_kill = time.monotonic()
+        stopped_at = None
+        while time.monotonic() < t_kill + 4.0:
+            v = speed_now(0.15)
+            if v is not None and v < 0.01:
+                stopped_at = time.monotonic()
+                break
+            time.sleep(0.02)
+        assert stopped_at is not None, "the robot did not stop after the Target Tracker died"
+        # bid TTL 0.5 s + watchdog 0.3 s + the base's deceleration, with margin for a loaded machine
+        assert stopped_at - t_kill < 2.0, stopped_at - t_kill
+        time.sleep(1.0)
+        assert (speed_now(0.5) or 0) < 0.01, "the robot moved with no Target Tracker"
+        assert sup.poll() == {}, f"a service crashed: {sup.poll()}"
+        start("target_tracker")
+        sim = sup.children["sim"].proc
+        rc = sim.wait(timeout=120)
+        assert rc == 0, open(sup.children["sim"].log_path).read()[-2000:]
+        rec = json.loads(record.read_text())
+        assert rec["reached"] is True
+        assert {n for n in sup.poll() if n != "sim"} == set(), f"a service crashed: {sup.poll()}"
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop_all()

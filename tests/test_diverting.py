@@ -1,0 +1,138 @@
+"""Topological graph and diverting targets (paper 3.4, Figs. 11 and 12)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from services.map_manager.topo import INF, TopoGraph, diverting_target, enlarge, is_virtual
+from services.map_manager.triangulation import Triangulation
+
+# Fig. 11: regions ABC, ABD, BDE, BEF, EFG (a fan around B, then EFG), a
+# convex map; the robot (the origin) is in ABC.
+_B = (0.0, 0.0)
+_FAN = {k: (3 * math.cos(math.radians(a)), 3 * math.sin(math.radians(a)))
+        for k, a in (("C", 170), ("A", 130), ("D", 95), ("E", 60), ("F", 20))}
+_RAW = {"B": _B, **_FAN, "G": (3.4, 2.0)}
+_CX = sum(_RAW[k][0] for k in "ABC") / 3
+_CY = sum(_RAW[k][1] for k in "ABC") / 3
+FIG11 = {k: (x - _CX, y - _CY) for k, (x, y) in _RAW.items()}
+FIG11_REGIONS = [("A", "B", "C"), ("A", "B", "D"), ("B", "D", "E"), ("B", "E", "F"), ("E", "F", "G")]
+
+
+def _left_of_crossing(pts, region, left, right) -> bool:
+    """Leaving ``region`` across left-right, is ``left`` on the robot's left?"""
+    w = next(v for v in region if v not in (left, right))
+    (lx, ly), (rx, ry), (wx, wy) = pts[left], pts[right], pts[w]
+    mx, my = (lx + rx) / 2, (ly + ry) / 2
+    dx, dy = mx - wx, my - wy
+    return dx * (ly - my) - dy * (lx - mx) > 0 and dx * (ry - my) - dy * (rx - mx) < 0
+
+
+def fig11():
+    return Triangulation.from_triangles(FIG11, FIG11_REGIONS)
+
+
+def test_fig11_map_is_valid_and_graph_has_unit_costs():
+    t = fig11()
+    assert [v for v in t.violations() if not v.startswith("low")] == []
+    g = TopoGraph(t)
+    assert len(g.regions) == 5 and len(g.arcs) == 4
+    assert all(c == 1.0 for *_, c in g.arcs)
+
+
+def test_fig11_diverting_target_is_edge_ab():
+    t = fig11()
+    got = diverting_target(t, "G")
+    assert got == {"kind": "edge", "left": "A", "right": "B"}
+    assert _left_of_crossing(FIG11, ("A", "B", "C"), "A", "B")
+    g = TopoGraph(t)
+    cost, path = g.shortest_path(g.region_of_point((0, 0)), g.regions_with("G"))
+    assert cost == 4.0
+    assert [frozenset(g.regions[i]) for i in path] == [frozenset(r) for r in FIG11_REGIONS]
+
+
+def test_left_right_from_another_region():
+    # move the robot into BEF (shift the map), target C: cross BE
+    cx = sum(FIG11[v][0] for v in "BEF") / 3
+    cy = sum(FIG11[v][1] for v in "BEF") / 3
+    pts = {k: (x - cx, y - cy) for k, (x, y) in FIG11.items()}
+    t = Triangulation.from_triangles(pts, FIG11_REGIONS)
+    got = diverting_target(t, "C")
+    assert got["kind"] == "edge" and {got["left"], got["right"]} == {"B", "E"}
+    assert _left_of_crossing(pts, ("B", "E", "F"), got["left"], got["right"])
+
+
+def test_robot_in_target_region_heads_for_target():
+    assert diverting_target(fig11(), "C") == {"kind": "landmark", "code": "C"}
+
+
+def test_target_in_no_region_gives_visible_landmark():
+    got = diverting_target(fig11(), "Z", visible=["F", "D"], positions={**FIG11, "Z": (FIG11["D"][0] + 0.5, FIG11["D"][1] + 0.5)})
+    assert got == {"kind": "landmark", "code": "D"}  # the visible landmark nearest the target
+    assert diverting_target(fig11(), "Z", visible=[])["kind"] == "none"
+
+
+def test_blocked_edge_costs_infinity_and_fig12_virtual_detour():
+    t = fig11()
+    blocked = [frozenset("AB")]
+    g = TopoGraph(t, blocked)
+    assert INF in [c for *_, c in g.arcs]
+    got = diverting_target(t, "G", blocked=blocked)
+    # the only real route is blocked: go around through virtual regions
+    assert got["kind"] in ("direction", "edge")
+    if got["kind"] == "edge":
+        assert {got["left"], got["right"]} != {"A", "B"}
+    else:
+        assert -math.pi <= got["heading"] <= math.pi
+        # away from the blocked edge AB (straight ahead): it must turn
+        assert abs(got["heading"]) > 0.3
+
+
+def test_fig12_robot_outside_the_map():
+    pts = {k: (x + 6.0, y + 6.0) for k, (x, y) in FIG11.items()}  # the map ahead-left of the robot
+    t = Triangulation.from_triangles(pts, FIG11_REGIONS)
+    big = enlarge(t)
+    assert [v for v in big.violations() if not v.startswith("low")] == []
+    assert big.locate((0.0, 0.0))[0] is not None  # the robot is in a virtual region
+    real = {frozenset(r) for r in FIG11_REGIONS}
+    assert real <= {frozenset(r) for r in big.triangles()}  # real regions kept
+    g = TopoGraph(big)
+    virt_costs = {c for i, j, e, c in g.arcs if any(is_virtual(v) for v in g.regions[i] + g.regions[j])}
+    assert virt_costs == {100.0}
+    got = diverting_target(t, "G")
+    start = g.region_of_point((0.0, 0.0))
+    cost, path = g.shortest_path(start, g.regions_with("G"))
+    assert 100.0 <= cost < INF
+    e = g.shared_edge(path[0], path[1])
+    if any(is_virtual(v) for v in e):
+        (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
+        assert got == {"kind": "direction", "heading": pytest.approx(math.atan2(ay + by, ax + bx))}
+    else:
+        assert got["kind"] == "edge" and {got["left"], got["right"]} == set(e)
+
+
+def test_everything_blocked_reports_none():
+    # the target O is enclosed by obstacles on all the edges around it
+    pts = {"O": (0.0, 0.0), "N": (0.0, 2.0), "E": (2.0, 0.0), "S": (0.0, -2.0), "W": (-2.0, 0.0)}
+    pts = {k: (x + 5.0, y + 5.0) for k, (x, y) in pts.items()}
+    t = Triangulation.from_triangles(pts, [("O", "E", "N"), ("O", "N", "W"), ("O", "W", "S"), ("O", "S", "E")])
+    blocked = [frozenset("EN"), frozenset("NW"), frozenset("WS"), frozenset("SE")]
+    got = diverting_target(t, "O", blocked=blocked)
+    assert got["kind"] == "none" and "blocked" in got["reason"]
+    # with one side open the robot is sent around through the virtual regions
+    got = diverting_target(t, "O", blocked=blocked[:3])
+    assert got["kind"] in ("direction", "edge")
+
+
+def test_shortest_path_prefers_cheaper_route():
+    # a square of four regions around a centre point: two routes
+    pts = {"O": (0.0, 0.0), "N": (0.0, 2.0), "E": (2.0, 0.0), "S": (0.0, -2.0), "W": (-2.0, 0.0)}
+    t = Triangulation.from_triangles({k: (x + 0.5, y + 0.8) for k, (x, y) in pts.items()},
+                                     [("O", "E", "N"), ("O", "N", "W"), ("O", "W", "S"), ("O", "S", "E")])
+    g = TopoGraph(t, costs={frozenset("ON"): 5.0})
+    s = g.region_of_point((0, 0))
+    assert frozenset(g.regions[s]) == frozenset("OWS")
+    cost, path = g.shortest_path(s, [i for i, r in enumerate(g.regions) if frozenset(r) == frozenset("OEN")])
+    assert cost == 2.0
+    assert frozenset(g.regions[path[1]]) == frozenset("OSE")

@@ -25,7 +25,7 @@ Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\
 
 
 class Msg(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
 
     stamp: float = Field(ge=0.0, description="seconds on the run's clock")
     sender: Name = Field(description="publishing service instance")
@@ -87,7 +87,7 @@ class CameraCommand(Msg):
 
 # ---------------------------------------------------------------- perception
 class LandmarkSighting(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
 
     code: int = Field(ge=0, le=10_000_000)
     distance: FuzzyMsg
@@ -107,7 +107,7 @@ class Sightings(Msg):
 
 
 class ObstaclePoint(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
 
     x: FuzzyMsg
     y: FuzzyMsg
@@ -119,19 +119,19 @@ class Obstacles(Msg):
 
 # ------------------------------------------------------------------- bidding
 class Move(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
     kind: Literal["move"] = "move"
     direction: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="egocentric heading to move in")
     speed: float = Field(default=1.0, ge=0.0, le=1.0, description="fraction of the Pilot's top speed")
 
 
 class Stop(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", defer_build=True)
     kind: Literal["stop"] = "stop"
 
 
 class Look(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
     kind: Literal["look"] = "look"
     pan: Annotated[float, Field(ge=-PI, le=PI)]
     tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)] = 0.0
@@ -174,14 +174,14 @@ class Decision(Msg):
 
 # ------------------------------------------------------------ navigation
 class EdgeTarget(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", defer_build=True)
     kind: Literal["edge"] = "edge"
     left: int = Field(ge=0)
     right: int = Field(ge=0)
 
 
 class LandmarkTarget(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", defer_build=True)
     kind: Literal["landmark"] = "landmark"
     code: int = Field(ge=0)
 
@@ -204,7 +204,7 @@ class TargetStatus(Msg):
 
 
 class Arc(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
     a: tuple[int, int, int]
     b: tuple[int, int, int]
     cost: float | None = Field(description="None is an infinite cost (blocked)")

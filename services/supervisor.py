@@ -36,7 +36,8 @@ class Supervisor:
     def __init__(self, log_dir: str | None = None, env: dict[str, str] | None = None) -> None:
         self.children: dict[str, Child] = {}
         self.log_dir = log_dir
-        self.env = {**os.environ, **(env or {})}
+        # one BLAS thread per service: a robot computer runs many of them on few cores
+        self.env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **os.environ, **(env or {})}
 
     def start(self, name: str, cmd: list[str]) -> Child:
         child = Child(name, cmd)

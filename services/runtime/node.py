@@ -30,7 +30,7 @@ from pydantic import ValidationError
 from schemas import keys
 from schemas.messages import Msg, ServiceStatus, Tick, TickDone
 
-from .service import Context, Service, service_rng
+from .service import Context, Service
 
 log = logging.getLogger("qnav.node")
 
@@ -49,7 +49,7 @@ class Node:
         self.name = keys.check_chunk(instance or service.name, "service name")
         self.clock = clock
         self.dt = dt
-        self.ctx = Context(self.name, robot, service_rng(seed, self.name), self._publish)
+        self.ctx = Context(self.name, robot, seed, self._publish)
         self.ctx.reject = self.reject  # services report semantic rejects (e.g. unknown bidder)
         self.prefix = f"{keys.ROOT}/{robot}/"
         self.input_exprs = [self.prefix + i for i in service.inputs]

@@ -17,19 +17,25 @@ import logging
 import zlib
 from typing import Any, ClassVar
 
-import numpy as np
+from typing import TYPE_CHECKING
+
 from pydantic import BaseModel, ConfigDict
 
 from schemas.messages import Msg
+
+if TYPE_CHECKING:  # numpy is imported only by services that draw random numbers
+    import numpy as np
 
 
 class NoParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-def service_rng(seed: int, name: str) -> np.random.Generator:
+def service_rng(seed: int, name: str) -> "np.random.Generator":
     """The random generator of a service: seeded from the trial seed and the
     service's name, so every run with one seed draws the same numbers."""
+    import numpy as np
+
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
 
 
@@ -37,14 +43,22 @@ class Context:
     """What a service sees of the world: the clock, its generator, a logger,
     and ``publish``.  Filled by the node that hosts the service."""
 
-    def __init__(self, name: str, robot: str, rng: np.random.Generator, publisher) -> None:
+    def __init__(self, name: str, robot: str, seed: int, publisher) -> None:
         self.name = name
         self.robot = robot
-        self.rng = rng
+        self.seed = seed
+        self._rng = None
         self.now = 0.0
         self.tick: int | None = None
         self.log = logging.getLogger(f"qnav.{name}")
         self._publisher = publisher
+
+    @property
+    def rng(self) -> "np.random.Generator":
+        """This service's generator (made on first use, from the seed and the name)."""
+        if self._rng is None:
+            self._rng = service_rng(self.seed, self.name)
+        return self._rng
 
     def publish(self, topic: str, model: type[Msg], payload: bytes | None = None, **fields: Any) -> Msg:
         """Publish ``model(**fields)`` on ``qnav/<robot>/<this service>/<topic>``."""

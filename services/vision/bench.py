@@ -13,9 +13,10 @@ Figures (``run_bench``):
 * ``frame_ms_median``: detection plus sightings per 640 x 480 frame, all
   thresholds, OpenCV on one thread; ``render_ms_median`` likewise for the
   renderer.
-* ``detection_rate_in_range``: fraction of landmarks whose best label is fully
-  in view and unoccluded, within the range limit (3 m, 8 m for scale 2),
-  that are reported with their code.
+* ``detection_rate_in_range``: fraction of the landmarks whose most head-on
+  label is fully in view and unoccluded, from 0.6 m to 97 % of the range
+  limit (3 m, 8 m for scale 2), that are reported with their code at their
+  place; ``missed_in_range`` and ``miss_examples`` list the others.
 * ``false_ids``: reports of a code that is not in the view, or at a place
   more than 10 degrees / 40 % of the distance away from that landmark.
 * ``distance_error_median_m``, ``heading_error_median_deg``: of the correct
@@ -36,6 +37,12 @@ from schemas import label as L
 from services.core.fuzzy import wrap_angle
 from services.vision.detector import DetectorParams, RangeParams, detect, sightings
 from sim.camera import Camera, Landmark, Wall, box_walls
+
+
+#: "In range" for the detection rate: within this fraction of the range limit
+#: (right at the limit the estimate falls on either side of it, and a label
+#: estimated beyond the limit is rightly not reported).
+LIMIT_BAND = 0.97
 
 
 @dataclass
@@ -128,6 +135,7 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
     cv2.setNumThreads(1)
     render_ms, frame_ms = [], []
     false_ids: list[dict] = []
+    misses: list[dict] = []
     d_err, h_err = [], []
     in_range_total = in_range_hit = 0
     dist_bins = {1.0: np.arange(0.5, 4.01, 0.5), 2.0: np.arange(1.0, 10.01, 1.0)}
@@ -173,9 +181,14 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
                 if not L.valid_code(lm.code) or vis.get(i, 0.0) < 0.99:
                     continue
                 td, _ = _truth(view, i)
-                if td <= rp.limit(lm.scale) and td >= 0.6:
+                if 0.6 <= td <= LIMIT_BAND * rp.limit(lm.scale):
                     in_range_total += 1
                     in_range_hit += i in found
+                    if i not in found:
+                        d_est = [round(s.range_m, 2) for s in sts if s.code == lm.code]
+                        misses.append({"frame": k, "code": lm.code, "dist": round(td, 2), "scale": lm.scale,
+                                       "view_deg": round(math.degrees(view.view_angle[i])), "read": lm.code in det_codes,
+                                       "est": d_est})
                 bins = dist_bins[lm.scale] if lm.scale in dist_bins else None
                 if bins is not None:
                     j = int(np.searchsorted(bins, td, side="right")) - 1
@@ -200,6 +213,8 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
         "render_ms_p95": round(float(np.percentile(render_ms, 95)), 3),
         "detection_rate_in_range": round(in_range_hit / in_range_total, 4) if in_range_total else None,
         "in_range_labels": in_range_total,
+        "missed_in_range": len(misses),
+        "miss_examples": misses[:8],
         "false_ids": len(false_ids),
         "false_id_examples": false_ids[:5],
         "distance_error_median_m": round(float(np.median(d_err)), 4) if d_err else None,

@@ -79,14 +79,12 @@ class Detection:
 
 
 # ------------------------------------------------------------ row scanning
-def _scan(rows: np.ndarray, t: int, p: DetectorParams, pad: np.ndarray):
-    """Bar-pattern candidates in a stack of grey rows binarised at ``t``.
+def _scan(pad: np.ndarray, W: int, p: DetectorParams):
+    """Bar-pattern candidates in a stack of binary rows (1 = ink), each padded
+    with a 0 column on both sides (``pad`` is (N, W + 2)).
 
-    ``pad`` is a (R, W + 2) uint8 scratch buffer whose first and last columns
-    are 0.  Returns (row index, first bar start, last bar end (exclusive),
-    bar centres (M, 5)) or None."""
-    R, W = rows.shape
-    cv2.threshold(rows, t, 1, cv2.THRESH_BINARY_INV, dst=pad[:, 1:-1])   # ink -> 1
+    Returns (row index in the stack, first bar start, last bar end
+    (exclusive), bar centres (M, 5)) or None."""
     tr = np.flatnonzero(pad[:, 1:] != pad[:, :-1])    # run starts and ends alternate, row by row
     if len(tr) < 10:
         return None
@@ -99,11 +97,10 @@ def _scan(rows: np.ndarray, t: int, p: DetectorParams, pad: np.ndarray):
     bw = (e - s).astype(np.float32)
     gp = (s[1:] - e[:-1]).astype(np.float32)
     nw = n - 4
-    bs = [bw[i:i + nw] for i in range(5)]
-    gs = [gp[i:i + nw] for i in range(4)]
-    bmax, bmin = np.maximum.reduce(bs), np.minimum.reduce(bs)
-    gmax, gmin = np.maximum.reduce(gs), np.minimum.reduce(gs)
-    bsum, gsum = np.add.reduce(bs), np.add.reduce(gs)
+    bs = np.stack([bw[i:i + nw] for i in range(5)])
+    gs = np.stack([gp[i:i + nw] for i in range(4)])
+    bmax, bmin, bsum = bs.max(0), bs.min(0), bs.sum(0)
+    gmax, gmin, gsum = gs.max(0), gs.min(0), gs.sum(0)
     mb, mg = bsum / 5.0, gsum / 4.0
     tb = np.maximum(p.abs_tol_px, p.width_tol * mb)
     tg = np.maximum(p.abs_tol_px, p.width_tol * mg)
@@ -131,21 +128,41 @@ def _scan(rows: np.ndarray, t: int, p: DetectorParams, pad: np.ndarray):
 
 
 def _candidates(gray: np.ndarray, p: DetectorParams):
+    """Row candidates of all thresholds: (row, x0, x1, bar centres, threshold index)."""
     # Closing the binary image (ink as foreground) with a vertical element is
     # the same, at every threshold, as binarising the grey-level *opening*
     # with that element: do it once for all thresholds.
     g = cv2.morphologyEx(gray, cv2.MORPH_OPEN, _CLOSE_KERNEL) if p.close else gray
     rows = np.ascontiguousarray(g[::p.row_step])
     R, W = rows.shape
-    pad = np.zeros((R, W + 2), np.uint8)
-    out = []
-    for ti, t in enumerate(p.thresholds):
-        res = _scan(rows, t, p, pad)
-        if res is not None:
-            out.append(res + (np.full(len(res[0]), ti),))
-    if not out:
+    nt = len(p.thresholds)
+    pad = np.zeros((nt * R, W + 2), np.uint8)
+    for ti, t in enumerate(p.thresholds):          # all thresholds in one stack: one scan
+        cv2.threshold(rows, t, 1, cv2.THRESH_BINARY_INV, dst=pad[ti * R:(ti + 1) * R, 1:-1])
+    res = _scan(pad, W, p)
+    if res is None:
         return None
-    return tuple(np.concatenate([o[j] for o in out]) for j in range(5))
+    rr, x0, x1, cen = res
+    ti = rr // R
+    rr = (rr - ti * R) * p.row_step                 # image row
+    # cheap per-candidate test on the grey image before grouping: contrast
+    # between bars and gaps on its row, and light two modules left of the
+    # first bar (the left quiet zone) and in the gap before the code
+    m = (x1 - x0).astype(np.float32) / 9.0
+    gap = 0.5 * (cen[:, 1:] + cen[:, :-1])
+    H = gray.shape[0]
+    rows_i = rr[:, None]
+    bars_v = gray[rows_i, np.rint(cen).astype(np.int64)].astype(np.float32)
+    gaps_v = gray[rows_i, np.rint(gap).astype(np.int64)].astype(np.float32)
+    black, white = bars_v.mean(1), gaps_v.mean(1)
+    T = 0.5 * (black + white)
+    side = np.stack([x0 - 1.5 * m, x0 - 0.5 * m, x1 - 0.5 + 0.5 * m], 1)
+    side_i = np.clip(np.rint(side).astype(np.int64), 0, W - 1)
+    side_v = gray[rows_i, side_i].astype(np.float32)
+    ok = (white - black >= p.min_contrast) & (side_v.min(1) > T) & (side[:, 0] >= 0)
+    if not ok.any():
+        return None
+    return rr[ok], x0[ok], x1[ok], cen[ok], ti[ok]
 
 
 # -------------------------------------------------------------- verification
@@ -221,7 +238,7 @@ def _fit_xmap(a: np.ndarray, m: float):
     X = _BAR_X
     A = np.stack([X, np.ones(5), -X * a], 1)
     try:
-        sol = np.linalg.lstsq(A, a, rcond=None)[0]
+        sol = np.linalg.solve(A.T @ A, A.T @ a)
     except np.linalg.LinAlgError:
         return None
     pp, q, r = (float(v) for v in sol)
@@ -414,18 +431,18 @@ def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detec
     colgrp = np.empty(len(o), np.int64)
     colgrp[o] = np.concatenate([[0], np.cumsum(brk)])
     o = np.lexsort((rows, colgrp))
-    brk = (np.diff(colgrp[o]) != 0) | (np.diff(rows[o]) > 3)
+    brk = (np.diff(colgrp[o]) != 0) | (np.diff(rows[o]) > 3 * step)
     starts = np.concatenate([[0], np.nonzero(brk)[0] + 1])
     ends = np.concatenate([starts[1:], [len(o)]])
-    # a label's bars cover about 7.3 modules of rows: drop groups too short
+    # a label's bars are 8 modules tall (more when oblique): drop groups too short
     ro = rows[o]
-    n_rows = ro[ends - 1] - ro[starts] + 1            # rows sorted within a group
+    n_rows = (ro[ends - 1] - ro[starts]) // step + 1   # scan rows; sorted within a group
     m_mean = np.add.reduceat(mod[o], starts) / (ends - starts)
     big = np.nonzero(n_rows >= np.maximum(3.0, 0.3 * L.BAR_HEIGHT_MODULES * m_mean / step))[0]
     out: list[Detection] = []
     for g in big:
         sel = o[starts[g]:ends[g]]
-        det = _verify(gray, rows[sel] * step, x0[sel], x1[sel], cen[sel], thr[sel], p)
+        det = _verify(gray, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p)
         if det is not None:
             out.append(det)
     return _dedupe(out)

@@ -156,10 +156,11 @@ def _candidates(gray: np.ndarray, p: DetectorParams):
     gaps_v = gray[rows_i, np.rint(gap).astype(np.int64)].astype(np.float32)
     black, white = bars_v.mean(1), gaps_v.mean(1)
     T = 0.5 * (black + white)
-    side = np.stack([x0 - 1.5 * m, x0 - 0.5 * m, x1 - 0.5 + 0.5 * m], 1)
+    side = np.stack([x0 - 0.5 - 1.5 * m, x0 - 0.5 - m, x0 - 0.5 - 0.5 * m, x1 - 0.5 + 0.5 * m], 1)
     side_i = np.clip(np.rint(side).astype(np.int64), 0, W - 1)
     side_v = gray[rows_i, side_i].astype(np.float32)
     ok = (white - black >= p.min_contrast) & (side_v.min(1) > T) & (side[:, 0] >= 0)
+    ok &= (np.ptp(bars_v, axis=1) <= 0.45 * (white - black))
     if not ok.any():
         return None
     return rr[ok], x0[ok], x1[ok], cen[ok], ti[ok]
@@ -288,8 +289,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # quiet zone), in modules from the first bar's left edge
     rr = np.unique(rows).astype(np.float64)
     offs = np.array([0.5, 2.5, 4.5, 6.5, 8.5, 1.5, 3.5, 5.5, 7.5,
-                     -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES, L.CODE_CENTRE_MODULES,
-                     L.RIGHT_QUIET_CENTRE_MODULES])
+                     -0.5, 0.5 - L.LEFT_QUIET_MODULES, -0.5 * L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
+                     L.CODE_CENTRE_MODULES, L.RIGHT_QUIET_CENTRE_MODULES])
     cols = xmap(offs)[:, None] + b * (rr[None, :] - v0)
     vals = _sample(gray, np.broadcast_to(rr, cols.shape), cols)
     if np.isnan(vals).any():
@@ -299,9 +300,13 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     if contrast < p.min_contrast:
         return _reject("contrast")
     T = 0.5 * (black + white)
-    if not _light(vals[9:12], T, 0.7) or not _light(vals[13:14], T, 0.7):
+    # the same ink in every bar, the same paper in every gap
+    per_bar, per_gap = np.median(vals[:5], axis=1), np.median(vals[5:9], axis=1)
+    if np.ptp(per_bar) > 0.3 * contrast or np.ptp(per_gap) > 0.3 * contrast:
+        return _reject("uneven")
+    if not _light(vals[9:13], T, 0.7) or not _light(vals[14:15], T, 0.7):
         return _reject("quiet")
-    code_dark = vals[12] < T
+    code_dark = vals[13] < T
     if code_dark.all() or not code_dark.any():
         return _reject("code 0/31")
 

@@ -247,3 +247,23 @@ def test_detector_params_validated_input():
         detect(np.zeros((10, 10, 3), np.uint8))
     assert detect(np.zeros((480, 640), np.uint8)) == []
     assert detect(np.full((480, 640), 255, np.uint8), DetectorParams(thresholds=(128,))) == []
+
+
+def test_confirmer_needs_repeated_consistent_sightings(cam):
+    from services.vision import Confirmer
+    img, tilt, _ = view(cam, 2.0, 0.1, seed=1)
+    (s,) = report(cam, img, 0.0, tilt)
+    c = Confirmer(required=2, window=3)
+    assert c.update([s]) == []              # once is not enough
+    assert c.update([s]) == [s]             # twice in the window
+    c.update([])
+    c.update([])
+    assert c.update([s]) == []              # the earlier ones left the window
+    # the same code somewhere else does not confirm it
+    import dataclasses
+    moved = dataclasses.replace(s, heading_rad=s.heading_rad + 0.5)
+    c.reset()
+    c.update([s])
+    assert c.update([moved]) == []
+    with pytest.raises(ValueError):
+        Confirmer(required=4, window=3)

@@ -2,6 +2,6 @@
 labels in grayscale frames and turn them into fuzzy egocentric sightings.
 No transport here; the Vision service wraps these."""
 from services.vision.detector import (  # noqa: F401
-    Detection, DetectorParams, RangeParams, Sighting, bearing, detect, label_distance, locate, pixel_ray, sighting,
-    sightings,
+    Confirmer, Detection, DetectorParams, RangeParams, Sighting, bearing, detect, label_distance, locate, pixel_ray,
+    sighting, sightings,
 )

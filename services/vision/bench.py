@@ -20,7 +20,8 @@ Figures (``run_bench``):
 * ``false_ids``: reports of a code that is not in the view, or at a place
   more than 10 degrees / 40 % of the distance away from that landmark.
 * ``distance_error_median_m``, ``heading_error_median_deg``: of the correct
-  reports, against the box's centre.
+  reports, against the box's centre; ``truth_in_fuzzy_support``: how often the
+  true distance and heading both lie in the reported fuzzy numbers' supports.
 * ``by_distance``, ``by_view_angle``: detection rates (without the range
   limit, to show how far it reads) per bin.
 """
@@ -136,6 +137,7 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
     render_ms, frame_ms = [], []
     false_ids: list[dict] = []
     misses: list[dict] = []
+    in_support = 0
     d_err, h_err = [], []
     in_range_total = in_range_hit = 0
     dist_bins = {1.0: np.arange(0.5, 4.01, 0.5), 2.0: np.arange(1.0, 10.01, 1.0)}
@@ -174,6 +176,7 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
                                       "heading_deg": round(math.degrees(he), 1)})
                     continue
                 found.add(i)
+                in_support += s.distance.contains(td) and s.heading.contains(th, 0.0)
                 d_err.append(abs(s.range_m - td))
                 h_err.append(math.degrees(he))
             det_codes = {d.code for d in dets}
@@ -217,6 +220,7 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
         "miss_examples": misses[:8],
         "false_ids": len(false_ids),
         "false_id_examples": false_ids[:5],
+        "truth_in_fuzzy_support": round(in_support / len(d_err), 4) if d_err else None,
         "distance_error_median_m": round(float(np.median(d_err)), 4) if d_err else None,
         "distance_error_p95_m": round(float(np.percentile(d_err, 95)), 4) if d_err else None,
         "heading_error_median_deg": round(float(np.median(h_err)), 3) if h_err else None,

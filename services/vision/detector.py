@@ -575,3 +575,36 @@ def sightings(dets: Sequence[Detection], K: L.CameraIntrinsics, pan: float, tilt
         if o is None or det.cos_view * det.bar_height_px > o.detection.cos_view * o.detection.bar_height_px:
             best[s.code] = s
     return sorted(best.values(), key=lambda s: s.code)
+
+
+class Confirmer:
+    """The paper's "recognised several times with the same code before
+    informing": a sighting is passed on once its code has been seen in at
+    least ``required`` of the last ``window`` frames at a consistent place
+    (heading within ``max_heading_jump`` radians of the previous sighting of
+    that code).  Pure state, no clock: call :meth:`update` once per frame
+    (of the same view); :meth:`reset` when the camera moves to a new view."""
+
+    def __init__(self, required: int = 2, window: int = 3, max_heading_jump: float = math.radians(6.0)):
+        if not 1 <= required <= window:
+            raise ValueError(f"need 1 <= required <= window, got {required}, {window}")
+        self.required, self.window, self.max_heading_jump = required, window, max_heading_jump
+        self._hist: list[dict[int, float]] = []
+
+    def reset(self) -> None:
+        self._hist.clear()
+
+    def update(self, seen: Sequence[Sighting]) -> list[Sighting]:
+        frame = {s.code: s.heading_rad for s in seen}
+        self._hist.append(frame)
+        del self._hist[:-self.window]
+        out = []
+        for s in seen:
+            n = 0
+            for past in self._hist:
+                h = past.get(s.code)
+                if h is not None and abs(wrap_angle(h - s.heading_rad)) <= self.max_heading_jump:
+                    n += 1
+            if n >= self.required:
+                out.append(s)
+        return out

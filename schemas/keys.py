@@ -84,9 +84,12 @@ _TOPICS = [
     Topic("map_manager", "locations", m.Sightings, doc="located landmarks, seen or computed"),
     Topic("map_manager", "snapshot", m.MapSnapshot, doc="topological map snapshot"),
     Topic("pilot", "blocked_edge", m.BlockedEdge, doc="a linear obstacle between two landmarks"),
+    Topic("*", "map_request", m.MapRequest, doc="a question to the Map Manager"),
+    Topic("map_manager", "reply", m.MapReply, doc="the Map Manager's answers"),
     # every service
     Topic("*", "status", m.ServiceStatus, doc="service health and counters"),
     Topic("*", "param", m.ParamRequest, doc="run-time parameter request"),
+    Topic("*", "param_reply", m.ParamReply, doc="a service's answer to a parameter request"),
     # lockstep clock
     Topic("clock", "tick", m.Tick, doc="lockstep tick with the manifest of the previous tick"),
     Topic("*", "done", m.TickDone, doc="a participant finished a lockstep tick"),

@@ -204,23 +204,71 @@ class TargetStatus(Msg):
 
 
 class Arc(BaseModel):
+    """An arc of the topological map: regions a and b share ``edge``."""
+
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
     a: tuple[int, int, int]
     b: tuple[int, int, int]
+    edge: tuple[int, int]
     cost: float | None = Field(description="None is an infinite cost (blocked)")
 
 
 class MapSnapshot(Msg):
+    """The Map Manager's map: regions (landmark triples), arcs with costs,
+    beta-units (A, B, C, D: ABC/D), blocked edges, located landmarks."""
+
     regions: tuple[tuple[int, int, int], ...] = ()
     arcs: tuple[Arc, ...] = ()
     beta_units: tuple[tuple[int, int, int, int], ...] = ()
     blocked: tuple[tuple[int, int], ...] = ()
     located: tuple[int, ...] = ()
+    refused: int = Field(default=0, ge=0, description="configurations refused so far (singular fuzzy matrix)")
 
 
 class BlockedEdge(Msg):
+    """A linear obstacle found along the line between landmarks a and b."""
+
     a: int = Field(ge=0)
     b: int = Field(ge=0)
+
+
+class MapRequest(Msg):
+    """A question to the Map Manager (answered on ``map_manager/reply``)."""
+
+    request_id: int = Field(ge=0)
+    kind: Literal["diverting_target", "quality"]
+    target: int | None = Field(default=None, ge=0, description="for a diverting target: the landmark to reach")
+    codes: tuple[int, ...] = Field(default=(), description="for a quality: the landmarks of the set")
+
+
+class DivertingTarget(BaseModel):
+    """Paper 3.4: an edge to cross (leave ``left`` on the left), a direction
+    (the edge has a virtual landmark), a landmark to approach, or none."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
+    kind: Literal["edge", "direction", "landmark", "none"]
+    left: int | None = Field(default=None, ge=0)
+    right: int | None = Field(default=None, ge=0)
+    heading: float | None = Field(default=None, ge=-PI, le=PI)
+    code: int | None = Field(default=None, ge=0)
+    reason: str = ""
+
+
+class MapReply(Msg):
+    request_id: int = Field(ge=0)
+    requester: Name
+    kind: Literal["diverting_target", "quality"]
+    quality: float | None = Field(default=None, ge=0.0, le=1.0)
+    diverting: DivertingTarget | None = None
+
+
+class ParamReply(Msg):
+    request_seq: int = Field(ge=0)
+    requester: Name
+    name: str
+    value: float | int | bool | str | None = None
+    ok: bool
+    error: str | None = None
 
 
 # ---------------------------------------------------------------- operations
@@ -238,6 +286,8 @@ class ServiceStatus(Msg):
 
 
 class ParamRequest(Msg):
+    """Get or set a parameter of a running service (``name`` "*" gets them all)."""
+
     op: Literal["get", "set"]
     service: Name
     name: str = Field(min_length=1, max_length=64)
@@ -262,5 +312,5 @@ class TickDone(Msg):
 MODELS: tuple[type[Msg], ...] = (
     Odometry, BumperContact, CameraState, CameraFrameHeader, TrialEvent, MotionCommand, CameraCommand,
     Sightings, Obstacles, Bid, Decision, TargetAnnouncement, TargetStatus, MapSnapshot, BlockedEdge,
-    ServiceStatus, ParamRequest, Tick, TickDone,
+    MapRequest, MapReply, ServiceStatus, ParamRequest, ParamReply, Tick, TickDone,
 )

@@ -13,11 +13,12 @@ SERVICES: dict[str, str] = {
     "vision": "services.vision.service:Vision",
     "visual_memory": "services.visual_memory:VisualMemory",
     "target_tracker": "services.target_tracker:TargetTracker",
+    "map_manager": "services.map_manager.service:MapManager",
 }
 
 # the services a trial runs, in the order they are started
 DEFAULT_SERVICES: tuple[str, ...] = (
-    "coordinator", "communicator", "pilot", "vision", "visual_memory", "target_tracker",
+    "coordinator", "communicator", "pilot", "vision", "visual_memory", "map_manager", "target_tracker",
 )
 
 

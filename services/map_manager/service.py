@@ -1,0 +1,125 @@
+"""The Map Manager as a service (paper section 5.1).
+
+It consumes the viewframes - Vision's sightings and the Visual Memory's -
+feeds them to :class:`~services.map_manager.mapcore.MapCore`, and publishes
+the fuzzy egocentric location of every located landmark (seen or computed
+through the beta-coefficient network) and, when it changes, a snapshot of
+the map.  It answers diverting-target and quality requests (request and
+reply topics, so lockstep runs stay deterministic) and takes the Pilot's
+blocked-edge reports.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import (Arc, BlockedEdge, DivertingTarget, LandmarkSighting, MapReply, MapRequest, MapSnapshot,
+                              Sightings)
+from services.core.fuzzy import Fuzzy, imprecision
+from services.map_manager.mapcore import DEFAULTS, MapCore
+from services.runtime.service import Context, Service
+
+
+class MapManagerParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    vision_fresh_s: float = Field(default=0.25, gt=0, description="a Vision sighting this recent is in the viewframe")
+    memory_fresh_s: float = Field(default=0.5, gt=0, description="... a Visual Memory one")
+    snapshot_period_s: float = Field(default=1.0, gt=0, description="publish the snapshot at least this often")
+    core: dict = Field(default_factory=dict, description=f"MapCore parameters: {', '.join(sorted(DEFAULTS))}")
+
+
+def _fz(msg) -> Fuzzy:
+    return Fuzzy.from_msg(msg)
+
+
+class MapManager(Service):
+    name = "map_manager"
+    inputs = ("vision/sightings", "visual_memory/sightings", "pilot/blocked_edge", "*/map_request")
+    period = 0.1
+    Params = MapManagerParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.core = MapCore(self.p.core)
+        self.vision: dict[int, tuple[Fuzzy, Fuzzy]] = {}
+        self.memory: dict[int, tuple[Fuzzy, Fuzzy]] = {}
+        self.vision_t = self.memory_t = -1e9
+        self.requests: list[tuple[str, MapRequest]] = []
+        self._last_snapshot: MapSnapshot | None = None
+        self._snapshot_due = 0.0
+        self.answered = 0
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Sightings):
+            view = {s.code: (_fz(s.distance), _fz(s.heading)) for s in msg.sightings}
+            if topic == "vision/sightings":
+                self.vision, self.vision_t = view, ctx.now
+            else:
+                self.memory, self.memory_t = view, ctx.now
+        elif isinstance(msg, BlockedEdge):
+            self.core.block_edge(msg.a, msg.b)
+        elif isinstance(msg, MapRequest):
+            self.requests.append((sender, msg))
+
+    def viewframe(self, now: float) -> dict[int, tuple[Fuzzy, Fuzzy]]:
+        view = dict(self.memory) if now - self.memory_t <= self.p.memory_fresh_s else {}
+        if now - self.vision_t <= self.p.vision_fresh_s:
+            view.update(self.vision)
+        return view
+
+    def on_tick(self, ctx: Context) -> None:
+        self.core.update(self.viewframe(ctx.now))
+        out = []
+        for code, (d, h) in sorted(self.core.locations().items()):
+            out.append(LandmarkSighting(code=code, distance=d.to_msg(), heading=h.to_msg(), source="map",
+                                        imprecision=min(1.0, imprecision(d, h))))
+        ctx.publish("locations", Sightings, sightings=tuple(out))
+        for sender, req in self.requests:
+            self.answer(ctx, sender, req)
+        self.requests.clear()
+        self.publish_snapshot(ctx)
+
+    def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
+        if req.kind == "quality":
+            ctx.publish("reply", MapReply, request_id=req.request_id, requester=sender, kind="quality",
+                        quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
+        else:
+            if req.target is None:
+                dt = DivertingTarget(kind="none", reason="no target given")
+            else:
+                dt = self.diverting(req.target)
+            ctx.publish("reply", MapReply, request_id=req.request_id, requester=sender, kind="diverting_target",
+                        diverting=dt)
+        self.answered += 1
+
+    def diverting(self, target: int) -> DivertingTarget:
+        r = self.core.diverting_target(target)
+        kind = r.get("kind")
+        if kind == "edge":
+            return DivertingTarget(kind="edge", left=int(r["left"]), right=int(r["right"]))
+        if kind == "direction":
+            h = math.atan2(math.sin(r["heading"]), math.cos(r["heading"]))
+            return DivertingTarget(kind="direction", heading=h, reason=str(r.get("reason", "")))
+        if kind == "landmark":
+            return DivertingTarget(kind="landmark", code=int(r["code"]))
+        return DivertingTarget(kind="none", reason=str(r.get("reason", "")))
+
+    def publish_snapshot(self, ctx: Context) -> None:
+        snap = self.core.snapshot()
+        regions = [tuple(int(v) for v in r) for r in snap["regions"]]
+        arcs = tuple(Arc(a=regions[a["regions"][0]], b=regions[a["regions"][1]],
+                         edge=(int(a["edge"][0]), int(a["edge"][1])),
+                         cost=None if a["cost"] == "inf" else float(a["cost"])) for a in snap["arcs"])
+        fields = dict(regions=tuple(regions), arcs=arcs,
+                      beta_units=tuple((*(int(v) for v in u["abc"]), int(u["d"])) for u in snap["beta_units"]),
+                      blocked=tuple(tuple(int(v) for v in e) for e in snap["blocked"]),
+                      located=tuple(int(c) for c in snap["located"]), refused=int(snap["refused_total"]))
+        last = self._last_snapshot
+        changed = last is None or any(getattr(last, k) != v for k, v in fields.items())
+        if changed or ctx.now >= self._snapshot_due:
+            self._last_snapshot = ctx.publish("snapshot", MapSnapshot, **fields)
+            self._snapshot_due = ctx.now + self.p.snapshot_period_s
+
+    def status_extra(self) -> dict[str, int]:
+        return {"answered": self.answered}

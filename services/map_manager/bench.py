@@ -17,8 +17,12 @@
   same units computed by Cramer's rule in the plain interval arithmetic of
   3.2.1 (``naive_*``).
 * ``update_ms`` -- one :meth:`MapCore.update` with N landmarks all in the
-  sightings (a jittered 2 m grid, the robot inside it, 10 % / 3 degrees
-  imprecision, the measurement error uniform within 30 % of the support),
+  sightings (a jittered 2 m grid, the robot inside it, every location known
+  to +-0.2 m in distance and across -- as from the Visual Memory after
+  seeing them close; distance-proportional imprecision from a single
+  viewpoint makes far landmarks of a 1000-point grid metres wide and the map
+  is rebuilt at every frame -- the measurement error uniform within 30 % of
+  the support),
   after the map is built (median over updates, the robot moving a little
   each time, so repairs and rebuilds triggered by noise are included; their
   counts are in ``detail``).
@@ -176,17 +180,25 @@ def grid_world(n: int, rng, spacing: float = 2.0) -> np.ndarray:
 
 
 def sightings_of(world: np.ndarray, robot: np.ndarray, heading: float, codes, rng,
-                 sd: float = 0.10, sh: float = math.radians(3.0), noise: float = 0.3) -> dict:
+                 sd: float = 0.10, sh: float = math.radians(3.0), noise: float = 0.3,
+                 absolute: float | None = None) -> dict:
+    """Fuzzy sightings (codes i + 1) of world points from the robot's pose.
+
+    ``sd`` relative distance and ``sh`` heading support half-widths, or, with
+    ``absolute``, half-widths of that many metres both ways (sd = sh = a / r)."""
     out = {}
     c, s = math.cos(-heading), math.sin(-heading)
     for i in codes:
         dx, dy = world[i] - robot
         x, y = c * dx - s * dy, s * dx + c * dy
-        out[i + 1] = noisy_sighting(math.hypot(x, y), math.atan2(y, x), sd, sh, rng, noise)
+        r = math.hypot(x, y)
+        if absolute is not None:
+            sd = sh = min(absolute / max(r, 1e-9), 0.5)
+        out[i + 1] = noisy_sighting(r, math.atan2(y, x), sd, sh, rng, noise)
     return out
 
 
-def speed(n: int, updates: int = 5, seed: int = 2) -> dict:
+def speed(n: int, updates: int = 5, seed: int = 2, absolute: float | None = 0.2) -> dict:
     """update_ms and propagate_ms for n landmarks (see module doc)."""
     from services.map_manager.mapcore import MapCore
 
@@ -196,19 +208,19 @@ def speed(n: int, updates: int = 5, seed: int = 2) -> dict:
     heading = 0.1
     m = MapCore()
     t0 = time.perf_counter()
-    m.update(sightings_of(world, robot, heading, range(n), rng))
+    m.update(sightings_of(world, robot, heading, range(n), rng, absolute=absolute))
     build_ms = 1e3 * (time.perf_counter() - t0)
     times = []
     for _ in range(updates):
         robot = robot + rng.uniform(-0.2, 0.2, 2)
         heading += rng.uniform(-0.1, 0.1)
-        s = sightings_of(world, robot, heading, range(n), rng)
+        s = sightings_of(world, robot, heading, range(n), rng, absolute=absolute)
         t0 = time.perf_counter()
         m.update(s)
         times.append(1e3 * (time.perf_counter() - t0))
     # full propagation from one region's three landmarks
     reg = min(m.tri.triangles(), key=lambda t: sum(math.hypot(*world[c - 1]) for c in t))
-    s = sightings_of(world, robot, heading, [c - 1 for c in reg], rng)
+    s = sightings_of(world, robot, heading, [c - 1 for c in reg], rng, absolute=absolute)
     net = m.net
     prop = []
     for _ in range(3):

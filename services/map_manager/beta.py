@@ -65,8 +65,9 @@ from services.core.fuzzy import LEVELS, NL, TWO_PI, Fuzzy
 
 LEVEL_07 = int(np.argmin(np.abs(LEVELS - 0.7)))  # index of the 0.7 alpha-cut (eq. 3)
 
-K_BETA = 12  # half-planes enclosing a beta alpha-cut
+K_BETA = 8  # half-planes enclosing a beta alpha-cut
 K_OUT = 12  # half-planes enclosing an estimate alpha-cut
+K_SCREEN = 4  # half-planes of the propagation's screening pass (looser, so never optimistic)
 DEFAULT_MARGIN = (0.01, 0.3)
 DEFAULT_PHI_SAMPLES = 3
 
@@ -126,6 +127,24 @@ def _interval_cos(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarra
     has_max = np.floor(hi / TWO_PI) >= np.ceil(lo / TWO_PI)
     has_min = np.floor((hi - math.pi) / TWO_PI) >= np.ceil((lo - math.pi) / TWO_PI)
     return np.where(has_min, -1.0, clo), np.where(has_max, 1.0, chi)
+
+
+def _interval_cos_diff(lo: np.ndarray, hi: np.ndarray, th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact range of cos(phi - th) for phi in [lo, hi] (broadcast shapes).
+
+    The end values come from the angle-difference formula (no trig on the
+    broadcast shape); the interior extremes from where lo - th falls once
+    wrapped to [-pi, pi)."""
+    w = hi - lo
+    cl, sl, chh, shh = np.cos(lo), np.sin(lo), np.cos(hi), np.sin(hi)
+    ct, st = np.cos(th), np.sin(th)
+    c1 = cl * ct + sl * st
+    c2 = chh * ct + shh * st
+    a = np.mod(lo - th + math.pi, TWO_PI) - math.pi  # [-pi, pi)
+    b = a + w
+    has_max = ((a <= 0.0) & (b >= 0.0)) | (b >= TWO_PI)
+    has_min = (b >= math.pi) | (a <= -math.pi)
+    return np.where(has_min, -1.0, np.minimum(c1, c2)), np.where(has_max, 1.0, np.maximum(c1, c2))
 
 
 def _sector_samples(loc: np.ndarray, phi_samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -271,14 +290,17 @@ def poly_beta_box(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def apply_beta(poly: np.ndarray, mid: np.ndarray, loc3: np.ndarray, centers: np.ndarray | None = None) -> np.ndarray:
+def apply_beta(poly: np.ndarray, mid: np.ndarray, loc3: np.ndarray, centers: np.ndarray | None = None,
+               k_out: int = K_OUT) -> np.ndarray:
     """Equation (2) with tight outer alpha-cuts, vectorised.
 
     ``poly`` (U, L, K_BETA, 2) beta polygons, ``mid`` (U, 3) crisp beta of the
     cores, ``loc3`` (U, 3, 4, L) current fuzzy locations of A, B, C.  L is any
     number of levels (all of LEVELS, or a selection of them); ``centers``
     (U, 3, 2) are the cartesian core midpoints of A, B, C (default: from the
-    last level given), used only to orient the half-planes.  Returns the
+    last level given), used only to orient the half-planes; ``k_out`` the
+    number of half-planes (4: the radial/tangential box, a cheap but looser
+    outer bound, used to screen candidates).  Returns the
     loc array (U, 4, L) of D.  Nesting across levels is *not* enforced here
     (see :func:`nest`)."""
     U, L = poly.shape[0], poly.shape[1]
@@ -288,21 +310,22 @@ def apply_beta(poly: np.ndarray, mid: np.ndarray, loc3: np.ndarray, centers: np.
     c = loc_center_xy(loc3) if centers is None else centers  # (U, 3, 2)
     cen = np.einsum("ui,uij->uj", mid, c)
     tc = np.arctan2(cen[:, 1], cen[:, 0])  # (U,)
-    theta = tc[:, None] + _KO  # (U, K)
-    r_lo, r_hi = loc3[:, :, 0, :], loc3[:, :, 1, :]  # (U, 3, L)
-    p_lo, p_hi = loc3[:, :, 2, :], loc3[:, :, 3, :]
-    # exact range of <P_i, d_k> over the sector: r * cos(phi - t_k)
+    theta = tc[:, None] + (_KO if k_out == K_OUT else TWO_PI * np.arange(k_out) / k_out)  # (U, K)
+    # layout (U, L, 3, K): levels, points, directions
+    r_lo = np.swapaxes(loc3[:, :, 0, :], 1, 2)[..., None]  # (U, L, 3, 1)
+    r_hi = np.swapaxes(loc3[:, :, 1, :], 1, 2)[..., None]
+    p_lo = np.swapaxes(loc3[:, :, 2, :], 1, 2)[..., None]
+    p_hi = np.swapaxes(loc3[:, :, 3, :], 1, 2)[..., None]
     th = theta[:, None, None, :]  # (U, 1, 1, K)
-    cl, ch = _interval_cos(p_lo[..., None] - th, p_hi[..., None] - th)  # (U, 3, L, K)
-    rl, rh = r_lo[..., None], r_hi[..., None]
-    M = np.where(ch >= 0.0, rh * ch, rl * ch)
-    m = np.where(cl >= 0.0, rl * cl, rh * cl)
+    # exact range of <P_i, d_k> = r cos(phi - t_k) over the sector
+    cl, ch = _interval_cos_diff(p_lo, p_hi, th)  # (U, L, 3, K)
+    M = np.where(ch >= 0.0, r_hi * ch, r_lo * ch)
+    m = np.where(cl >= 0.0, r_lo * cl, r_hi * cl)
     # beta polygon vertices with the third component: (U, L, V, 3)
     b3 = np.concatenate([poly, 1.0 - poly.sum(axis=-1, keepdims=True)], axis=-1)
-    bb = b3[:, :, :, None, :]  # (U, L, V, 1, 3)
-    Mk = np.moveaxis(M, 1, -1)[:, :, None, :, :]  # (U, L, 1, K, 3)
-    mk = np.moveaxis(m, 1, -1)[:, :, None, :, :]
-    g = np.where(bb >= 0.0, bb * Mk, bb * mk).sum(axis=-1)  # (U, L, V, K)
+    # sum_i max(b_i M_i, b_i m_i) = b+ . M - b- . m  (M >= m), as batched matmuls
+    bp, bn = np.maximum(b3, 0.0), np.maximum(-b3, 0.0)
+    g = np.matmul(bp, M) - np.matmul(bn, m)  # (U, L, V, K)
     h = g.max(axis=2)  # (U, L, K)
     thl = np.broadcast_to(theta[:, None, :], h.shape)
     V = _halfplane_vertices(h, thl)  # (U, L, K, 2)
@@ -420,7 +443,8 @@ class BetaNetwork:
         if not sightings:
             return np.zeros(0, dtype=np.int64)
         idx = np.fromiter((self.object_unit(c) for c in sightings), dtype=np.int64, count=len(sightings))
-        locs = np.stack([v if isinstance(v, np.ndarray) else loc_from_fuzzy(*v) for v in sightings.values()])
+        locs = np.array([v if isinstance(v, np.ndarray) else (v[0].lo, v[0].hi, v[1].lo, v[1].hi)
+                         for v in sightings.values()], dtype=float)
         self.est[idx] = locs
         self.imp[idx] = imprecision_loc(locs, self.lam, self.beta)
         self.source[idx] = SIGHTED
@@ -466,7 +490,7 @@ class BetaNetwork:
             abc, d = configs[k]
             key = self.key(abc, d)
             if not bs.ok[j]:
-                self.refused[key] = (bs.reasons[j], float(imprecision_loc(L4[j], self.lam, self.beta).sum()))
+                self.refused[key] = (bs.reasons[j], float(imprecision_loc(L4[j], self.lam, self.beta).sum()))  # eq. (3) sum
                 self.counters["beta_refused"] += 1
                 out[k] = (False, bs.reasons[j])
                 continue
@@ -512,8 +536,9 @@ class BetaNetwork:
         Each round evaluates, in one vectorised batch, every beta-unit whose
         three inputs are located and one of which changed (all units in the
         first round): first at the 0.7 alpha-cut only (that is all eq. (3)
-        needs), then fully for the best candidate of each target whose
-        imprecision it beats by ``rel_tol``."""
+        needs) with the looser radial/tangential box (``K_SCREEN``), then fully
+        for the best candidate of each target whose imprecision it beats by
+        ``rel_tol``; the full estimate must beat it too to be kept."""
         self.counters["propagations"] += 1
         n = self.n_units
         if n == 0:
@@ -533,7 +558,7 @@ class BetaNetwork:
             rounds += 1
             loc3 = self.est[ins[idx]]
             centers = loc_center_xy(loc3)
-            scr = apply_beta(self.u_poly[idx][:, L7], self.u_mid[idx], loc3[..., L7], centers)
+            scr = apply_beta(self.u_poly[idx][:, L7], self.u_mid[idx], loc3[..., L7], centers, k_out=K_SCREEN)
             imp_c = _imprecision_cut(scr, self.lam, self.beta)
             tgt = out[idx]
             cur = self.imp[tgt]

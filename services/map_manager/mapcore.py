@@ -22,7 +22,6 @@ from services.map_manager.beta import (
     SIGHTED,
     UNLOCATED,
     BetaNetwork,
-    imprecision_loc,
     loc_center_xy,
     loc_to_fuzzy,
 )
@@ -43,6 +42,8 @@ DEFAULTS: dict = {
     "full_check_every": 25,  # updates between full constraint checks (the paper's periodic check)
     "beta_from_computed": False,  # create beta-units from computed locations too (default: sightings only)
     "retry_improvement": 0.9,  # retry a refused configuration when its imprecision drops below this factor
+    "retry_every": 10,  # ... and at most once in this many updates
+    "max_new_units": 0,  # most beta-units created per update (0: no limit)
     "default_cost": 1.0,
     "virtual_cost": 100.0,
     "virtual_count": 8,
@@ -77,8 +78,8 @@ class MapCore:
         self._check: FastCheck | None = None
         self._graph: TopoGraph | None = None
         self._graph_key = None
-        self._pairs_version = -1
         self._todo: list[tuple[tuple, Hashable]] = []
+        self._refused_at: dict[tuple, int] = {}
         self.counters = {"updates": 0, "rebuilds": 0, "reoptimisations": 0, "insertions": 0,
                          "map_starts": 0, "repairs": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0}
         self.last_violations: list[str] = []
@@ -164,22 +165,35 @@ class MapCore:
                 self._rebuild()
                 return
         elif ncol:
-            tri.optimise(self.p["col_hysteresis"])
+            tri.flip_edges(self._check.flagged, self.p["col_hysteresis"])
             self.counters["reoptimisations"] += 1
 
     def _create_beta_units(self) -> None:
         """Twin beta-units ABC/D and ACD/B for each pair of adjacent regions."""
         tri, net = self.tri, self.net
-        if self._pairs_version != tri.version:
-            self._pairs_version = tri.version
+        if tri.added:
+            # new adjacent pairs involve at least one new region
             todo = []
-            for (a, b), r1, r2 in tri.adjacent_pairs():
-                d = Triangulation._third(r2, a, b)
-                c = Triangulation._third(r1, a, b)
-                for abc, t in ((r1, d), (r2, c)):
-                    if not net.has_unit(abc, t):
-                        todo.append((abc, t))
-            self._todo = todo
+            seen = set()
+            tris, half = tri.tris, tri.half
+            for t in tri.added:
+                r1 = tris.get(t)
+                if r1 is None:
+                    continue
+                for a, b in ((r1[0], r1[1]), (r1[1], r1[2]), (r1[2], r1[0])):
+                    t2 = half.get((b, a))
+                    if t2 is None or (min(t, t2), max(t, t2)) in seen:
+                        continue
+                    seen.add((min(t, t2), max(t, t2)))
+                    r2 = tris[t2]
+                    d = Triangulation._third(r2, a, b)
+                    c = Triangulation._third(r1, a, b)
+                    for abc, x in ((r1, d), (r2, c)):
+                        if not net.has_unit(abc, x):
+                            todo.append((abc, x))
+            tri.added.clear()
+            known = {net.key(*cfg) for cfg in self._todo}
+            self._todo += [cfg for cfg in todo if net.key(*cfg) not in known]
         if not self._todo:
             return
         src = net.source
@@ -192,16 +206,25 @@ class MapCore:
             if all(ok_src(i) for i in ids):
                 key = net.key(abc, t)
                 if key in net.refused:
-                    now = float(imprecision_loc(net.est[ids], self.p["lam"], self.p["beta"]).sum())
-                    if now >= net.refused[key][1] * self.p["retry_improvement"]:
+                    last = self._refused_at.get(key, -10**9)
+                    now = float(net.imp[ids].sum())
+                    if (self.counters["updates"] - last < self.p["retry_every"]
+                            or now >= net.refused[key][1] * self.p["retry_improvement"]):
                         keep.append((abc, t))
                         continue
                 ready.append((abc, t))
             else:
                 keep.append((abc, t))
+        cap = int(self.p["max_new_units"])
+        if cap > 0 and len(ready) > cap:  # bound an update's latency; the rest wait
+            keep += ready[cap:]
+            ready = ready[:cap]
         if ready:
             res = net.create_units(ready)
-            keep += [cfg for cfg, (ok, _) in zip(ready, res) if not ok]
+            for cfg, (ok, _) in zip(ready, res):
+                if not ok:
+                    keep.append(cfg)
+                    self._refused_at[net.key(*cfg)] = self.counters["updates"]
         self._todo = keep
 
     # ------------------------------------------------------------ questions

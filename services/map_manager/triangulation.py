@@ -117,6 +117,11 @@ class Triangulation:
         self.pos: dict[Hashable, tuple[float, float]] = {}
         self.tris: dict[int, tuple] = {}
         self.half: dict[tuple, int] = {}  # directed edge (a, b) -> triangle id
+        self.bnd: set[tuple] = set()  # directed boundary edges (no twin)
+        self.vcount: dict = {}  # vertex -> number of regions it is a corner of
+        self._last: int | None = None  # a recent triangle, where point walks start
+        self.added: list[int] = []  # ids of triangles added (consumers may clear it)
+        self._vcache: tuple[int, frozenset] = (-1, frozenset())
         self.fixed: set[frozenset] = set()
         self.pending: list = []  # points not yet triangulable (fewer than 3 non-collinear)
         self._next = 0
@@ -130,14 +135,19 @@ class Triangulation:
         t.pos = dict(self.pos)
         t.tris = dict(self.tris)
         t.half = dict(self.half)
+        t.bnd = set(self.bnd)
+        t.vcount = dict(self.vcount)
+        t._last = self._last
         t.fixed = set(self.fixed)
         t.pending = list(self.pending)
         t._next = self._next
         return t
 
     @property
-    def vertices(self) -> set:
-        return {v for t in self.tris.values() for v in t}
+    def vertices(self) -> frozenset:
+        if self._vcache[0] != self.version:
+            self._vcache = (self.version, frozenset(self.vcount))
+        return self._vcache[1]
 
     def triangles(self) -> list[tuple]:
         return list(self.tris.values())
@@ -148,17 +158,39 @@ class Triangulation:
         t = self._next
         self._next += 1
         self.tris[t] = (a, b, c)
-        self.half[(a, b)] = t
-        self.half[(b, c)] = t
-        self.half[(c, a)] = t
+        half, bnd = self.half, self.bnd
+        for e in ((a, b), (b, c), (c, a)):
+            half[e] = t
+            tw = (e[1], e[0])
+            if tw in half:
+                bnd.discard(tw)
+            else:
+                bnd.add(e)
+        vc = self.vcount
+        for v in (a, b, c):
+            vc[v] = vc.get(v, 0) + 1
+        self._last = t
+        self.added.append(t)
         self.version += 1
         return t
 
     def _remove(self, t: int) -> tuple:
         a, b, c = self.tris.pop(t)
+        half, bnd = self.half, self.bnd
         for e in ((a, b), (b, c), (c, a)):
-            if self.half.get(e) == t:
-                del self.half[e]
+            if half.get(e) == t:
+                del half[e]
+            bnd.discard(e)
+            tw = (e[1], e[0])
+            if tw in half:
+                bnd.add(tw)
+        vc = self.vcount
+        for v in (a, b, c):
+            vc[v] -= 1
+            if vc[v] == 0:
+                del vc[v]
+        if self._last == t:
+            self._last = None
         self.version += 1
         return a, b, c
 
@@ -186,7 +218,7 @@ class Triangulation:
 
     def boundary(self) -> list[tuple]:
         """Directed boundary edges (interior on their left)."""
-        return [e for e in self.half if (e[1], e[0]) not in self.half]
+        return list(self.bnd)
 
     # -------------------------------------------------------------- building
     def build(self, points: dict, fixed: Iterable[frozenset] = ()) -> None:
@@ -196,12 +228,15 @@ class Triangulation:
         self.pos = {k: (float(v[0]), float(v[1])) for k, v in points.items()}
         self.tris.clear()
         self.half.clear()
+        self.bnd.clear()
+        self.vcount.clear()
+        self._last = None
         self.pending = []
         self.version += 1
         self.fixed = {frozenset(e) for e in fixed}
         order = sorted(self.pos, key=lambda k: (self.pos[k][0], self.pos[k][1]))
         for k in order:
-            self._insert(k)
+            self._insert(k, convex=True)
         for e in list(self.fixed):
             a, b = tuple(e)
             if a in self.pos and b in self.pos and not self.has_edge(a, b):
@@ -234,19 +269,19 @@ class Triangulation:
                     self.optimise()
         return kind
 
-    def _insert(self, code) -> str:
+    def _insert(self, code, convex: bool = False) -> str:
         p = self.pos[code]
         if not self.tris:
             self.pending.append(code)
             return self._try_start()
-        # duplicate position
-        for v in self.vertices:
-            q = self.pos[v]
-            if abs(q[0] - p[0]) < 1e-9 and abs(q[1] - p[1]) < 1e-9:
-                self.counters["skipped_duplicate"] += 1
-                self.pending.append(code)
-                return "duplicate"
-        t, where = self.locate(p)
+        t, where = self.locate(p, convex=convex)
+        if t is not None:  # a landmark at the position of a corner is not inserted
+            for v in self.tris[t]:
+                q = self.pos[v]
+                if abs(q[0] - p[0]) < 1e-9 and abs(q[1] - p[1]) < 1e-9:
+                    self.counters["skipped_duplicate"] += 1
+                    self.pending.append(code)
+                    return "duplicate"
         new: list[int] = []
         if t is not None and where is None:  # strictly inside: Fig. 8
             a, b, c = self._remove(t)
@@ -282,7 +317,7 @@ class Triangulation:
             pend, self.pending = self.pending, []
             for k in pend:
                 if k != code:
-                    self._insert(k)
+                    self._insert(k, convex)
         return kind
 
     def _try_start(self) -> str:
@@ -301,11 +336,37 @@ class Triangulation:
                 return "inside"
         return "pending"
 
-    def locate(self, p) -> tuple[int | None, tuple | None]:
+    def locate(self, p, convex: bool = False) -> tuple[int | None, tuple | None]:
         """Triangle containing p: (tid, None) strictly inside, (tid, (a, b))
-        on edge ab of tid, (None, None) outside every region."""
+        on edge ab of tid, (None, None) outside every region.
+
+        Walks from a recent triangle towards p across the edge p is beyond;
+        if the walk leaves the map and the map is not known to be convex
+        (``convex``), or it takes too long, every region is tested."""
         if not self.tris:
             return None, None
+        t = self._last if self._last in self.tris else next(iter(self.tris))
+        pos, half = self.pos, self.half
+        limit = 4 * int(math.sqrt(len(self.tris))) + 64
+        for _ in range(limit):
+            tri = self.tris[t]
+            pa, pb, pc = pos[tri[0]], pos[tri[1]], pos[tri[2]]
+            o = (orient(pa, pb, p), orient(pb, pc, p), orient(pc, pa, p))
+            k = min(range(3), key=o.__getitem__)
+            if o[k] >= -AREA_EPS:
+                if min(o) > AREA_EPS:
+                    return t, None
+                e = min(range(3), key=lambda i: abs(o[i]))
+                return t, (tri[e], tri[(e + 1) % 3])
+            nb = half.get((tri[(k + 1) % 3], tri[k]))
+            if nb is None:
+                if convex:
+                    return None, None
+                break
+            t = nb
+        return self._locate_all(p)
+
+    def _locate_all(self, p) -> tuple[int | None, tuple | None]:
         ids = np.fromiter(self.tris.keys(), dtype=np.int64, count=len(self.tris))
         tri = list(self.tris.values())
         P = np.array([[self.pos[v] for v in t] for t in tri])  # (T, 3, 2)
@@ -317,7 +378,6 @@ class Triangulation:
         hit = np.nonzero(inside)[0]
         if hit.size == 0:
             return None, None
-        # prefer a strict hit
         strict = hit[np.all(o[hit] > AREA_EPS, axis=1)]
         if strict.size:
             return int(ids[strict[0]]), None
@@ -376,24 +436,66 @@ class Triangulation:
                 # the edges of the quadrilateral may now be improvable
                 stack.extend([(a, d), (d, b), (b, c), (c, a)])
 
+    def flip_edges(self, edges: Iterable[tuple], hysteresis: float | None = None) -> int:
+        """Re-optimise around the given edges only (Fig. 10's pairwise step):
+        flip each that still gains more than ``hysteresis``, then check the
+        quadrilateral's edges recursively."""
+        eps = self.col_eps if hysteresis is None else hysteresis
+        stack = list(edges)[::-1]
+        flips = guard = 0
+        while stack and guard < 100_000:
+            guard += 1
+            a, b = stack.pop()
+            gain, cd = self._flip_gain(a, b)
+            if cd is not None and gain > eps:
+                c, d = self._flip(a, b)
+                flips += 1
+                stack.extend([(a, d), (d, b), (b, c), (c, a)])
+        return flips
+
     def optimise(self, hysteresis: float | None = None) -> int:
         """Flip until no adjacent pair can be improved (global re-optimisation).
 
-        Terminates: every flip lowers the maximum of the pair, so the sorted
-        vector of collinearities decreases lexicographically."""
+        Each pass scores every flippable edge at once (vectorised) and flips
+        the improving ones, best first, that do not share a region with an
+        earlier flip of the pass.  Terminates: every flip lowers the maximum
+        collinearity of its pair, so the sorted vector of collinearities
+        decreases lexicographically."""
         eps = self.col_eps if hysteresis is None else hysteresis
         flips = 0
-        changed = True
-        while changed and flips < 100_000:
-            changed = False
-            for (a, b) in list(self.half):
-                if (a, b) not in self.half or (b, a) not in self.half:
+        for _ in range(100_000):
+            pairs, quads = [], []
+            half, pos, tris = self.half, self.pos, self.tris
+            for (a, b), t in half.items():
+                t2 = half.get((b, a))
+                if t2 is None or t > t2 or frozenset((a, b)) in self.fixed:
+                    continue
+                c = self._third(tris[t], a, b)
+                d = self._third(tris[t2], a, b)
+                pairs.append((a, b))
+                quads.append((pos[a], pos[b], pos[c], pos[d]))
+            if not pairs:
+                break
+            g = _flip_gains(np.array(quads, dtype=float).reshape(-1, 4, 2))
+            cand = np.nonzero(g > eps)[0]
+            if cand.size == 0:
+                break
+            touched: set[int] = set()
+            did = 0
+            for i in cand[np.argsort(-g[cand])].tolist():
+                a, b = pairs[i]
+                t1, t2 = half.get((a, b)), half.get((b, a))
+                if t1 is None or t2 is None or t1 in touched or t2 in touched:
                     continue
                 gain, cd = self._flip_gain(a, b)
-                if cd is not None and gain > eps:
-                    self._flip(a, b)
-                    flips += 1
-                    changed = True
+                if cd is None or gain <= eps:
+                    continue
+                c, d = self._flip(a, b)
+                touched.update((half[(a, d)], half[(d, b)]))
+                did += 1
+            flips += did
+            if not did:
+                break
         return flips
 
     def repair(self, max_steps: int = 1000) -> int:
@@ -595,15 +697,23 @@ class FastCheck:
 
     def __init__(self, tri: Triangulation):
         self.version = tri.version
-        self.codes = list(tri.vertices)
+        self.codes = list(tri.vcount)
         ix = {c: i for i, c in enumerate(self.codes)}
-        self.T = np.array([[ix[v] for v in t] for t in tri.tris.values()], dtype=np.int64).reshape(-1, 3)
+        tris, half, fixed = tri.tris, tri.half, tri.fixed
+        self.T = np.array([ix[v] for t in tris.values() for v in t], dtype=np.int64).reshape(-1, 3)
         quads = []
-        for (a, b), t1, t2 in tri.adjacent_pairs():
-            if frozenset((a, b)) in tri.fixed:
+        self.edges: list[tuple] = []
+        for (a, b), t in half.items():
+            t2 = half.get((b, a))
+            if t2 is None or t > t2 or (fixed and frozenset((a, b)) in fixed):
                 continue
-            quads.append([ix[a], ix[b], ix[Triangulation._third(t1, a, b)], ix[Triangulation._third(t2, a, b)]])
+            r1, r2 = tris[t], tris[t2]
+            c = r1[0] if r1[0] != a and r1[0] != b else (r1[1] if r1[1] != a and r1[1] != b else r1[2])
+            d = r2[0] if r2[0] != a and r2[0] != b else (r2[1] if r2[1] != a and r2[1] != b else r2[2])
+            self.edges.append((a, b))
+            quads.append((ix[a], ix[b], ix[c], ix[d]))
         self.Q = np.array(quads, dtype=np.int64).reshape(-1, 4)
+        self.flagged: list[tuple] = []
         bnd = tri.boundary()
         nxt = {a: b for a, b in bnd}
         self.B = np.array([[ix[a], ix[b], ix[nxt[b]]] for a, b in bnd if b in nxt], dtype=np.int64).reshape(-1, 3)
@@ -639,9 +749,12 @@ class FastCheck:
             if np.any(-_turn(a, b, c) > np.maximum(tolerance * _len(a, b) * _len(b, c), AREA_EPS)):
                 bad.append("hull covering: boundary is not convex")
         ncol = 0
+        self.flagged = []
         if len(self.Q):
             g = _flip_gains(P[self.Q])
-            ncol = int(np.sum(g > hysteresis))
+            hit = np.nonzero(g > hysteresis)[0]
+            ncol = int(hit.size)
+            self.flagged = [self.edges[i] for i in hit[np.argsort(-g[hit])].tolist()]
         return bad, ncol
 
 

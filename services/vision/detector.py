@@ -58,6 +58,7 @@ class DetectorParams:
     cell_margin: float = 0.22         # a code sample must be this fraction of the contrast from the threshold
     min_thresholds: int = 1           # thresholds at which the pattern must be found
     max_view_deg: float = 78.0        # most oblique label accepted (foreshortening)
+    paper_margin: float = 0.25        # the sheet's top and bottom margins: at least this fraction of the contrast above the threshold
 
 
 @dataclass(frozen=True)
@@ -369,10 +370,11 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         return _reject("gaps")
     if not _light(g[4:], T, 0.8):
         return _reject("quiet sides")
-    # above and below the bars: the sheet's margins
+    # above and below the bars and the code: the sheet's margins, which must
+    # look like paper (a bar cut short by an occluder ends on something else)
     qy = 0.5 * L.QUIET_Y_M / L.BAR_HEIGHT_M
-    v, u = col_at(np.arange(9) + 0.5, np.array([-qy, 1.0 + qy]))
-    if not _light(_sample(gray, v, u), T, 0.8):
+    v, u = col_at(np.concatenate([np.arange(9) + 0.5, [L.CODE_CENTRE_MODULES]]), np.array([-qy, 1.0 + qy]))
+    if not _light(_sample(gray, v, u), T + p.paper_margin * contrast, 0.8):
         return _reject("quiet top/bottom")
 
     # the code: five squares, three samples each, MSB at the top

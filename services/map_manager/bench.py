@@ -236,12 +236,12 @@ def speed(n: int, updates: int = 5, seed: int = 2, absolute: float | None = 0.2)
 
 
 def run_bench(quick: bool = False) -> dict:
-    """All figures of ``qnav bench map``.  ``quick`` uses fewer trials and
-    sizes up to 100 only for the 1000-landmark update (fewer repetitions)."""
+    """All figures of ``qnav bench map``.  ``quick`` uses fewer trials,
+    samples and repetitions (the same sizes)."""
     res = tightness(trials=40 if quick else 300, samples=4000 if quick else 20000)
     res["update_ms"], res["propagate_ms"], res["detail"] = {}, {}, {}
     for n in SIZES:
-        sp = speed(n, updates=2 if quick else 5)
+        sp = speed(n, updates=(3 if quick else 8) if n >= 1000 else (5 if quick else 20))
         res["update_ms"][str(n)] = sp["update_ms"]
         res["propagate_ms"][str(n)] = sp["propagate_ms"]
         res["detail"][str(n)] = sp

@@ -233,7 +233,7 @@ class BetaSets:
 
 
 def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, phi_samples: int = DEFAULT_PHI_SAMPLES,
-              chunk: int = 16) -> BetaSets:
+              chunk: int = 4) -> BetaSets:
     """Fuzzy beta-vectors of eq. (1) for a batch ``loc4`` of shape (U, 4, 4, NL).
 
     ``loc4[u, i]`` is the fuzzy polar location of A, B, C, D (i = 0..3) when
@@ -265,7 +265,7 @@ def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, ph
         ba = (na / safe).reshape(u, NL, -1)
         bb = (nb / safe).reshape(u, NL, -1)
         # support function of the sample set in K_BETA directions
-        h = np.matmul(np.stack([ba, bb], axis=-1), _DB.T).max(axis=2)  # (u, L, K)
+        h = (ba[..., None] * _DB[:, 0] + bb[..., None] * _DB[:, 1]).max(axis=2)  # (u, L, K)
         w = h + np.roll(h, K_BETA // 2, axis=-1)
         h = h + mg[..., None] * w + 1e-12
         polys[sl] = _halfplane_vertices(h, np.broadcast_to(_TB, h.shape))
@@ -323,9 +323,13 @@ def apply_beta(poly: np.ndarray, mid: np.ndarray, loc3: np.ndarray, centers: np.
     m = np.where(cl >= 0.0, r_lo * cl, r_hi * cl)
     # beta polygon vertices with the third component: (U, L, V, 3)
     b3 = np.concatenate([poly, 1.0 - poly.sum(axis=-1, keepdims=True)], axis=-1)
-    # sum_i max(b_i M_i, b_i m_i) = b+ . M - b- . m  (M >= m), as batched matmuls
-    bp, bn = np.maximum(b3, 0.0), np.maximum(-b3, 0.0)
-    g = np.matmul(bp, M) - np.matmul(bn, m)  # (U, L, V, K)
+    # sum_i max(b_i M_i, b_i m_i) = b+ . M - b- . m  (M >= m); written out
+    # rather than as matmul, which would load BLAS and its buffers (~6 MB)
+    bp, bn = np.maximum(b3, 0.0)[..., None], np.maximum(-b3, 0.0)[..., None]  # (U, L, V, 3, 1)
+    Mv, mv = M[:, :, None], m[:, :, None]  # (U, L, 1, 3, K)
+    g = bp[..., 0, :] * Mv[..., 0, :] - bn[..., 0, :] * mv[..., 0, :]
+    for i in (1, 2):
+        g += bp[..., i, :] * Mv[..., i, :] - bn[..., i, :] * mv[..., i, :]  # (U, L, V, K)
     h = g.max(axis=2)  # (U, L, K)
     thl = np.broadcast_to(theta[:, None, :], h.shape)
     V = _halfplane_vertices(h, thl)  # (U, L, K, 2)

@@ -267,3 +267,17 @@ def test_confirmer_needs_repeated_consistent_sightings(cam):
     assert c.update([moved]) == []
     with pytest.raises(ValueError):
         Confirmer(required=4, window=3)
+
+
+def test_label_cut_by_a_low_wall_is_never_misread(cam):
+    # a wall just in front of the camera hides the lower part of the label:
+    # the code read on what is left would be wrong (25 for 22, 29 for 26,
+    # 24 for 19, 28 for 25 without the paper-margin test), so it must not be read
+    for code in (22, 26, 19, 25):
+        for wall_h in (0.33, 0.35, 0.37):
+            for wall_d in (0.3, 0.45):
+                for va in (-0.4, 0.8):
+                    occ = [Wall(wall_d, -1.0, wall_d, 1.0, wall_h)]
+                    img, tilt, _ = view(cam, 1.0, 0.05, code=code, view_angle=va, occluders=occ, tilt=-0.17,
+                                        light=1.1, seed=3)
+                    assert {d.code for d in detect(img)} <= {code}, (code, wall_h, wall_d, va)

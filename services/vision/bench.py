@@ -125,12 +125,16 @@ def _truth(view: View, i: int) -> tuple[float, float]:
 
 
 def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
-              params: DetectorParams | None = None, rp: RangeParams | None = None) -> dict:
-    """Render random views, run Vision on them, score it; see the module docstring."""
+              params: DetectorParams | None = None, rp: RangeParams | None = None,
+              camera: Camera | None = None) -> dict:
+    """Render random views, run Vision on them, score it; see the module docstring.
+
+    ``quick``: 150 frames instead of 1500.  ``camera``: another camera (e.g. a
+    worse one: ``Camera(noise_sigma=7, blur_sigma=(0.9, 1.5))``)."""
     n = n if n is not None else (150 if quick else 1500)
     rp = rp or RangeParams()
     rng = np.random.default_rng(seed)
-    cam = Camera()
+    cam = camera or Camera()
     K = cam.intrinsics
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
@@ -236,7 +240,8 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
 def main() -> None:
     import json
     import sys
-    print(json.dumps(run_bench(quick="--quick" in sys.argv), indent=2))
+    cam = Camera(noise_sigma=7.0, blur_sigma=(0.9, 1.5)) if "--harsh" in sys.argv else None
+    print(json.dumps(run_bench(quick="--quick" in sys.argv, camera=cam), indent=2))
 
 
 if __name__ == "__main__":

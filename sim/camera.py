@@ -92,7 +92,6 @@ def _scene(landmarks, occluders, cam_x: float, cam_y: float, cam_z: float):
     parts = []
     if lms:
         A = np.array(lms, float)                       # code x y s lz yaw
-        n = len(A)
         code, x, y, s, lz, lyaw = A.T
         hs = 0.5 * L.BOX_SIDE_M * s
         top = np.maximum(L.BOX_HEIGHT_M * s, lz + 0.5 * L.SHEET_H_M * s)
@@ -392,7 +391,7 @@ class Camera:
 
     def _draw_scene(self, img, sc, cam_x, cam_y, cam_z, yaw, tilt, gain0, visibility) -> None:
         W, H = self.width, self.height
-        quads, dist, sub, kind, refl, owner, codes, scales = sc
+        quads, dist, sub, kind, refl, owner, codes, _scales = sc
         n_lm = sc.n_landmarks
         f, l, u = self.basis(yaw, tilt)
         R = np.stack([f, l, u])

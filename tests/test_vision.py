@@ -127,20 +127,24 @@ def test_dim_and_bright_light(cam):
 
 def test_occluded_labels_not_detected(cam):
     wall = [Wall(1.2, -0.6, 1.2, 0.6, 0.6)]                 # fully in front
-    img, tilt, _ = view(cam, 2.5, 0.0, occluders=wall, seed=1)
+    img, _, _ = view(cam, 2.5, 0.0, occluders=wall, seed=1)
     assert detect(img) == []
-    # a box that hides the code column only: the bars are there, no code
-    img, tilt, _ = view(cam, 2.5, 0.0, occluders=box_walls(1.5, -0.07, 0.06, 0.06, 0.6), seed=1)
+    # a thin post that hides the code column only: the bars are there, no code
+    from services.vision.detector import _candidates
+    img, _, _ = view(cam, 2.5, 0.0, occluders=box_walls(1.5, -0.075, 0.03, 0.03, 0.6), seed=1)
+    assert _candidates(img, DetectorParams()) is not None
     assert detect(img) == []
+    img, _, _ = view(cam, 2.5, 0.0, seed=1)
+    assert [d.code for d in detect(img)] == [21]
     # a low wall in front does not hide it
-    img, tilt, _ = view(cam, 2.5, 0.0, occluders=[Wall(1.2, -0.6, 1.2, 0.6, 0.1)], tilt=0.0, seed=1)
+    img, _, _ = view(cam, 2.5, 0.0, occluders=[Wall(1.2, -0.6, 1.2, 0.6, 0.1)], tilt=0.0, seed=1)
     assert [d.code for d in detect(img)] == [21]
 
 
 @pytest.mark.parametrize("code", [0, 31])
 def test_invalid_codes_never_reported(cam, code):
     for d in (1.0, 2.0, 2.8):
-        img, tilt, _ = view(cam, d, 0.05, code=code, seed=int(d * 10))
+        img, _, _ = view(cam, d, 0.05, code=code, seed=int(d * 10))
         assert detect(img) == []
 
 
@@ -220,8 +224,8 @@ def test_no_false_ids_under_harsh_conditions():
         v = bench.random_view(rng)
         img = cam.render(*v.cam, v.landmarks, v.occluders, np.random.default_rng(k), light=0.35 + 0.3 * rng.random())
         codes = {lm.code for lm in v.landmarks if L.valid_code(lm.code)}
-        for s in sightings(detect(img), K, v.pan, v.cam[4], lambda c: 2.0 if c == v.landmarks[0].code and
-                           v.landmarks[0].scale == 2.0 else 1.0):
+        scales = {lm.code: lm.scale for lm in v.landmarks}
+        for s in sightings(detect(img), K, v.pan, v.cam[4], lambda c, sc=scales: sc.get(c, 1.0)):
             assert s.code in codes
 
 
@@ -278,6 +282,6 @@ def test_label_cut_by_a_low_wall_is_never_misread(cam):
             for wall_d in (0.3, 0.45):
                 for va in (-0.4, 0.8):
                     occ = [Wall(wall_d, -1.0, wall_d, 1.0, wall_h)]
-                    img, tilt, _ = view(cam, 1.0, 0.05, code=code, view_angle=va, occluders=occ, tilt=-0.17,
+                    img, _, _ = view(cam, 1.0, 0.05, code=code, view_angle=va, occluders=occ, tilt=-0.17,
                                         light=1.1, seed=3)
                     assert {d.code for d in detect(img)} <= {code}, (code, wall_h, wall_d, va)

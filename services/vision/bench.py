@@ -158,7 +158,7 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
             t1 = time.perf_counter()
             scales = {lm.code: lm.scale for lm in view.landmarks}
             dets = detect(img, params)
-            sts = sightings(dets, K, view.pan, view.cam[4], lambda c: scales.get(c, 1.0), rp)
+            sts = sightings(dets, K, view.pan, view.cam[4], lambda c, sc=scales: sc.get(c, 1.0), rp)
             t2 = time.perf_counter()
             render_ms.append(1e3 * (t1 - t0))
             frame_ms.append(1e3 * (t2 - t1))

@@ -151,7 +151,6 @@ def _candidates(gray: np.ndarray, p: DetectorParams):
     # first bar (the left quiet zone) and in the gap before the code
     m = (x1 - x0).astype(np.float32) / 9.0
     gap = 0.5 * (cen[:, 1:] + cen[:, :-1])
-    H = gray.shape[0]
     rows_i = rr[:, None]
     bars_v = gray[rows_i, np.rint(cen).astype(np.int64)].astype(np.float32)
     gaps_v = gray[rows_i, np.rint(gap).astype(np.int64)].astype(np.float32)

@@ -14,11 +14,14 @@ SERVICES: dict[str, str] = {
     "visual_memory": "services.visual_memory:VisualMemory",
     "target_tracker": "services.target_tracker:TargetTracker",
     "map_manager": "services.map_manager.service:MapManager",
+    "risk_manager": "services.risk_manager:RiskManager",
+    "rescuer": "services.rescuer:Rescuer",
 }
 
 # the services a trial runs, in the order they are started
 DEFAULT_SERVICES: tuple[str, ...] = (
     "coordinator", "communicator", "pilot", "vision", "visual_memory", "map_manager", "target_tracker",
+    "risk_manager", "rescuer",
 )
 
 

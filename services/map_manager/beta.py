@@ -70,6 +70,7 @@ K_OUT = 12  # half-planes enclosing an estimate alpha-cut
 K_SCREEN = 4  # half-planes of the propagation's screening pass (looser, so never optimistic)
 DEFAULT_MARGIN = (0.01, 0.3)
 DEFAULT_PHI_SAMPLES = 3
+DEFAULT_SPLIT = 0.3  # subdivide the input box when min |det X| < this * max |det X|
 
 _TB = TWO_PI * np.arange(K_BETA) / K_BETA
 _DB = np.stack([np.cos(_TB), np.sin(_TB)], axis=1)  # (K_BETA, 2)
@@ -222,23 +223,23 @@ def det_margin(loc4: np.ndarray, x: np.ndarray, y: np.ndarray, phi_samples: int)
 
 @dataclass
 class BetaSets:
-    """Result of :func:`beta_sets` for a batch of U configurations."""
+    """Result of :func:`beta_sets` for a batch of U configurations.
+
+    The beta-set of a configuration is the union of the convex polygons of
+    its rows (``owner[row]`` = configuration): one row, or ``4`` when the
+    input box was subdivided (near-singular configurations)."""
 
     ok: np.ndarray  # (U,) bool: invertible
     det_lo: np.ndarray  # (U,) support of det X (with margin)
     det_hi: np.ndarray
-    poly: np.ndarray  # (U, NL, K_BETA, 2): vertices (beta_A, beta_B) per alpha-cut
+    poly: np.ndarray  # (R, NL, K_BETA, 2): vertices (beta_A, beta_B) per alpha-cut
+    owner: np.ndarray  # (R,) configuration of each row, non-decreasing
     mid: np.ndarray  # (U, 3): exact beta of the core midpoints
     reasons: list = field(default_factory=list)  # (U,) str or None
 
 
-def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, phi_samples: int = DEFAULT_PHI_SAMPLES,
-              chunk: int = 4) -> BetaSets:
-    """Fuzzy beta-vectors of eq. (1) for a batch ``loc4`` of shape (U, 4, 4, NL).
-
-    ``loc4[u, i]`` is the fuzzy polar location of A, B, C, D (i = 0..3) when
-    the unit is created.  See the module docstring for the method."""
-    loc4 = np.asarray(loc4, dtype=float)
+def _polys(loc4: np.ndarray, margin, phi_samples: int, chunk: int):
+    """Outer beta polygons and det X range of boxes ``loc4`` (U, 4, 4, NL)."""
     U = loc4.shape[0]
     polys = np.empty((U, NL, K_BETA, 2))
     det_lo = np.empty(U)
@@ -269,13 +270,117 @@ def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, ph
         w = h + np.roll(h, K_BETA // 2, axis=-1)
         h = h + mg[..., None] * w + 1e-12
         polys[sl] = _halfplane_vertices(h, np.broadcast_to(_TB, h.shape))
+    return polys, det_lo, det_hi
+
+
+def _split_dims(loc4: np.ndarray) -> list[tuple[int, int]]:
+    """The two input intervals (point, 0 distance / 2 heading) whose support
+    moves beta the most, by central differences at the box centre."""
+    c = 0.5 * (loc4[:, 0::2, 0] + loc4[:, 1::2, 0])  # (4, 2): r, phi centre of each point
+    half = 0.5 * (loc4[:, 1::2, 0] - loc4[:, 0::2, 0])
+    sens = []
+    for i in range(4):
+        for k in range(2):
+            lo, hi = c.copy(), c.copy()
+            lo[i, k] -= half[i, k]
+            hi[i, k] += half[i, k]
+            pts = [np.stack([q[:, 0] * np.cos(q[:, 1]), q[:, 0] * np.sin(q[:, 1])], axis=-1) for q in (lo, hi)]
+            b = [barycentric(p[0], p[1], p[2], p[3])[0] for p in pts]
+            sens.append((float(np.abs(b[1] - b[0]).sum()), i, 2 * k))
+    sens.sort(reverse=True)
+    return [(i, k) for _, i, k in sens[:2]]
+
+
+def _subboxes(loc4: np.ndarray) -> np.ndarray:
+    """Four sub-boxes (4, 4, 4, NL) covering ``loc4`` (4, 4, NL): each of the two
+    most sensitive intervals halved, at every level."""
+    (i1, k1), (i2, k2) = _split_dims(loc4)
+    out = np.repeat(loc4[None], 4, axis=0)
+    for j, (h1, h2) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        for (i, k), h in (((i1, k1), h1), ((i2, k2), h2)):
+            lo, hi = loc4[i, k], loc4[i, k + 1]
+            m = 0.5 * (lo + hi)
+            if h == 0:
+                out[j, i, k + 1] = m
+            else:
+                out[j, i, k] = m
+    return out
+
+
+def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, phi_samples: int = DEFAULT_PHI_SAMPLES,
+              chunk: int = 4, split_below: float = DEFAULT_SPLIT, max_depth: int = 2) -> BetaSets:
+    """Fuzzy beta-vectors of eq. (1) for a batch ``loc4`` of shape (U, 4, 4, NL).
+
+    ``loc4[u, i]`` is the fuzzy polar location of A, B, C, D (i = 0..3) when
+    the unit is created.  See the module docstring for the method.  A
+    near-singular configuration (|det X| varying by more than ``1 /
+    split_below`` over the support) has a strongly curved beta-set, which one
+    convex polygon would over-cover; its input box is subdivided in four
+    (interval subdivision), recursively up to ``max_depth`` times while a
+    piece is still near-singular, and the set is kept as the union of the
+    pieces' polygons."""
+    loc4 = np.asarray(loc4, dtype=float)
+    U = loc4.shape[0]
+    polys, det_lo, det_hi = _polys(loc4, margin, phi_samples, chunk)
+    ok = ~((det_lo <= 0.0) & (det_hi >= 0.0))
+    # rows: (owner, box, polygon, det range); split near-singular rows, recursively
+    row_owner = np.arange(U)
+    row_box, row_poly, row_dl, row_dh = loc4, polys, det_lo, det_hi
+    for _ in range(max_depth if split_below > 0 else 0):
+        amin = np.minimum(np.abs(row_dl), np.abs(row_dh))
+        amax = np.maximum(np.abs(row_dl), np.abs(row_dh))
+        split = ok[row_owner] & (amin < split_below * amax)
+        if not np.any(split):
+            break
+        su = np.nonzero(split)[0]
+        sub = np.concatenate([_subboxes(row_box[r]) for r in su])
+        sp, sdl, sdh = _polys(sub, margin, phi_samples, chunk)
+        keep = ~split
+        # assemble keeping rows grouped by owner (stable order)
+        own = np.concatenate([row_owner[keep], np.repeat(row_owner[su], 4)])
+        order = np.argsort(own, kind="stable")
+        row_owner = own[order]
+        row_box = np.concatenate([row_box[keep], sub])[order]
+        row_poly = np.concatenate([row_poly[keep], sp])[order]
+        row_dl = np.concatenate([row_dl[keep], sdl])[order]
+        row_dh = np.concatenate([row_dh[keep], sdh])[order]
+    rows, owner = [row_poly], row_owner
     # crisp beta of the core midpoints (Prescott's exact value there)
     mids = loc_center_xy(loc4)  # (U, 4, 2)
     mid, _ = barycentric(mids[:, 0], mids[:, 1], mids[:, 2], mids[:, 3])
-    ok = ~((det_lo <= 0.0) & (det_hi >= 0.0))
     reasons = [None if o else f"det X support [{lo:.4g}, {hi:.4g}] holds 0: matrix cannot be inverted"
                for o, lo, hi in zip(ok, det_lo, det_hi)]
-    return BetaSets(ok=ok, det_lo=det_lo, det_hi=det_hi, poly=polys, mid=mid, reasons=reasons)
+    return BetaSets(ok=ok, det_lo=det_lo, det_hi=det_hi, poly=np.concatenate(rows) if rows else polys,
+                    owner=np.asarray(owner, dtype=np.int64), mid=mid, reasons=reasons)
+
+
+def union_rows(out: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """Union (hull per alpha-cut) of row estimates (R, 4, L) of the same
+    configuration; ``owner`` non-decreasing.  Rows of one configuration share
+    the heading frame (same centre), so headings combine by min / max."""
+    if out.shape[0] == 0:
+        return out
+    starts = np.concatenate([[0], np.nonzero(np.diff(owner))[0] + 1])
+    if starts.size == out.shape[0]:
+        return out
+    res = np.empty((starts.size,) + out.shape[1:])
+    res[:, 0] = np.minimum.reduceat(out[:, 0], starts, axis=0)
+    res[:, 1] = np.maximum.reduceat(out[:, 1], starts, axis=0)
+    res[:, 2] = np.minimum.reduceat(out[:, 2], starts, axis=0)
+    res[:, 3] = np.maximum.reduceat(out[:, 3], starts, axis=0)
+    full = res[:, 3] - res[:, 2] >= TWO_PI
+    if np.any(full):
+        c = 0.5 * (res[:, 2] + res[:, 3])
+        res[:, 2] = np.where(full, c - math.pi, res[:, 2])
+        res[:, 3] = np.where(full, c + math.pi, res[:, 3])
+    return res
+
+
+def estimate(bs: BetaSets, loc3: np.ndarray) -> np.ndarray:
+    """Equation (2) for every configuration of ``bs`` (ok ones only are
+    meaningful) from current locations ``loc3`` (U, 3, 4, NL): (U, 4, NL)."""
+    o = bs.owner
+    return nest(union_rows(apply_beta(bs.poly, bs.mid[o], loc3[o]), o))
 
 
 def poly_beta_box(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,9 +3,18 @@
 It offers the motion service: the Coordinator engages it with the winning
 motion action (move(direction), stop), which it turns into velocity
 commands for the robot base within its speed limits; when no live decision
-holds, it sends nothing and the base's watchdog stops the robot.  It bids
-for the camera to look ahead by equation (5),
-``(dist_since_last_look / max_dist_not_looking)^exp``.
+holds, it sends nothing and the base's watchdog stops the robot.
+
+It avoids obstacles by obstacle growing (:mod:`.avoid`): landmarks from
+Vision, the Visual Memory and the Map Manager and bumped points from the
+Visual Memory become circles, blocked edges rounded rectangles; when the
+direction the Navigation system wants would enter a forbidden area within
+the look-ahead distance, it bids ``avoid_bid`` (high, but below 1 so an
+override such as teleoperation stays possible) to move tangentially to the
+grown obstacle, and bids nothing when safe.  A series of bumps along the
+line between two landmarks is a linear obstacle: it tells the Navigation
+system that edge is blocked.  It bids for the camera to look ahead by
+equation (5), ``(dist_since_last_look / max_dist_not_looking)^exp``.
 """
 from __future__ import annotations
 
@@ -13,8 +22,12 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import Bid, CameraState, Decision, Look, MotionCommand, Odometry
+from schemas import label as L
+from schemas.messages import (BlockedEdge, Bid, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
+                              Sightings, TargetStatus)
 from services.runtime.service import Context, Service
+
+from .avoid import Capsule, Circle, avoid, linear_obstacles
 
 
 class PilotParams(BaseModel):
@@ -30,11 +43,22 @@ class PilotParams(BaseModel):
                                            description="looking ahead keeps the head's tilt up to this")
     look_bid_max: float = Field(default=0.9, ge=0, le=1, description="the look-ahead bid is clipped here")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
+    grow: float = Field(default=0.5, ge=0, description="obstacles are grown by this much (the robot's diameter)")
+    lookahead: float = Field(default=0.45, gt=0, description="check this far along the intended direction, m")
+    avoid_bid: float = Field(default=0.95, gt=0, lt=1, description="bid to avoid: above every navigation cap, below 1")
+    avoid_speed: float = Field(default=0.6, gt=0, le=1, description="speed fraction while avoiding")
+    landmark_fresh_s: float = Field(default=1.0, gt=0, description="forget a landmark location older than this")
+    label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
+    line_tol: float = Field(default=0.3, gt=0, description="a bump this close to the line between landmarks is on it")
+    line_gap: float = Field(default=0.7, gt=0, description="bumps closer than this form a linear obstacle")
+    line_min_bumps: int = Field(default=3, ge=2, description="bumps needed for a linear obstacle")
 
 
 class Pilot(Service):
     name = "pilot"
-    inputs = ("coordinator/decision", "base/odom", "base/camera_state")
+    inputs = ("coordinator/decision", "communicator/decision", "base/odom", "base/camera_state", "vision/sightings",
+              "visual_memory/sightings", "visual_memory/obstacles", "map_manager/locations",
+              "target_tracker/tracking")
     period = 0.1
     triggers = ("coordinator/decision",)
     Params = PilotParams
@@ -46,8 +70,40 @@ class Pilot(Service):
         self.dist_since_look = 0.0
         self.tilt = 0.0
         self.bids = 0
+        self.nav: Decision | None = None
+        self.nav_expires = -1.0
+        self.landmarks: dict[int, tuple[float, float, float, int]] = {}  # code -> x, y, time, source rank
+        self.points: list[tuple[float, float]] = []
+        self.points_changed = False
+        self.blocked: set[tuple[int, int]] = set()
+        self.exclude: set[int] = set()
+        self.sticky: dict[str, int] = {}
+        self.avoiding: str | None = None
+        self.avoid_count = 0
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Decision) and topic == "communicator/decision":
+            if msg.resource == "motion":
+                self.nav, self.nav_expires = msg, ctx.now + msg.ttl
+            return
+        if isinstance(msg, Sightings):
+            rank = {"vision/sightings": 0, "visual_memory/sightings": 1}.get(topic, 2)
+            for sg in msg.sightings:
+                old = self.landmarks.get(sg.code)
+                if old is not None and old[3] < rank and ctx.now - old[2] < 0.3:
+                    continue  # keep the more precise source while it is fresh
+                r = 0.5 * (sg.distance.lo[-1] + sg.distance.hi[-1])
+                h = 0.5 * (sg.heading.lo[-1] + sg.heading.hi[-1])
+                self.landmarks[sg.code] = (r * math.cos(h), r * math.sin(h), ctx.now, rank)
+            return
+        if isinstance(msg, Obstacles):
+            self.points = [(0.5 * (p.x.lo[-1] + p.x.hi[-1]), 0.5 * (p.y.lo[-1] + p.y.hi[-1])) for p in msg.points]
+            self.points_changed = True
+            return
+        if isinstance(msg, TargetStatus):
+            t = msg.target
+            self.exclude = {t.code} if t is not None and t.kind == "landmark" else set()
+            return
         if isinstance(msg, Decision) and msg.resource == "motion":
             if msg.winner is not None and msg.action is not None:
                 self.motion, self.motion_expires = msg, ctx.now + msg.ttl
@@ -75,7 +131,61 @@ class Pilot(Service):
         """Equation (5), clipped below 1 (1 stays free for an override)."""
         return min(self.p.look_bid_max, (self.dist_since_look / self.p.max_dist_not_looking) ** self.p.exp)
 
+    def obstacles(self, now: float) -> list:
+        """The grown obstacles (paper Fig. 15)."""
+        out: list = []
+        for code, (x, y, t, _) in self.landmarks.items():
+            if now - t > self.p.landmark_fresh_s or code in self.exclude:
+                continue
+            half = 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(code), 1.0))
+            out.append(Circle(x, y, self.p.grow + half, f"lm{code}"))
+        targets = [(self.landmarks[c][0], self.landmarks[c][1], 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(c), 1.0)))
+                   for c in self.exclude if c in self.landmarks]
+        for x, y in self.points:
+            # a bump on the target's own box is arriving, not an obstacle
+            if any(math.hypot(x - tx, y - ty) <= half + 0.35 for tx, ty, half in targets):
+                continue
+            out.append(Circle(x, y, self.p.grow, f"pt{round(x, 1)},{round(y, 1)}"))
+        for a, b in self.blocked:
+            pa, pb = self.landmarks.get(a), self.landmarks.get(b)
+            if pa is not None and pb is not None and now - pa[2] <= self.p.landmark_fresh_s and now - pb[2] <= self.p.landmark_fresh_s:
+                out.append(Capsule(pa[0], pa[1], pb[0], pb[1], self.p.grow, f"edge{a}-{b}"))
+        return out
+
+    def desired_direction(self, now: float) -> float | None:
+        """Where the Navigation system wants to go (None: it wants to stand still)."""
+        if self.nav is not None and now < self.nav_expires and self.nav.action is not None:
+            return self.nav.action.direction if self.nav.action.kind == "move" else None
+        if self.motion is not None and now < self.motion_expires and self.motion.action.kind == "move":
+            return self.motion.action.direction
+        return None
+
+    def detect_linear_obstacles(self, ctx: Context) -> None:
+        if not self.points_changed:
+            return
+        self.points_changed = False
+        lms = {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
+        for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps):
+            if (a, b) not in self.blocked:
+                self.blocked.add((a, b))
+                ctx.log.info("linear obstacle between landmarks %d and %d", a, b)
+                ctx.publish("blocked_edge", BlockedEdge, a=a, b=b)
+
     def on_tick(self, ctx: Context) -> None:
+        self.detect_linear_obstacles(ctx)
+        desired = self.desired_direction(ctx.now)
+        hit = None if desired is None else avoid(self.obstacles(ctx.now), desired, self.p.lookahead, self.sticky)
+        if hit is not None:
+            ob, direction, _inside = hit
+            if self.avoiding != ob.key:
+                self.avoiding = ob.key
+                self.avoid_count += 1
+            ctx.publish("bid", Bid, bidder=ctx.name, resource="motion",
+                        action=Move(direction=direction, speed=self.p.avoid_speed), value=self.p.avoid_bid,
+                        ttl=self.p.bid_ttl)
+            self.bids += 1
+        else:
+            self.avoiding = None
         if self.motion is not None and ctx.now < self.motion_expires:
             v, w = self.velocity_for(self.motion.action)
             ctx.publish("cmd_vel", MotionCommand, v=v, w=w)

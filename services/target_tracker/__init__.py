@@ -35,7 +35,7 @@ class TargetTrackerParams(BaseModel):
     alpha: float = Field(default=2.0, gt=0, description="eq. (7): how fast move bids fall with imprecision")
     beta: float = Field(default=1.0, gt=0, description="eq. (6): shape of the imprecision function")
     phi: float = Field(default=0.5, ge=0, le=1, description="alpha-cut level of the at-target test")
-    delta: float = Field(default=1.0, gt=0, description="at target when the phi-cut of the distance is below "
+    delta: float = Field(default=1.2, gt=0, description="at target when the phi-cut of the distance is below "
                          "delta * robot_size (plus half the target box's side: distances are to box centres)")
     label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
     robot_size: float = Field(default=0.5, gt=0, description="body size of the robot, m")

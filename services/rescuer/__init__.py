@@ -1,0 +1,217 @@
+"""The Rescuer (paper section 5.4): gets the robot out of trouble.
+
+* At the start it stops the robot and scans around, then announces the target.
+* When the path is blocked (the Pilot reports a linear obstacle) it asks
+  the Map Manager for a diverting target and announces it.  A diverting
+  target that is only a direction is handled with the paper's device: the
+  Rescuer turns the robot that way and keeps it moving there for a while,
+  announcing a landmark that does not exist, so that the Target Tracker,
+  finding no location for it, raises the imprecision to 1 and wakes the
+  Rescuer up again, by which time new landmarks may have been seen.
+* When no diverting target can be computed it turns the robot around by a
+  random angle in pi +- pi/6.
+* When the imprecision of the target's location passes a threshold it
+  stops and scans, and if the scan does not bring it down, asks for a
+  diverting target.
+* When a diverting target is reached, it announces the original target again.
+
+Its bids are constant, omega, above every other navigation agent's maximum.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import (BlockedEdge, Bid, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move, Odometry,
+                              Stop, TargetAnnouncement, TargetStatus)
+from services.runtime.service import Context, Service
+
+NONEXISTENT = 0  # landmark codes are 1..30: code 0 is never seen
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+class RescuerParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    target: int | None = Field(default=None, ge=1, description="the target to reach (the user's)")
+    omega: float = Field(default=0.9, gt=0, le=1, description="constant bid, above kappa1, kappa2 and gamma_r")
+    imprecision_threshold: float = Field(default=0.5, gt=0, le=1, description="I-bar: stop and scan above this")
+    imprecision_ok: float = Field(default=0.25, ge=0, le=1, description="a scan ends early below this")
+    lost_hold_s: float = Field(default=1.0, ge=0, description="imprecision must stay high this long")
+    scan_pans_deg: tuple[float, ...] = Field(default=(0, 45, 90, 135, 150, -45, -90, -135, -150, 0),
+                                             description="the camera positions of a scan")
+    scan_tilt_deg: float = Field(default=8.0, ge=-90, le=90)
+    scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
+    direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
+    turn_tolerance_deg: float = Field(default=10.0, gt=0)
+    turn_timeout_s: float = Field(default=8.0, gt=0)
+    reply_timeout_s: float = Field(default=1.0, gt=0)
+    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+
+
+class Rescuer(Service):
+    name = "rescuer"
+    inputs = ("target_tracker/tracking", "pilot/blocked_edge", "map_manager/reply", "base/odom")
+    period = 0.1
+    Params = RescuerParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.goal = self.p.target
+        self.current = None  # the announced target
+        self.diverting = 0
+        self.state = "idle" if self.goal is None else "scan"
+        self.state_t = 0.0
+        self.scan_i = 0
+        self.scan_reason = "initial"
+        self.yaw = 0.0  # heading integrated from odometry (for turns and direction targets)
+        self.turn_goal = 0.0
+        self.direction_goal = 0.0
+        self.status: TargetStatus | None = None
+        self.high_since: float | None = None
+        self.req_id = 0
+        self.pending: int | None = None
+        self.pending_t = 0.0
+        self.reached = False
+        self.bids = 0
+        self.next_announce = 0.0
+        self.started = False
+
+    # ------------------------------------------------------------ inputs
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Odometry):
+            self.yaw = _wrap(self.yaw + 0.5 * (msg.dyaw.lo[-1] + msg.dyaw.hi[-1]))
+        elif isinstance(msg, TargetStatus):
+            self.status = msg
+        elif isinstance(msg, BlockedEdge):
+            if self.state == "navigate" and not self.reached:
+                ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
+                self.ask(ctx)
+        elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
+            self.pending = None
+            self.on_diverting(ctx, msg.diverting)
+
+    # ------------------------------------------------------------ actions
+    def announce(self, ctx: Context, target) -> None:
+        self.current = target
+        ctx.publish("target", TargetAnnouncement, target=target, goal=self.goal, diverting=self.diverting)
+        self.next_announce = ctx.now + 1.0
+
+    def ask(self, ctx: Context) -> None:
+        self.req_id += 1
+        self.pending = self.req_id
+        self.pending_t = ctx.now
+        self.set_state(ctx, "asking")
+        ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal)
+
+    def on_diverting(self, ctx: Context, dt) -> None:
+        if dt is None or dt.kind == "none":
+            ctx.log.info("no diverting target (%s): turning around", dt.reason if dt else "no answer")
+            self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
+            self.set_state(ctx, "turn")
+            return
+        self.diverting += 1
+        if dt.kind == "edge":
+            self.announce(ctx, EdgeTarget(left=dt.left, right=dt.right))
+            self.set_state(ctx, "navigate")
+        elif dt.kind == "landmark":
+            self.announce(ctx, LandmarkTarget(code=dt.code))
+            self.set_state(ctx, "navigate")
+        else:  # a direction: move that way, chasing a landmark that does not exist
+            self.direction_goal = _wrap(self.yaw + dt.heading)
+            self.announce(ctx, LandmarkTarget(code=NONEXISTENT))
+            self.set_state(ctx, "direction")
+
+    def set_state(self, ctx: Context, state: str) -> None:
+        self.state, self.state_t = state, ctx.now
+        if state == "scan":
+            self.scan_i = 0
+
+    def bid(self, ctx: Context, resource: str, action) -> None:
+        ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=self.p.omega,
+                    ttl=self.p.bid_ttl)
+        self.bids += 1
+
+    # ------------------------------------------------------------ behaviour
+    def on_tick(self, ctx: Context) -> None:
+        if not self.started:
+            self.started = True
+            self.state_t = ctx.now
+        if self.goal is None:
+            return
+        if self.current is not None and ctx.now >= self.next_announce:
+            self.announce(ctx, self.current)  # again, for agents that (re)joined
+        st = self.status
+        on_current = st is not None and self.current is not None and st.target == self.current
+        if self.state == "navigate" and on_current and st.at_target:
+            if self.current == LandmarkTarget(code=self.goal):
+                self.reached = True
+                self.state = "done"
+            else:  # a diverting target reached: back to the goal
+                self.announce(ctx, LandmarkTarget(code=self.goal))
+        if self.state == "done":
+            return
+        getattr(self, f"_{self.state}")(ctx, st, on_current)
+
+    def _idle(self, ctx, st, on_current) -> None:
+        pass
+
+    def _scan(self, ctx, st, on_current) -> None:
+        """Stop and look around (at the start, or when the target is lost)."""
+        pans = self.p.scan_pans_deg
+        i = int((ctx.now - self.state_t) / self.p.scan_dwell_s)
+        if self.scan_reason == "lost" and on_current and st.imprecision <= self.p.imprecision_ok:
+            self.set_state(ctx, "navigate")
+            return
+        if i >= len(pans):
+            if self.scan_reason == "initial":
+                self.announce(ctx, LandmarkTarget(code=self.goal))
+                self.set_state(ctx, "navigate")
+            elif on_current and st.imprecision <= self.p.imprecision_threshold:
+                self.set_state(ctx, "navigate")
+            else:
+                self.ask(ctx)
+            return
+        self.bid(ctx, "motion", Stop())
+        self.bid(ctx, "camera", Look(pan=math.radians(pans[i]), tilt=math.radians(self.p.scan_tilt_deg)))
+
+    def _navigate(self, ctx, st, on_current) -> None:
+        if not on_current:
+            return
+        if st.imprecision > self.p.imprecision_threshold:
+            if self.high_since is None:
+                self.high_since = ctx.now
+            if ctx.now - self.high_since >= self.p.lost_hold_s:
+                self.high_since = None
+                if self.current == LandmarkTarget(code=NONEXISTENT):
+                    self.ask(ctx)  # the device of 5.4: the phantom target is "lost", ask again
+                else:
+                    self.scan_reason = "lost"
+                    self.set_state(ctx, "scan")
+        else:
+            self.high_since = None
+
+    def _asking(self, ctx, st, on_current) -> None:
+        self.bid(ctx, "motion", Stop())
+        if ctx.now - self.pending_t > self.p.reply_timeout_s:
+            self.pending = None
+            self.on_diverting(ctx, None)
+
+    def _turn(self, ctx, st, on_current) -> None:
+        err = _wrap(self.turn_goal - self.yaw)
+        if abs(err) <= math.radians(self.p.turn_tolerance_deg) or ctx.now - self.state_t > self.p.turn_timeout_s:
+            self.set_state(ctx, "navigate")
+            return
+        self.bid(ctx, "motion", Move(direction=err, speed=0.5))
+
+    def _direction(self, ctx, st, on_current) -> None:
+        if ctx.now - self.state_t > self.p.direction_time_s:
+            self.set_state(ctx, "navigate")  # the phantom target's imprecision will wake us
+            return
+        self.bid(ctx, "motion", Move(direction=_wrap(self.direction_goal - self.yaw), speed=0.8))
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.bids}

@@ -1,34 +1,43 @@
 """The Vision system's label detector (paper section 6.2) and its geometry.
 
-Detection, for each of several binarisation thresholds:
+Detection, at each of several binarisation thresholds (``DetectorParams``):
 
 1. binarise (ink -> foreground) and *close* with a vertical 1 x 3 element,
    which fills noise holes in the bars without ever joining two bars (done
-   as one grey-level opening, which is the same at every threshold);
+   as one grey-level opening, which binarised at any threshold is exactly
+   the binary closing at that threshold);
 2. scan every ``row_step``-th row for runs: a window of five dark runs
    alternating with four light runs whose widths are equal (within a
-   tolerance), with light on both sides, is a candidate (vectorised run-length
-   scan of all rows at once: no Python loop over pixels or rows).
+   tolerance), with light on both sides, is a candidate.  Vectorised: the
+   rows of all thresholds are stacked and scanned in one pass, no Python
+   loop over pixels or rows.  A cheap test on the grey row drops candidates
+   without bar/gap contrast or without light in the left quiet zone.
 
-The candidates of all thresholds are grouped (connected components of their
-spans), and each group is verified once on the grey image:
+The candidates of all thresholds are grouped (same centre column, contiguous
+rows), groups too short for a label are dropped, and each remaining group is
+verified once on the grey image:
 
-3. the bar centre lines are fitted over the group's rows; black and white
-   levels are measured at the bars and gaps, and their midpoint is the local
+3. the bar centre lines are fitted over the group's rows, and a 1-D
+   projective map from label position to column (perspective) to the five
+   centres; black and white levels are measured at the bars and gaps (each
+   bar the same ink, each gap the same paper), their midpoint is the local
    threshold;
 4. each bar is followed up and down to its ends (sub-pixel); the five bars
    must have consistent heights on straight top and bottom lines, a height /
-   width ratio a real label can show, white gaps all the way down, and white
-   quiet zones left, right, above and below;
-5. the code column is read to the right of the bars at the position the label
-   standard gives, three samples per square, all of which must agree and be
+   width ratio a real label can show, white gaps all the way down, light
+   quiet zones left (two modules: a sixth bar would show) and right, and
+   paper above and below (a label cut short by an occluder is refused);
+5. the code column is read to the right of the bars where the label
+   standard puts it, three samples per square, which must agree and each be
    clearly black or white; codes outside 1..30 are rejected.
 
-Geometry: the distance from the bars' height in pixels (their top and bottom
-rays' elevations, exact with tilt, for the label standard's ``BAR_HEIGHT_M``
-times the landmark's scale), the heading from the label centre's column and
-the pan; both as fuzzy numbers whose spread grows with distance (as a stereo
-estimate's would: as d^2 / scale for distance).
+Geometry: the distance from the bars' height in pixels (the elevations of
+their top and bottom rays, exact with tilt, for ``BAR_HEIGHT_M`` times the
+landmark's scale), moved from the label to the box's centre using the
+foreshortening; the heading from the label centre's column and the pan; both
+as fuzzy numbers whose spread grows with distance as a stereo estimate's
+would (d^2 / scale for distance).  ``Confirmer`` keeps the paper's rule that
+a code be seen several times before it is reported.
 """
 from __future__ import annotations
 

@@ -13,12 +13,11 @@ from services.map_manager.bench import _sample_box, egocentric, naive_estimate, 
 from services.map_manager.beta import (
     LEVEL_07,
     BetaNetwork,
-    apply_beta,
     barycentric,
     beta_sets,
+    estimate,
     imprecision_loc,
     loc_from_fuzzy,
-    nest,
 )
 
 SETTINGS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -67,8 +66,9 @@ def test_zero_imprecision_equals_prescott(pts, pose1, pose2):
     assert bs.ok[0]
     np.testing.assert_allclose(bs.mid[0], beta, atol=1e-9)
     np.testing.assert_allclose(bs.poly[0, 0].mean(axis=0), beta[:2], atol=1e-9)
+    assert bs.poly.shape[0] == 1  # a crisp configuration is never subdivided
     loc3 = np.stack([_crisp_loc(r2[i], p2[i]) for i in range(3)])
-    out = nest(apply_beta(bs.poly, bs.mid, loc3[None]))[0]
+    out = estimate(bs, loc3[None])[0]
     rd, pd = math.hypot(*d_exact), math.atan2(d_exact[1], d_exact[0])
     np.testing.assert_allclose(out[0], rd, atol=1e-7)
     np.testing.assert_allclose(out[1], rd, atol=1e-7)
@@ -116,7 +116,7 @@ def test_containment_under_bounded_noise(seed):
     bs = beta_sets(loc4[None])
     if not bs.ok[0]:
         return
-    out = nest(apply_beta(bs.poly, bs.mid, loc3[None]))[0]
+    out = estimate(bs, loc3[None])[0]
     assert out[0, 0] - 1e-9 <= r2[3] <= out[1, 0] + 1e-9
     assert (p2[3] - out[2, 0]) % (2 * math.pi) <= out[3, 0] - out[2, 0] + 1e-9
     for lv in (0, LEVEL_07):
@@ -140,7 +140,7 @@ def test_alpha_cuts_nested_and_tighter_above():
     r1, p1 = egocentric(P, rng)
     loc4 = np.stack([loc_from_fuzzy(Fuzzy.around(r1[i], 0.1 * r1[i]), Fuzzy.around(p1[i], 0.05)) for i in range(4)])
     bs = beta_sets(loc4[None])
-    out = nest(apply_beta(bs.poly, bs.mid, loc4[None, :3]))[0]
+    out = estimate(bs, loc4[None, :3])[0]
     assert np.all(np.diff(out[0]) >= -1e-12) and np.all(np.diff(out[1]) <= 1e-12)
     assert out[1, -1] - out[0, -1] < 1e-9 < out[1, 0] - out[0, 0]
     Fuzzy(out[0], out[1])  # validates nesting
@@ -191,7 +191,7 @@ def test_angle_wrap_behind_the_robot():
     loc3 = np.stack([loc_from_fuzzy(Fuzzy.around(r2[i], 0.01 * r2[i]), Fuzzy.around(p2[i], 0.01)) for i in range(3)])
     bs = beta_sets(loc4[None])
     assert bs.ok[0]
-    out = nest(apply_beta(bs.poly, bs.mid, loc3[None]))[0]
+    out = estimate(bs, loc3[None])[0]
     assert out[0, 0] > 0.5
     assert out[3, 0] - out[2, 0] < 1.0  # one short interval, not a near-full circle
     assert (p2[3] - out[2, 0]) % (2 * math.pi) <= out[3, 0] - out[2, 0]
@@ -254,3 +254,27 @@ def test_beta_vector_per_component():
     for f, v in zip((ba, bb, bc), (1.0, -1.0, 1.0)):
         assert f.contains(v)
         assert f.width(0.0) < 1.5
+
+
+def test_near_singular_configuration_is_subdivided_and_tighter():
+    """Interval subdivision: the union of the pieces' polygons is an outer
+    bound too, and no wider than the single polygon."""
+    rng = np.random.default_rng(19)
+    P = np.array([[4.0, -1.0], [4.6, 0.1], [4.4, 1.2], [6.0, 0.6]])  # ABC close to collinear
+    r, p = _polar(P)
+    loc4 = np.stack([loc_from_fuzzy(Fuzzy.around(r[i], 0.04 * r[i]), Fuzzy.around(p[i], 0.02)) for i in range(4)])
+    whole = beta_sets(loc4[None], split_below=0.0)
+    split = beta_sets(loc4[None], split_below=0.9)
+    assert whole.ok[0] and split.ok[0]
+    assert whole.poly.shape[0] == 1 and split.poly.shape[0] > 1
+    Q = P + np.array([-1.0, 0.5])
+    r2, p2 = _polar(Q)
+    loc3 = np.stack([loc_from_fuzzy(Fuzzy.around(r2[i], 0.04 * r2[i]), Fuzzy.around(p2[i], 0.02)) for i in range(3)])
+    a, b = estimate(whole, loc3[None])[0], estimate(split, loc3[None])[0]
+    assert b[1, 0] - b[0, 0] <= a[1, 0] - a[0, 0] + 1e-9
+    assert b[3, 0] - b[2, 0] <= a[3, 0] - a[2, 0] + 1e-9
+    S4, S3 = _sample_box(loc4, 5000, rng), _sample_box(loc3, 5000, rng)
+    bb, _ = barycentric(S4[:, 0], S4[:, 1], S4[:, 2], S4[:, 3])
+    D = np.einsum("ni,nij->nj", bb, S3)
+    rr = np.hypot(D[:, 0], D[:, 1])
+    assert rr.min() >= b[0, 0] - 1e-9 and rr.max() <= b[1, 0] + 1e-9

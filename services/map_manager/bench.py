@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 from services.core.fuzzy import Fuzzy, FuzzyError, fcos, fsin
-from services.map_manager.beta import apply_beta, barycentric, beta_sets, loc_from_fuzzy, nest
+from services.map_manager.beta import barycentric, beta_sets, estimate, loc_from_fuzzy
 
 SIZES = (10, 30, 100, 1000)
 
@@ -130,7 +130,7 @@ def tightness(trials: int = 300, samples: int = 20000, seed: int = 1) -> dict:
             if not bs.ok[0]:
                 refused += 1
                 continue
-            out = nest(apply_beta(bs.poly, bs.mid, loc3[None]))[0]
+            out = estimate(bs, loc3[None])[0]
             n += 1
             tr, tp = r2[order[3]], p2[order[3]]
             in_r = out[0, 0] - 1e-9 <= tr <= out[1, 0] + 1e-9

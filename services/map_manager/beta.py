@@ -70,7 +70,7 @@ K_OUT = 12  # half-planes enclosing an estimate alpha-cut
 K_SCREEN = 4  # half-planes of the propagation's screening pass (looser, so never optimistic)
 DEFAULT_MARGIN = (0.01, 0.3)
 DEFAULT_PHI_SAMPLES = 3
-DEFAULT_SPLIT = 0.3  # subdivide the input box when min |det X| < this * max |det X|
+DEFAULT_SPLIT = 0.15  # subdivide the input box when min |det X| < this * max |det X|
 
 _TB = TWO_PI * np.arange(K_BETA) / K_BETA
 _DB = np.stack([np.cos(_TB), np.sin(_TB)], axis=1)  # (K_BETA, 2)
@@ -318,7 +318,9 @@ def beta_sets(loc4: np.ndarray, margin: tuple[float, float] = DEFAULT_MARGIN, ph
     convex polygon would over-cover; its input box is subdivided in four
     (interval subdivision), recursively up to ``max_depth`` times while a
     piece is still near-singular, and the set is kept as the union of the
-    pieces' polygons."""
+    pieces' polygons.  (Measured on the bench's configurations: threshold
+    0.1 / 0.15 / 0.2 / 0.3 gives width-ratio p95 1.48 / 1.45 / 1.38 / 1.31
+    for 5 / 9 / 19 / 81 % more polygons to evaluate at every use.)"""
     loc4 = np.asarray(loc4, dtype=float)
     U = loc4.shape[0]
     polys, det_lo, det_hi = _polys(loc4, margin, phi_samples, chunk)
@@ -516,9 +518,14 @@ class BetaNetwork:
         ucap = 16
         self.u_in = np.zeros((ucap, 3), dtype=np.int64)
         self.u_out = np.zeros(ucap, dtype=np.int64)
-        self.u_poly = np.zeros((ucap, NL, K_BETA, 2))
         self.u_mid = np.zeros((ucap, 3))
         self.n_units = 0
+        # beta-set rows (one convex polygon each; several for a subdivided unit)
+        self.r_poly = np.zeros((ucap, NL, K_BETA, 2))
+        self.r_unit = np.zeros(ucap, dtype=np.int64)
+        self.u_row0 = np.zeros(ucap, dtype=np.int64)
+        self.u_nrows = np.zeros(ucap, dtype=np.int64)
+        self.n_rows = 0
         self.unit_keys: dict[tuple, int] = {}
         self.refused: dict[tuple, tuple[str, float]] = {}
         self.counters = {"beta_created": 0, "beta_refused": 0, "propagations": 0, "rounds": 0,
@@ -609,11 +616,21 @@ class BetaNetwork:
                 cap = 2 * u
                 self.u_in = np.concatenate([self.u_in, np.zeros((cap - u, 3), dtype=np.int64)])
                 self.u_out = np.concatenate([self.u_out, np.zeros(cap - u, dtype=np.int64)])
-                self.u_poly = np.concatenate([self.u_poly, np.zeros((cap - u, NL, K_BETA, 2))])
                 self.u_mid = np.concatenate([self.u_mid, np.zeros((cap - u, 3))])
+                self.u_row0 = np.concatenate([self.u_row0, np.zeros(cap - u, dtype=np.int64)])
+                self.u_nrows = np.concatenate([self.u_nrows, np.zeros(cap - u, dtype=np.int64)])
+            rows = bs.poly[bs.owner == j]
+            r0, nr = self.n_rows, rows.shape[0]
+            while r0 + nr > self.r_unit.shape[0]:
+                cap = 2 * self.r_unit.shape[0]
+                self.r_poly = np.concatenate([self.r_poly, np.zeros((cap - self.r_poly.shape[0], NL, K_BETA, 2))])
+                self.r_unit = np.concatenate([self.r_unit, np.zeros(cap - self.r_unit.shape[0], dtype=np.int64)])
+            self.r_poly[r0:r0 + nr] = rows
+            self.r_unit[r0:r0 + nr] = u
+            self.n_rows += nr
+            self.u_row0[u], self.u_nrows[u] = r0, nr
             self.u_in[u] = ids[:3]
             self.u_out[u] = ids[3]
-            self.u_poly[u] = bs.poly[j]
             self.u_mid[u] = bs.mid[j]
             self.unit_keys[key] = u
             self.refused.pop(key, None)
@@ -627,16 +644,39 @@ class BetaNetwork:
 
     def beta_vector(self, abc, d) -> tuple[Fuzzy, Fuzzy, Fuzzy]:
         """The fuzzy beta-vector of eq. (1) of unit ABC/D, per component (in
-        the unit's stored input order)."""
+        the unit's stored input order): the bounding box of its beta-set."""
         u = self.unit_keys[self.key(abc, d)]
-        lo, hi = poly_beta_box(self.u_poly[u])
+        r0, nr = self.u_row0[u], self.u_nrows[u]
+        lo, hi = poly_beta_box(self.r_poly[r0:r0 + nr])  # (nr, 3, NL)
+        lo, hi = lo.min(axis=0), hi.max(axis=0)
         return tuple(Fuzzy(lo[i], hi[i], check=False) for i in range(3))
+
+    def _eval(self, units: np.ndarray, levels=None, centers: np.ndarray | None = None,
+              k_out: int = K_OUT) -> np.ndarray:
+        """Eq. (2) for ascending unit indices from current estimates, the
+        union over each unit's rows: (len(units), 4, L)."""
+        mask = np.zeros(self.n_units, dtype=bool)
+        mask[units] = True
+        rows = np.nonzero(mask[self.r_unit[: self.n_rows]])[0]
+        ru = self.r_unit[rows]
+        loc3 = self.est[self.u_in[ru]]
+        poly = self.r_poly[rows]
+        if levels is not None:
+            poly, loc3 = poly[:, levels], loc3[..., levels]
+        if centers is None:
+            centers = loc_center_xy(self.est[self.u_in[ru]])
+        elif rows.size != len(units):
+            pos = np.searchsorted(units, ru)
+            centers = centers[pos]
+        return union_rows(apply_beta(poly, self.u_mid[ru], loc3, centers, k_out), ru)
 
     def evaluate(self, units: np.ndarray) -> np.ndarray:
         """Equation (2) for the given units from current estimates: (U, 4, NL)."""
         units = np.asarray(units, dtype=np.int64)
-        loc3 = self.est[self.u_in[units]]
-        return nest(apply_beta(self.u_poly[units], self.u_mid[units], loc3))
+        order = np.argsort(units, kind="stable")
+        out = np.empty((units.size, 4, NL))
+        out[order] = nest(self._eval(units[order]))
+        return out
 
     # ------------------------------------------------------------- propagation
     def propagate(self) -> int:
@@ -665,9 +705,8 @@ class BetaNetwork:
             if idx.size == 0:
                 break
             rounds += 1
-            loc3 = self.est[ins[idx]]
-            centers = loc_center_xy(loc3)
-            scr = apply_beta(self.u_poly[idx][:, L7], self.u_mid[idx], loc3[..., L7], centers, k_out=K_SCREEN)
+            centers = loc_center_xy(self.est[ins[idx]])
+            scr = self._eval(idx, L7, centers, k_out=K_SCREEN)
             imp_c = _imprecision_cut(scr, self.lam, self.beta)
             tgt = out[idx]
             cur = self.imp[tgt]
@@ -675,12 +714,12 @@ class BetaNetwork:
             self.counters["screened"] += int(idx.size)
             if not cand.any():
                 break
-            idx, tgt, imp_c, loc3, centers = idx[cand], tgt[cand], imp_c[cand], loc3[cand], centers[cand]
+            idx, tgt, imp_c, centers = idx[cand], tgt[cand], imp_c[cand], centers[cand]
             order = np.lexsort((imp_c, tgt))
             first = np.ones(order.size, dtype=bool)
             first[1:] = tgt[order][1:] != tgt[order][:-1]
-            w = order[first]
-            full = nest(apply_beta(self.u_poly[idx[w]], self.u_mid[idx[w]], loc3[w], centers[w]))
+            w = np.sort(order[first])  # ascending, as idx is
+            full = nest(self._eval(idx[w], None, centers[w]))
             imp_f = imprecision_loc(full, self.lam, self.beta)
             tw = tgt[w]
             ok = imp_f < self.imp[tw] * (1.0 - self.rel_tol)

@@ -36,7 +36,7 @@ DEFAULTS: dict = {
     "prefer_sighted": False,  # True: a sighted landmark keeps its sighting
     "rel_tol": 1e-3,  # an estimate must be this much less imprecise to replace another
     "min_landmarks": 4,  # the map starts with four located landmarks (3.3)
-    "col_hysteresis": 0.05,  # re-optimise when a flip would gain more collinearity than this
+    "col_hysteresis": 0.1,  # re-optimise when a flip would gain more collinearity than this (below, noise decides)
     "repair": True,  # try a local repair of noise-broken hull constraints before rebuilding
     "flip_tolerance": 0.03,  # sine of the angle a region may turn over (noise) before the map is rebuilt
     "full_check_every": 25,  # updates between full constraint checks (the paper's periodic check)

@@ -94,7 +94,7 @@ def test_diverting_target_towards_hidden_target():
         assert dt["left"] in m.pos and dt["right"] in m.pos
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 10_000), st.integers(6, 14))
 def test_random_walk_keeps_constraints_and_containment(seed, n):
     rng = np.random.default_rng(seed)
@@ -107,7 +107,7 @@ def test_random_walk_keeps_constraints_and_containment(seed, n):
         hd += rng.uniform(-0.3, 0.3)
         near = np.argsort(np.hypot(*(world - robot).T))
         seen = near[: rng.integers(3, n + 1)] if step >= 2 else np.arange(n)
-        m.update(sightings_of(world, robot, hd, seen, rng))
+        m.update(sightings_of(world, robot, hd, seen, rng, noise=1.0))  # truth anywhere in the support
         for c, loc in m.locations().items():
             assert _contains(loc, *_true_polar(world, robot, hd, c - 1))
         if m.tri.tris and all(v in m.pos for v in m.tri.vertices):
@@ -115,4 +115,6 @@ def test_random_walk_keeps_constraints_and_containment(seed, n):
             assert v == [], v
         assert m.net.n_units >= n_units  # beta-units are never removed
         n_units = m.net.n_units
+        dt = m.diverting_target(int(rng.integers(1, n + 1)))
+        assert dt["kind"] in ("edge", "direction", "landmark", "none")
     json.dumps(m.snapshot())

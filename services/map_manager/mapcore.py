@@ -153,18 +153,20 @@ class MapCore:
             full = [v for v in tri.violations(pos, hysteresis=self.p["col_hysteresis"], tolerance=self.p["flip_tolerance"])
                     if not v.startswith("low")]
             bad = bad + full
-        if bad:
-            self.last_violations = bad
-            self.counters["violations"] += 1
-            if self.p["repair"] and tri.repair() >= 0:
+        if bad or (self._check.strict and self.p["repair"]):
+            # try the local repair first (also for breaks within the tolerance,
+            # which are not worth a rebuild); rebuild if breaks beyond it remain
+            if bad:
+                self.last_violations = bad
+                self.counters["violations"] += 1
+            if self.p["repair"] and tri.repair() > 0:
                 self._check = FastCheck(tri)
                 bad, ncol = self._check.run(pos, self.p["col_hysteresis"], self.p["flip_tolerance"])
-                if not bad:
-                    self.counters["repairs"] += 1
+                self.counters["repairs"] += 1
             if bad:
                 self._rebuild()
                 return
-        elif ncol:
+        if ncol:  # low collinearity broken: re-optimise the pairs concerned (Fig. 10's step)
             tri.flip_edges(self._check.flagged, self.p["col_hysteresis"])
             self.counters["reoptimisations"] += 1
 

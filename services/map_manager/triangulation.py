@@ -499,6 +499,19 @@ class Triangulation:
         return flips
 
     def repair(self, max_steps: int = 1000) -> int:
+        """Local repair (all or nothing: on failure the map is left as it was)
+        of the breaks that position noise causes at the hull; see
+        :meth:`_repair`."""
+        saved = (dict(self.tris), dict(self.half), set(self.bnd), dict(self.vcount), self._last, self._next,
+                 list(self.added), self.counters["flips"])
+        n = self._repair(max_steps)
+        if n < 0:
+            (self.tris, self.half, self.bnd, self.vcount, self._last, self._next, self.added,
+             self.counters["flips"]) = saved
+            self.version += 1
+        return n
+
+    def _repair(self, max_steps: int = 1000) -> int:
         """Local repair of the breaks that position noise causes at the hull.
 
         A sliver region on the hull whose apex has crossed its hull edge is
@@ -714,6 +727,7 @@ class FastCheck:
             quads.append((ix[a], ix[b], ix[c], ix[d]))
         self.Q = np.array(quads, dtype=np.int64).reshape(-1, 4)
         self.flagged: list[tuple] = []
+        self.strict = False
         bnd = tri.boundary()
         nxt = {a: b for a, b in bnd}
         self.B = np.array([[ix[a], ix[b], ix[nxt[b]]] for a, b in bnd if b in nxt], dtype=np.int64).reshape(-1, 3)
@@ -727,6 +741,7 @@ class FastCheck:
         noise makes slivers of nearly collinear landmarks flicker)."""
         P = np.array([pos[c] for c in self.codes], dtype=float).reshape(-1, 2)
         bad: list[str] = []
+        self.strict = False  # any region reversed or hull vertex bent in, even within tolerance
 
         def signed_sine(a, b, c):
             # twice the signed area over the longest edge squared: the
@@ -739,6 +754,7 @@ class FastCheck:
         if len(self.T):
             cr, sn = signed_sine(P[self.T[:, 0]], P[self.T[:, 1]], P[self.T[:, 2]])
             n = int(np.sum((sn < -tolerance) | ((cr <= AREA_EPS) & (tolerance == 0.0))))
+            self.strict = bool(np.any(cr <= AREA_EPS))
             if n:
                 bad.append(f"non overlapping: {n} region(s) degenerate or reversed")
         if not self.closed:
@@ -746,7 +762,9 @@ class FastCheck:
         elif len(self.B):
             a, b, c = P[self.B[:, 0]], P[self.B[:, 1]], P[self.B[:, 2]]
             # turn at b of the boundary a -> b -> c (interior on the left)
-            if np.any(-_turn(a, b, c) > np.maximum(tolerance * _len(a, b) * _len(b, c), AREA_EPS)):
+            turn = -_turn(a, b, c)
+            self.strict = self.strict or bool(np.any(turn > AREA_EPS))
+            if np.any(turn > np.maximum(tolerance * _len(a, b) * _len(b, c), AREA_EPS)):
                 bad.append("hull covering: boundary is not convex")
         ncol = 0
         self.flagged = []

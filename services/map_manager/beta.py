@@ -515,6 +515,8 @@ class BetaNetwork:
         self.imp = np.full(cap, np.inf)
         self.source = np.full(cap, UNLOCATED, dtype=np.int64)
         self.n_obj = 0
+        self.sighted: dict[int, int] = {}  # this viewframe's sightings (kept even if an estimate replaces them)
+        self.sight_locs = np.zeros((0, 4, NL))
         ucap = 16
         self.u_in = np.zeros((ucap, 3), dtype=np.int64)
         self.u_out = np.zeros(ucap, dtype=np.int64)
@@ -556,6 +558,7 @@ class BetaNetwork:
         n = self.n_obj
         self.imp[:n] = np.inf
         self.source[:n] = UNLOCATED
+        self.sighted, self.sight_locs = {}, np.zeros((0, 4, NL))
         if not sightings:
             return np.zeros(0, dtype=np.int64)
         idx = np.fromiter((self.object_unit(c) for c in sightings), dtype=np.int64, count=len(sightings))
@@ -564,6 +567,8 @@ class BetaNetwork:
         self.est[idx] = locs
         self.imp[idx] = imprecision_loc(locs, self.lam, self.beta)
         self.source[idx] = SIGHTED
+        self.sighted = {int(i): k for k, i in enumerate(idx.tolist())}  # object-unit -> row of sight_locs
+        self.sight_locs = locs
         return idx
 
     def located_mask(self) -> np.ndarray:

@@ -19,7 +19,6 @@ from services.core.fuzzy import Fuzzy
 from services.map_manager.beta import (
     DEFAULT_MARGIN,
     DEFAULT_PHI_SAMPLES,
-    SIGHTED,
     UNLOCATED,
     BetaNetwork,
     loc_center_xy,
@@ -198,14 +197,18 @@ class MapCore:
             self._todo += [cfg for cfg in todo if net.key(*cfg) not in known]
         if not self._todo:
             return
-        src = net.source
-        ok_src = (lambda i: src[i] != UNLOCATED) if self.p["beta_from_computed"] else (lambda i: src[i] == SIGHTED)
+        # the four landmarks must be in this viewframe's sightings (3.1: "when
+        # the robot has four landmarks in its viewframe"), or located at all
+        # with beta_from_computed; their sightings are used, not estimates
+        # that other beta-units may have computed
+        src, sighted = net.source, net.sighted
+        from_computed = self.p["beta_from_computed"]
         ready, keep = [], []
         for abc, t in self._todo:
             if net.has_unit(abc, t):
                 continue
             ids = [net.index[c] for c in (*abc, t)]
-            if all(ok_src(i) for i in ids):
+            if all(i in sighted for i in ids) or (from_computed and all(src[i] != UNLOCATED for i in ids)):
                 key = net.key(abc, t)
                 if key in net.refused:
                     last = self._refused_at.get(key, -10**9)
@@ -222,7 +225,9 @@ class MapCore:
             keep += ready[cap:]
             ready = ready[:cap]
         if ready:
-            res = net.create_units(ready)
+            locs = np.stack([np.stack([net.sight_locs[sighted[net.index[c]]] if net.index[c] in sighted
+                                       else net.est[net.index[c]] for c in (*abc, t)]) for abc, t in ready])
+            res = net.create_units(ready, locs)
             for cfg, (ok, _) in zip(ready, res):
                 if not ok:
                     keep.append(cfg)

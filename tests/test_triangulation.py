@@ -85,8 +85,9 @@ def test_quality_qs():
 def test_quality_large_set_lower_bound_close():
     rng = np.random.default_rng(3)
     P = rng.uniform(0, 30, (200, 2))
-    exact = quality(P[:120])
-    approx = quality(P)  # approximate (local triples) above 120 points
+    exact = quality(P[:60])
+    approx = quality(P)  # approximate (local triples) above 60 points
+    assert quality(P[:60], exact_limit=0) <= exact + 1e-12  # the local triples are a lower bound
     assert approx >= exact - 0.02 and approx <= 1.0
 
 

@@ -69,34 +69,33 @@ def col_scalar(p, q, r) -> float:
     return 1.0 - ang(p, q, r) * ang(q, r, p) * ang(r, p, q) / PI3_CUBED
 
 
-def quality(points: np.ndarray, exact_limit: int = 120) -> float:
+def quality(points: np.ndarray, exact_limit: int = 60) -> float:
     """q_s = max over triples S' of 1 - Col(S') (section 5.1); 0 below 3 points.
 
-    Exact (all triples, vectorised in chunks) up to ``exact_limit`` points;
-    above, the triples are those of each point with pairs of its 12 nearest
-    neighbours (the best triangle of a large set is a local one), so the
-    result is a lower bound of the exact maximum."""
+    Exact (all triples, vectorised in chunks of 20,000 so memory stays
+    small) up to ``exact_limit`` points; above, the triples are those of each
+    point with pairs of its 12 nearest neighbours (the best triangle of a
+    large set is a local one), so the result is a lower bound of the exact
+    maximum."""
     P = np.asarray(points, dtype=float).reshape(-1, 2)
     n = len(P)
     if n < 3:
         return 0.0
     best = 0.0
     if n <= exact_limit:
-        comb = np.array(list(itertools.combinations(range(n), 3)), dtype=np.int64)
-        for s in range(0, len(comb), 200_000):
-            c = comb[s:s + 200_000]
+        it = itertools.combinations(range(n), 3)
+        while True:
+            c = np.fromiter(itertools.chain.from_iterable(itertools.islice(it, 20_000)), dtype=np.int64).reshape(-1, 3)
+            if not len(c):
+                return best
             best = max(best, float(np.max(1.0 - collinearity(P[c[:, 0]], P[c[:, 1]], P[c[:, 2]]))))
-        return best
-    k = 12
-    d2 = ((P[:, None, :] - P[None, :, :]) ** 2).sum(-1) if n <= 3000 else None
+    k = min(12, n - 1)
     pairs = np.array(list(itertools.combinations(range(k), 2)))
-    for i0 in range(0, n, 256):
-        rows = np.arange(i0, min(n, i0 + 256))
-        if d2 is not None:
-            dd = d2[rows]
-        else:
-            dd = ((P[rows, None, :] - P[None, :, :]) ** 2).sum(-1)
-        nb = np.argsort(dd, axis=1)[:, 1:k + 1]
+    for i0 in range(0, n, 64):  # distances in blocks of rows: memory O(64 n)
+        rows = np.arange(i0, min(n, i0 + 64))
+        dd = (P[rows, None, 0] - P[None, :, 0]) ** 2 + (P[rows, None, 1] - P[None, :, 1]) ** 2
+        dd[np.arange(rows.size), rows] = np.inf
+        nb = np.argpartition(dd, k - 1, axis=1)[:, :k]
         j, l = nb[:, pairs[:, 0]], nb[:, pairs[:, 1]]
         i = np.broadcast_to(rows[:, None], j.shape)
         best = max(best, float(np.max(1.0 - collinearity(P[i], P[j], P[l]))))

@@ -71,6 +71,9 @@ def test_target_in_no_region_gives_visible_landmark():
     got = diverting_target(fig11(), "Z", visible=["F", "D"], positions={**FIG11, "Z": (FIG11["D"][0] + 0.5, FIG11["D"][1] + 0.5)})
     assert got == {"kind": "landmark", "code": "D"}  # the visible landmark nearest the target
     assert diverting_target(fig11(), "Z", visible=[])["kind"] == "none"
+    # only the target in sight: head for it
+    assert diverting_target(fig11(), "Z", visible=["Z"], positions={**FIG11, "Z": (9.0, 9.0)}) == \
+        {"kind": "landmark", "code": "Z"}
 
 
 def test_blocked_edge_costs_infinity_and_fig12_virtual_detour():

@@ -200,8 +200,11 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
 def _visible_landmark(target, visible, pos) -> dict:
     """Target in no region: head for a visible landmark -- the one nearest
     the target's estimated position if it is located, else the nearest one."""
+    visible = list(visible)
     vis = [v for v in visible if v in pos and v != target]
     if not vis:
+        if target in visible and target in pos:  # only the target itself is in sight: head for it
+            return {"kind": "landmark", "code": target}
         return {"kind": "none", "reason": "target in no region and no landmark visible"}
     ref = pos.get(target, (0.0, 0.0))
     vis.sort(key=lambda v: (math.hypot(pos[v][0] - ref[0], pos[v][1] - ref[1]), repr(v)))

@@ -23,7 +23,7 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
-from schemas.messages import (BlockedEdge, Bid, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
+from schemas.messages import (BlockedEdge, Bid, BumperContact, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
                               Sightings, TargetStatus)
 from services.runtime.service import Context, Service
 
@@ -52,11 +52,15 @@ class PilotParams(BaseModel):
     line_tol: float = Field(default=0.3, gt=0, description="a bump this close to the line between landmarks is on it")
     line_gap: float = Field(default=0.7, gt=0, description="bumps closer than this form a linear obstacle")
     line_min_bumps: int = Field(default=3, ge=2, description="bumps needed for a linear obstacle")
+    side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
+    backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
+    backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
 
 
 class Pilot(Service):
     name = "pilot"
-    inputs = ("coordinator/decision", "communicator/decision", "base/odom", "base/camera_state", "vision/sightings",
+    inputs = ("coordinator/decision", "communicator/decision", "base/odom", "base/bumper", "base/camera_state",
+              "vision/sightings",
               "visual_memory/sightings", "visual_memory/obstacles", "map_manager/locations",
               "target_tracker/tracking")
     period = 0.1
@@ -77,9 +81,12 @@ class Pilot(Service):
         self.points_changed = False
         self.blocked: set[tuple[int, int]] = set()
         self.exclude: set[int] = set()
-        self.sticky: dict[str, int] = {}
+        self.side = 0
+        self.side_until = -1.0
         self.avoiding: str | None = None
         self.avoid_count = 0
+        self.backoff_until = -1.0
+        self.backoff_dir = 0.0
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Decision) and topic == "communicator/decision":
@@ -99,6 +106,11 @@ class Pilot(Service):
         if isinstance(msg, Obstacles):
             self.points = [(0.5 * (p.x.lo[-1] + p.x.hi[-1]), 0.5 * (p.y.lo[-1] + p.y.hi[-1])) for p in msg.points]
             self.points_changed = True
+            return
+        if isinstance(msg, BumperContact):
+            # a reflex: a square robot flush against a wall cannot turn in place, so back away first
+            self.backoff_until = ctx.now + self.p.backoff_s
+            self.backoff_dir = -1.0 if msg.side == "front" else 1.0
             return
         if isinstance(msg, TargetStatus):
             t = msg.target
@@ -141,11 +153,11 @@ class Pilot(Service):
             out.append(Circle(x, y, self.p.grow + half, f"lm{code}"))
         targets = [(self.landmarks[c][0], self.landmarks[c][1], 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(c), 1.0)))
                    for c in self.exclude if c in self.landmarks]
-        for x, y in self.points:
+        for i, (x, y) in enumerate(self.points):
             # a bump on the target's own box is arriving, not an obstacle
             if any(math.hypot(x - tx, y - ty) <= half + 0.35 for tx, ty, half in targets):
                 continue
-            out.append(Circle(x, y, self.p.grow, f"pt{round(x, 1)},{round(y, 1)}"))
+            out.append(Circle(x, y, self.p.grow, f"bump{i}"))
         for a, b in self.blocked:
             pa, pb = self.landmarks.get(a), self.landmarks.get(b)
             if pa is not None and pb is not None and now - pa[2] <= self.p.landmark_fresh_s and now - pb[2] <= self.p.landmark_fresh_s:
@@ -174,9 +186,12 @@ class Pilot(Service):
     def on_tick(self, ctx: Context) -> None:
         self.detect_linear_obstacles(ctx)
         desired = self.desired_direction(ctx.now)
-        hit = None if desired is None else avoid(self.obstacles(ctx.now), desired, self.p.lookahead, self.sticky)
+        prefer = self.side if ctx.now < self.side_until else 0
+        hit = None if desired is None else avoid(self.obstacles(ctx.now), desired, self.p.lookahead, prefer)
         if hit is not None:
-            ob, direction, _inside = hit
+            ob, direction, side = hit
+            if side:
+                self.side, self.side_until = side, ctx.now + self.p.side_hold_s
             if self.avoiding != ob.key:
                 self.avoiding = ob.key
                 self.avoid_count += 1
@@ -188,6 +203,8 @@ class Pilot(Service):
             self.avoiding = None
         if self.motion is not None and ctx.now < self.motion_expires:
             v, w = self.velocity_for(self.motion.action)
+            if ctx.now < self.backoff_until:
+                v = self.backoff_dir * self.p.backoff_speed
             ctx.publish("cmd_vel", MotionCommand, v=v, w=w)
         value = self.look_ahead_bid()
         if value > 0.0:

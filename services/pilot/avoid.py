@@ -69,55 +69,50 @@ def ray_capsule_entry(theta: float, cap: Capsule, step: float = 0.05, reach: flo
     return None
 
 
-def tangent_directions(ob) -> tuple[float, float, bool]:
-    """The two tangential directions past a grown obstacle and whether the
-    robot is inside it.  Inside, the directions also lead outwards."""
-    if isinstance(ob, Circle):
-        cx, cy, r = ob.x, ob.y, ob.r
-    else:
-        cx, cy = ob.nearest()
-        r = ob.r
-    d = math.hypot(cx, cy)
-    a = math.atan2(cy, cx)
-    if isinstance(ob, Capsule):
-        along = math.atan2(ob.y2 - ob.y1, ob.x2 - ob.x1)
-        inside = d <= r
-        if inside:  # along the obstacle, tilted away from it
-            out = (r - d) / r * (math.pi / 3)
-            t1, t2 = along, along + math.pi
-            # tilt each away from the obstacle's side
-            t1 = t1 - out if _wrap(t1 - a) > 0 else t1 + out
-            t2 = t2 - out if _wrap(t2 - a) > 0 else t2 + out
-            return _wrap(t1), _wrap(t2), True
-        return _wrap(along), _wrap(along + math.pi), False
-    if d > r:
-        off = math.asin(min(1.0, r / d))
-        return _wrap(a + off), _wrap(a - off), False
-    out = math.pi / 2 + (r - d) / r * (math.pi / 4)
-    return _wrap(a + out), _wrap(a - out), True
+def _dist(ob) -> tuple[float, float, float]:
+    """Distance from the robot to the obstacle's core, its bearing and radius."""
+    cx, cy = (ob.x, ob.y) if isinstance(ob, Circle) else ob.nearest()
+    return math.hypot(cx, cy), math.atan2(cy, cx), ob.r
 
 
-def avoid(obstacles, desired: float, lookahead: float, sticky: dict | None = None):
-    """The obstacle the robot is about to enter along ``desired`` and the
-    tangential direction to take, or None when safe.  ``sticky`` keeps the
-    side chosen for each obstacle (key -> +1/-1) so the robot does not dither."""
-    best = None
-    for ob in obstacles:
-        e = ray_circle_entry(desired, ob.x, ob.y, ob.r) if isinstance(ob, Circle) else ray_capsule_entry(desired, ob)
-        if e is None or e > lookahead:
-            continue
-        if best is None or e < best[0]:
-            best = (e, ob)
-    if best is None:
+def blocks(ob, theta: float, lookahead: float) -> bool:
+    """Does moving along ``theta`` enter the grown obstacle within ``lookahead``?
+    Inside one, only a direction with a component towards it is blocked."""
+    d, a, r = _dist(ob)
+    if d <= r:
+        return math.cos(theta - a) > 0.0
+    e = ray_circle_entry(theta, ob.x, ob.y, ob.r) if isinstance(ob, Circle) else ray_capsule_entry(theta, ob)
+    return e is not None and e <= lookahead
+
+
+def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, step_deg: float = 5.0):
+    """Paper 4.1: if moving along ``desired`` would enter a forbidden area
+    within ``lookahead``, the nearest direction that does not - the tangent
+    to the grown obstacle - as ``(obstacle, direction, side)``, side +1 for
+    left and -1 for right; None when safe.  ``prefer_side`` (+1/-1) keeps the
+    side chosen before, so the robot does not dither between the two
+    tangents of one obstacle."""
+    near = [ob for ob in obstacles if _dist(ob)[0] <= lookahead + ob.r + 1e-9]
+    hit = [ob for ob in near if blocks(ob, desired, lookahead)]
+    if not hit:
         return None
-    ob = best[1]
-    t1, t2, inside = tangent_directions(ob)
-    side = None if sticky is None else sticky.get(ob.key)
-    if side is None:
-        side = 1 if abs(_wrap(t1 - desired)) <= abs(_wrap(t2 - desired)) else -1
-        if sticky is not None:
-            sticky[ob.key] = side
-    return ob, (t1 if side == 1 else t2), inside
+    first = min(hit, key=lambda ob: _dist(ob)[0] - ob.r)
+    step = math.radians(step_deg)
+    sides = (prefer_side, -prefer_side) if prefer_side else (1, -1)
+    found: dict[int, float] = {}
+    for k in range(1, int(round(math.pi / step)) + 1):
+        for side in (1, -1):
+            if side in found:
+                continue
+            th = _wrap(desired + side * k * step)
+            if not any(blocks(ob, th, lookahead) for ob in near):
+                found[side] = th
+        if found:
+            break
+    if not found:  # boxed in: back out the way we came
+        return first, _wrap(desired + math.pi), 0
+    side = next(s for s in sides if s in found)
+    return first, found[side], side
 
 
 def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0):

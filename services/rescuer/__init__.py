@@ -9,7 +9,7 @@
   finding no location for it, raises the imprecision to 1 and wakes the
   Rescuer up again, by which time new landmarks may have been seen.
 * When no diverting target can be computed it turns the robot around by a
-  random angle in pi +- pi/6.
+  random angle in pi +- pi/6 and moves that way for a while.
 * When the imprecision of the target's location passes a threshold it
   stops and scans, and if the scan does not bring it down, asks for a
   diverting target.
@@ -203,7 +203,8 @@ class Rescuer(Service):
     def _turn(self, ctx, st, on_current) -> None:
         err = _wrap(self.turn_goal - self.yaw)
         if abs(err) <= math.radians(self.p.turn_tolerance_deg) or ctx.now - self.state_t > self.p.turn_timeout_s:
-            self.set_state(ctx, "navigate")
+            self.direction_goal = self.turn_goal  # then move that way, to see the world from elsewhere
+            self.set_state(ctx, "direction")
             return
         self.bid(ctx, "motion", Move(direction=err, speed=0.5))
 

@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
 from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
-from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, polar_to_cartesian, wrap_angle
+from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, imprecision, polar_to_cartesian, wrap_angle
 from services.runtime.service import Context, Service
 
 
@@ -83,7 +83,11 @@ class TargetTracker(Service):
                     Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
 
     def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
-        """Best current location of a landmark and its eps_theta (eq. 6)."""
+        """Best current location of a landmark and its eps_theta (eq. 6).
+
+        In the camera's view: eps = 0.  Otherwise the least imprecise (eq. 3)
+        of the Visual Memory's and the Map Manager's fresh estimates, with eps
+        the width of the 70% alpha-cut of its heading."""
         srcs = self.locs.get(code, {})
         v = srcs.get("vision")
         if v is not None and now - v.time <= self.p.in_view_s:
@@ -93,10 +97,12 @@ class TargetTracker(Service):
             loc = srcs.get(name)
             if loc is None or now - loc.time > self.p.location_timeout_s:
                 continue
-            eps = angle_width(loc.heading, 0.7)
-            if best is None or eps < best[1]:
-                best = (loc, eps)
-        return best if best is not None else (None, TWO_PI)
+            imp = imprecision(loc.distance, loc.heading)
+            if best is None or imp < best[0]:
+                best = (imp, loc)
+        if best is None:
+            return None, TWO_PI
+        return best[1], angle_width(best[1].heading, 0.7)
 
     def arrival_distance(self, code: int) -> float:
         """delta times the robot's size from the box's surface, as a distance to its centre."""

@@ -77,6 +77,7 @@ class VisualMemoryParams(BaseModel):
     obstacle_forget_err: float = Field(default=1.0, gt=0, description="forget an obstacle whose error radius (support) passes this, m")
     obstacle_spread: float = Field(default=0.05, ge=0, description="initial spread of a bumped point, m")
     max_obstacles: int = Field(default=200, ge=1)
+    obstacle_merge: float = Field(default=0.08, ge=0, description="a bump this close to a remembered one is the same")
 
 
 class VisualMemory(Service):
@@ -103,6 +104,8 @@ class VisualMemory(Service):
                 self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),
                                                          s.elevation)
         elif isinstance(msg, BumperContact):
+            if any(math.hypot(o.x - msg.x, o.y - msg.y) < self.p.obstacle_merge for o in self.obstacles):
+                return  # the same contact again (the bumper stays pressed)
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
             it.err = _dev(sp)

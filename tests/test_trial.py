@@ -12,7 +12,7 @@ import time
 import pytest
 
 from schemas import keys
-from schemas.messages import Odometry
+from schemas.messages import Decision, Odometry
 from services import registry
 from services.runtime.bus import ZenohBus
 from services.supervisor import Supervisor, qnav_cmd
@@ -83,11 +83,12 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
     try:
         sup.start("router", qnav_cmd("router", "--listen", ep))
         wait_port(port)
-        tt_params = json.dumps({"target": 21, "label_scales": {"21": 2.0}})
-        vision_params = json.dumps({"label_scales": {"21": 2.0}})
+        from sim.trial import scenario_params
+
+        sp = scenario_params(load_scenario(CLASS1))
 
         def start(name):
-            p = {"target_tracker": tt_params, "vision": vision_params}.get(name, "{}")
+            p = json.dumps(sp.get(name, {}))
             sup.start(name, qnav_cmd("service", name, "--connect", ep, "--clock", "realtime", "--params-json", p))
 
         for s in registry.DEFAULT_SERVICES:
@@ -103,6 +104,15 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
                 speeds.append((time.monotonic(), v))
 
         bus.subscribe(keys.key("r1", "base", "odom"), on_odom)
+        tt_wins: list[float] = []
+
+        def on_decision(k, p, a):
+            d = Decision.model_validate_json(p)
+            if d.resource == "motion" and d.origin == "target_tracker":
+                with lock:
+                    tt_wins.append(d.stamp)
+
+        bus.subscribe(keys.key("r1", "coordinator", "decision"), on_decision)
         time.sleep(1.0)  # services up
         sup.start("sim", qnav_cmd("sim", CLASS1, "--start", "0", "--connect", ep, "--clock", "realtime",
                                   "--max-time", "90", "--record", str(record)))
@@ -120,6 +130,7 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
         time.sleep(1.0)
         sup.stop("target_tracker", sig=9)
         t_kill = time.monotonic()
+        t_kill_wall = time.time()
         stopped_at = None
         while time.monotonic() < t_kill + 4.0:
             v = speed_now(0.15)
@@ -128,8 +139,12 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
                 break
             time.sleep(0.02)
         assert stopped_at is not None, "the robot did not stop after the Target Tracker died"
-        # bid TTL 0.5 s + watchdog 0.3 s + the base's deceleration, with margin for a loaded machine
-        assert stopped_at - t_kill < 2.0, stopped_at - t_kill
+        # its bids went stale within their time-to-live (0.5 s, plus one decision period)
+        with lock:
+            last_win = max(tt_wins)
+        assert last_win - t_kill_wall <= 0.5 + 0.15, last_win - t_kill_wall
+        # then the base's watchdog (0.3 s) and its deceleration; generous for a loaded CI machine
+        assert stopped_at - t_kill < 3.0, stopped_at - t_kill
         time.sleep(1.0)
         assert (speed_now(0.5) or 0) < 0.01, "the robot moved with no Target Tracker"
         assert sup.poll() == {}, f"a service crashed: {sup.poll()}"

@@ -26,7 +26,6 @@ class Communicator(Service):
     name = "communicator"
     inputs = ("*/nav_bid",)
     period = 0.1
-    triggers = ("*/nav_bid",)
     Params = CommunicatorParams
 
     def __init__(self, params=None) -> None:
@@ -38,10 +37,13 @@ class Communicator(Service):
             reason = self.arbiter.offer(ctx.now, sender, msg)
             if reason:
                 ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
+                return False
+            return self.arbiter.changes_outcome(ctx.now, msg)
 
     def on_tick(self, ctx: Context) -> None:
         for resource in ("motion", "camera"):
             held, n = self.arbiter.winner(ctx.now, resource)
+            self.arbiter.mark(resource, held)
             if held is None:
                 ctx.publish("decision", Decision, resource=resource, candidates=0)
                 continue

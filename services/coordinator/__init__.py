@@ -27,7 +27,6 @@ class Coordinator(Service):
     name = "coordinator"
     inputs = ("*/bid",)
     period = 0.1
-    triggers = ("*/bid",)
     Params = CoordinatorParams
 
     def __init__(self, params=None) -> None:
@@ -40,10 +39,13 @@ class Coordinator(Service):
             reason = self.arbiter.offer(ctx.now, sender, msg)
             if reason:
                 ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
+                return False
+            return self.arbiter.changes_outcome(ctx.now, msg)
 
     def on_tick(self, ctx: Context) -> None:
         for resource in ("motion", "camera"):
             held, n = self.arbiter.winner(ctx.now, resource)
+            self.arbiter.mark(resource, held)
             if held is None:
                 ctx.publish("decision", Decision, resource=resource, candidates=0)
             else:

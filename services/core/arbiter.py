@@ -26,6 +26,7 @@ class Arbiter:
         self.held: dict[tuple[str, str], Held] = {}
         self.accepted = 0
         self.refused = 0
+        self.last: dict[str, tuple | None] = {}
 
     def offer(self, now: float, sender: str, bid: Bid) -> str | None:
         """Take a bid; return None if accepted, else the reason it was refused."""
@@ -41,6 +42,16 @@ class Arbiter:
             return None
         self.refused += 1
         return reason
+
+    def changes_outcome(self, now: float, bid: Bid) -> bool:
+        """Would this (just accepted) bid change who wins, or what they ask for?"""
+        held, _ = self.winner(now, bid.resource)
+        last = self.last.get(bid.resource)
+        return held is not None and (last is None or last != (held.bid.bidder, held.bid.action))
+
+    def mark(self, resource: str, held: "Held | None") -> None:
+        """Remember the outcome just published."""
+        self.last[resource] = None if held is None else (held.bid.bidder, held.bid.action)
 
     def winner(self, now: float, resource: str) -> tuple[Held | None, int]:
         """The winning live bid for ``resource`` and the number of live candidates."""

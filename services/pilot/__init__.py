@@ -64,7 +64,6 @@ class Pilot(Service):
               "visual_memory/sightings", "visual_memory/obstacles", "map_manager/locations",
               "target_tracker/tracking")
     period = 0.1
-    triggers = ("coordinator/decision",)
     Params = PilotParams
 
     def __init__(self, params=None) -> None:
@@ -117,10 +116,12 @@ class Pilot(Service):
             self.exclude = {t.code} if t is not None and t.kind == "landmark" else set()
             return
         if isinstance(msg, Decision) and msg.resource == "motion":
+            old = self.motion.action if self.motion is not None and ctx.now < self.motion_expires else None
             if msg.winner is not None and msg.action is not None:
                 self.motion, self.motion_expires = msg, ctx.now + msg.ttl
             else:
                 self.motion, self.motion_expires = None, -1.0
+            return msg.action != old  # a new motion: execute it now
         elif isinstance(msg, Odometry):
             self.dist_since_look += math.hypot(0.5 * (msg.dx.lo[-1] + msg.dx.hi[-1]), 0.5 * (msg.dy.lo[-1] + msg.dy.hi[-1]))
         elif isinstance(msg, CameraState):

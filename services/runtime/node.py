@@ -35,6 +35,7 @@ from .service import Context, Service
 log = logging.getLogger("qnav.node")
 
 STATUS_PERIOD_S = 1.0
+MIN_TRIGGER_S = 0.005  # real time: the shortest interval between two on_tick calls
 
 
 class Node:
@@ -57,7 +58,6 @@ class Node:
         self._seq: Counter[str] = Counter()
         self._published_tick: Counter[str] = Counter()
         self._wants_cache: dict[str, bool] = {}
-        self._trigger_cache: dict[str, bool] = {}
         # lockstep state
         self._buf: dict[int, list] = defaultdict(list)
         self._recv: dict[int, Counter[str]] = defaultdict(Counter)
@@ -73,6 +73,7 @@ class Node:
         self._started_wall = time.monotonic()
         self._next_status = 0.0
         self._next_tick_rt = 0.0
+        self._last_tick_rt = 0.0
         self._tick_every = 1 if service.period is None else max(1, round(service.period / dt))
 
     # ------------------------------------------------------------ lifecycle
@@ -168,23 +169,23 @@ class Node:
             self._recv[t][key] += 1
         else:
             self.ctx.now = time.time()
-            self._deliver(topic, sender, msg, raw)
-            if self._triggered(topic):
-                self._tick_service()
-                self._next_tick_rt = time.time() + (self.service.period or self.dt)
+            if self._deliver(topic, sender, msg, raw):
+                # react at once, but at most every MIN_TRIGGER_S, so that two
+                # services feeding each other can never make a storm
+                now = time.time()
+                if now - self._last_tick_rt >= MIN_TRIGGER_S:
+                    self._tick_service()
+                    self._last_tick_rt = now
+                    self._next_tick_rt = now + (self.service.period or self.dt)
+                else:
+                    self._next_tick_rt = min(self._next_tick_rt, self._last_tick_rt + MIN_TRIGGER_S)
 
-    def _triggered(self, topic: str) -> bool:
-        t = self._trigger_cache.get(topic)
-        if t is None:
-            t = any(keys.keyexpr_matches(p, topic) for p in self.service.triggers)
-            self._trigger_cache[topic] = t
-        return t
-
-    def _deliver(self, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
+    def _deliver(self, topic: str, sender: str, msg: Msg, raw: bytes | None) -> bool:
         try:
-            self.service.on_message(self.ctx, topic, sender, msg, raw)
+            return bool(self.service.on_message(self.ctx, topic, sender, msg, raw))
         except Exception:
             log.exception("%s: on_message(%s) failed", self.name, topic)
+            return False
 
     def _wants(self, key: str) -> bool:
         w = self._wants_cache.get(key)
@@ -249,6 +250,7 @@ class Node:
         if now >= self._next_tick_rt:
             self.ctx.now = time.time()
             self._tick_service()
+            self._last_tick_rt = now
             self._next_tick_rt = max(self._next_tick_rt + period, now)
         if now >= self._next_status:
             self.ctx.now = time.time()

@@ -71,9 +71,6 @@ class Service:
     name: ClassVar[str] = "service"
     inputs: ClassVar[tuple[str, ...]] = ()
     period: ClassVar[float | None] = None  # seconds between on_tick; None = every step
-    # in real time, a message on one of these topics (``<service>/<topic>``
-    # patterns) runs on_tick at once, so reactions do not wait for the period
-    triggers: ClassVar[tuple[str, ...]] = ()
     Params: ClassVar[type[BaseModel]] = NoParams
 
     def __init__(self, params: BaseModel | dict | None = None) -> None:
@@ -85,8 +82,12 @@ class Service:
     def start(self, ctx: Context) -> None:
         pass
 
-    def on_message(self, ctx: Context, topic: str, sender: str, msg: Msg, payload: bytes | None) -> None:
-        """``topic`` is ``<service>/<topic>`` of the key, ``sender`` its service chunk."""
+    def on_message(self, ctx: Context, topic: str, sender: str, msg: Msg, payload: bytes | None) -> bool | None:
+        """``topic`` is ``<service>/<topic>`` of the key, ``sender`` its service chunk.
+
+        Return True when the message changes what the service would do, so
+        that on a real-time clock ``on_tick`` runs at once instead of at the
+        next period (a lockstep run ticks every step anyway)."""
 
     def on_tick(self, ctx: Context) -> None:
         pass

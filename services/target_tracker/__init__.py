@@ -58,7 +58,6 @@ class TargetTracker(Service):
     name = "target_tracker"
     inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target")
     period = 0.1
-    triggers = ("vision/sightings",)
     Params = TargetTrackerParams
 
     def __init__(self, params=None) -> None:
@@ -81,6 +80,10 @@ class TargetTracker(Service):
             for s in msg.sightings:
                 self.locs.setdefault(s.code, {})[source] = _Loc(
                     Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
+            tgt = self.target
+            codes = () if tgt is None else (tgt.code,) if tgt.kind == "landmark" else (tgt.left, tgt.right)
+            # the camera sees the target: bid on what it saw at once
+            return source == "vision" and any(s.code in codes for s in msg.sightings)
 
     def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
         """Best current location of a landmark and its eps_theta (eq. 6).

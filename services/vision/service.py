@@ -23,7 +23,8 @@ from services.vision import detector as D
 
 class VisionParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-    confirmations: int = Field(default=2, ge=1, le=20, description="frames in a row a code must be seen in")
+    confirmations: int = Field(default=2, ge=1, le=20,
+                               description="a code must be seen in this many of the last confirmations+1 frames")
     max_range: float = Field(default=3.0, gt=0, description="report landmarks within this distance, m")
     max_range_large: float = Field(default=8.0, gt=0, description="... and large (scale >= 1.5) ones within this")
     label_scales: dict[str, float] = Field(default_factory=dict,
@@ -42,7 +43,7 @@ class Vision(Service):
         self.det_params = D.DetectorParams(thresholds=tuple(self.p.thresholds))
         self.range_params = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large)
         self.scales = {int(k): float(v) for k, v in self.p.label_scales.items()}
-        self.streak: dict[int, int] = {}
+        self.confirmer = D.Confirmer(required=self.p.confirmations, window=self.p.confirmations + 1)
         self.frames = 0
         self._K: L.CameraIntrinsics | None = None
 
@@ -67,14 +68,11 @@ class Vision(Service):
             K = self._K = L.CameraIntrinsics(hdr.width, hdr.height, math.degrees(hdr.hfov))
         self.frames += 1
         found = D.sightings(D.detect(img, self.det_params), K, hdr.pan, hdr.tilt, self.scale_of, self.range_params)
-        seen = {s.code for s in found}
-        self.streak = {c: self.streak.get(c, 0) + 1 for c in seen}
         out = []
-        for s in found:
-            if self.streak[s.code] >= self.p.confirmations:
-                det = s.detection
-                el = math.atan(D.elevation_tan(K, det.u, det.v, hdr.tilt))
-                out.append(LandmarkSighting(code=s.code, distance=s.distance.to_msg(), heading=s.heading.to_msg(),
-                                            source="vision", imprecision=min(1.0, imprecision(s.distance, s.heading)),
-                                            elevation=el))
+        for s in self.confirmer.update(found):
+            det = s.detection
+            el = math.atan(D.elevation_tan(K, det.u, det.v, hdr.tilt))
+            out.append(LandmarkSighting(code=s.code, distance=s.distance.to_msg(), heading=s.heading.to_msg(),
+                                        source="vision", imprecision=min(1.0, imprecision(s.distance, s.heading)),
+                                        elevation=el))
         ctx.publish("sightings", Sightings, sightings=tuple(out), pan=hdr.pan, tilt=hdr.tilt)

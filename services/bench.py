@@ -22,7 +22,7 @@ from typing import Callable
 BENCHES: dict[str, str] = {
     "latency": "services.bench:bench_latency",
     "vision": "services.vision.bench:run_bench",
-    "map": "services.map_manager.bench:run_bench",
+    "map": "services.bench:bench_map",
 }
 
 
@@ -36,6 +36,64 @@ def run_benches(names: list[str] | None, quick: bool = False) -> dict[str, dict]
         mod, _, fn = BENCHES[name].partition(":")
         out[name] = getattr(importlib.import_module(mod), fn)(quick=quick)
     return out
+
+
+def bench_map(quick: bool = False) -> dict:
+    """The Map Manager library's figures (:mod:`services.map_manager.bench`)
+    and, in simulation, how often the fuzzy location of a landmark the camera
+    does not see (remembered or computed) holds the truth."""
+    from services.map_manager.bench import run_bench
+
+    out = run_bench(quick=quick)
+    out.update(map_containment_in_simulation(quick=quick))
+    return out
+
+
+def map_containment_in_simulation(quick: bool = False) -> dict:
+    import os
+
+    from schemas.messages import Sightings
+    from services.core.fuzzy import Fuzzy, polar_to_cartesian
+    from sim.scenario import SCENARIO_DIR, load_scenario
+    from sim.trial import DT, run_trial
+
+    runs = [("class3_landmarks.yaml", 0), ("class3_landmarks_b.yaml", 1)]
+    if not quick:
+        runs += [("class3_landmarks.yaml", 2), ("class4_walls.yaml", 0)]
+    inside = total = 0
+    for name, start in runs:
+        sc = load_scenario(os.path.join(SCENARIO_DIR, name))
+        box: dict = {}
+        seen_now: dict[int, set] = {}
+
+        def tap(k, p, a):
+            if not k.endswith("/sightings") and not k.endswith("map_manager/locations"):
+                return
+            m = Sightings.model_validate_json(p)
+            t = round(m.stamp / DT)
+            if k.endswith("vision/sightings"):
+                seen_now[t] = {s.code for s in m.sightings}
+                return
+            if not k.endswith("map_manager/locations"):
+                return
+            traj = box["ref"].driver.trajectory
+            # the locations at tick t come from a viewframe moved by odometry up to tick t-2
+            x, y, th = traj[max(0, min(len(traj) - 1, t - 2))]
+            recent = seen_now.get(t - 1, set()) | seen_now.get(t - 2, set())
+            nonlocal inside, total
+            for s in m.sightings:
+                if s.code in recent:
+                    continue  # seen by the camera: not what this measures
+                lm = sc.landmark(s.code)
+                c, sn = math.cos(th), math.sin(th)
+                ex, ey = c * (lm.x - x) + sn * (lm.y - y), -sn * (lm.x - x) + c * (lm.y - y)
+                fx, fy = polar_to_cartesian(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading))
+                total += 1
+                inside += fx.contains(ex) and fy.contains(ey)
+
+        run_trial(sc, start=start, seed=start, max_time=40 if quick else 90,
+                  taps=[("qnav/r1/**", tap)], on_build=lambda ref: box.__setitem__("ref", ref))
+    return {"containment_sim": round(inside / total, 4) if total else None, "estimates_sim": total}
 
 
 def _pct(xs: list[float], q: float) -> float:

@@ -65,9 +65,12 @@ def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, o
 def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str = "inproc",
               max_time: float = 120.0, params: dict | None = None, services: tuple[str, ...] | None = None,
               log_dir: str | None = None, timeout: float | None = None,
-              taps: list[tuple[str, "Callable[[str, bytes, bytes | None], None]"]] | None = None) -> dict:
+              taps: list[tuple[str, "Callable[[str, bytes, bytes | None], None]"]] | None = None,
+              on_build: "Callable[[Any], None] | None" = None) -> dict:
     """Run one trial; ``taps`` (in-process only) are extra bus subscribers
-    ``(keyexpr, callback(key, payload, attachment))`` that see every message."""
+    ``(keyexpr, callback(key, payload, attachment))`` that see every message;
+    ``on_build(referee)`` (in-process only) gets the referee, and through it
+    the simulator's truth, for experiments that compare beliefs with it."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     if not 0 <= start < len(scenario.starts):
@@ -83,6 +86,8 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
         conductor = Conductor(bus, [*services, "base", "referee"], dt=DT, max_ticks=max_ticks)
         referee, sim_nodes = build_sim(scenario, start, seed, max_time, bus, conductor.request_stop,
                                        driver_params=params.get("base"))
+        if on_build is not None:
+            on_build(referee)
         nodes = [Node(registry.load(s)(params.get(s)), bus, seed=seed, clock="lockstep", dt=DT) for s in services]
         ok = Host(bus, sim_nodes + nodes, conductor, local=True).run(timeout=timeout)
     elif mode == "zenoh":

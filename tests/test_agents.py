@@ -1,0 +1,301 @@
+"""The agents' logic, with no transport: bidding functions and behaviours."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from schemas.messages import (BumperContact, Decision, LandmarkSighting, LandmarkTarget, MapReply, DivertingTarget,
+                              Move, Odometry, Sightings, Stop, TargetAnnouncement, TargetStatus)
+from services.core.fuzzy import Fuzzy, imprecision
+from services.pilot import Pilot
+from services.pilot.avoid import Capsule, Circle, avoid, blocks, linear_obstacles
+from services.rescuer import NONEXISTENT, Rescuer
+from services.risk_manager import risk
+from services.runtime.bus import LocalBus
+from services.runtime.node import Node
+from services.target_tracker import TargetTracker
+from services.visual_memory import VisualMemory
+
+
+class Ctx:
+    """A bare context that records what a service publishes."""
+
+    def __init__(self, name="x"):
+        import numpy as np
+
+        self.name, self.robot, self.now, self.tick = name, "r1", 0.0, None
+        self.rng = np.random.default_rng(0)
+        self.out = []
+        self.rejected = []
+        import logging
+
+        self.log = logging.getLogger("test")
+
+    def publish(self, topic, model, payload=None, **fields):
+        msg = model(stamp=self.now, sender=self.name, **fields)
+        self.out.append((topic, msg))
+        return msg
+
+    def reject(self, *a):
+        self.rejected.append(a)
+
+    def take(self, topic):
+        got = [m for t, m in self.out if t == topic]
+        self.out = [(t, m) for t, m in self.out if t != topic]
+        return got
+
+
+def sighting(code, d, h, spread_d=0.05, spread_h=0.02, source="vision"):
+    D, H = Fuzzy.around(d, spread_d), Fuzzy.around(h, spread_h)
+    return LandmarkSighting(code=code, distance=D.to_msg(), heading=H.to_msg(), source=source)
+
+
+def odom(dx=0.0, dy=0.0, dyaw=0.0, s=(0.002, 0.002, 0.003), now=0.0):
+    return Odometry(stamp=now, sender="base", dx=Fuzzy.around(dx, s[0]).to_msg(), dy=Fuzzy.around(dy, s[1]).to_msg(),
+                    dyaw=Fuzzy.around(dyaw, s[2]).to_msg(), dt=0.05)
+
+
+# ------------------------------------------------------------ Target Tracker
+def test_target_tracker_bids_follow_equations_6_to_8():
+    tt = TargetTracker({"kappa1": 0.7, "kappa2": 0.6, "alpha": 2.0, "beta": 1.0})
+    for imp in (0.0, 0.1, 0.5, 0.9, 1.0):
+        assert tt.move_bid(imp) == pytest.approx(0.7 * (1 - imp ** 0.5))
+        assert tt.look_bid(imp) == pytest.approx(0.6 * math.sin(math.pi * imp))
+    assert tt.imprecision_of(math.pi) == pytest.approx(0.5)
+    assert TargetTracker({"beta": 2.0}).imprecision_of(math.pi) == pytest.approx(0.25)
+
+
+def test_target_tracker_in_view_then_remembered_then_lost():
+    ctx = Ctx("target_tracker")
+    tt = TargetTracker({"location_timeout_s": 1.0})
+    tt.on_message(ctx, "rescuer/target", "rescuer",
+                  TargetAnnouncement(stamp=0, sender="rescuer", target=LandmarkTarget(code=7), goal=7), None)
+    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(7, 3.0, 0.4),)), None)
+    tt.on_tick(ctx)
+    st = ctx.take("tracking")[-1]
+    assert st.imprecision == 0.0 and st.heading == pytest.approx(0.4)
+    bids = ctx.take("nav_bid")
+    move = [b for b in bids if b.resource == "motion"][0]
+    assert move.value == pytest.approx(0.7) and move.action.direction == pytest.approx(0.4)
+    # later, only the memory knows it: eps is its heading's 70% cut
+    ctx.now = 0.5
+    tt.on_message(ctx, "visual_memory/sightings", "visual_memory",
+                  Sightings(stamp=0.5, sender="visual_memory", sightings=(sighting(7, 2.9, 0.5, spread_h=0.5, source="memory"),)), None)
+    tt.on_tick(ctx)
+    st = ctx.take("tracking")[-1]
+    assert st.imprecision == pytest.approx(2 * 0.5 * 0.3 / (2 * math.pi), rel=1e-3)
+    assert [b for b in ctx.take("nav_bid") if b.resource == "motion"][0].value < 0.7
+    ctx.now = 2.0  # nothing for longer than the time limit
+    tt.on_tick(ctx)
+    assert ctx.take("tracking")[-1].imprecision == 1.0
+    assert not [b for b in ctx.take("nav_bid") if b.resource == "motion"]
+
+
+def test_target_tracker_at_target_and_edge_crossing():
+    ctx = Ctx("target_tracker")
+    tt = TargetTracker({"target": 7, "delta": 1.2, "phi": 0.5})
+    near = sighting(7, 0.55, 0.0, spread_d=0.1)  # 0.5-cut upper bound 0.6 < 1.2*0.5 + 0.15
+    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(near,)), None)
+    tt.on_tick(ctx)
+    assert ctx.take("tracking")[-1].at_target
+    assert any(b.action.kind == "stop" for b in ctx.take("nav_bid"))
+    # an edge: left landmark 1 ahead-left, right landmark 2 ahead-right: not crossed yet
+    tt.on_message(ctx, "rescuer/target", "rescuer", TargetAnnouncement(
+        stamp=0, sender="rescuer", target={"kind": "edge", "left": 1, "right": 2}, goal=7), None)
+    view = (sighting(1, 2.0, 0.5), sighting(2, 2.0, -0.5))
+    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view), None)
+    tt.on_tick(ctx)
+    st = ctx.take("tracking")[-1]
+    assert not st.at_target and st.heading == pytest.approx(0.0, abs=1e-9)
+    # past the edge the landmarks are behind: the robot is left of the line 1 -> 2
+    view = (sighting(1, 2.0, 2.6), sighting(2, 2.0, -2.6))
+    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view), None)
+    tt.on_tick(ctx)
+    assert ctx.take("tracking")[-1].at_target
+
+
+# ------------------------------------------------------------ Visual Memory
+def test_visual_memory_keeps_a_landmark_out_of_view_until_too_imprecise():
+    ctx = Ctx("visual_memory")
+    vm = VisualMemory({"forget_imprecision": 0.3})
+    vm.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+    alive, imps = 0, []
+    for k in range(400):  # the camera looks away; the robot turns on the spot
+        vm.on_message(ctx, "base/odom", "base", odom(dyaw=0.05, s=(0.002, 0.002, 0.004)), None)
+        vm.on_tick(ctx)
+        out = ctx.take("sightings")[-1].sightings
+        if not out:
+            break
+        alive += 1
+        imps.append(out[0].imprecision)
+        assert out[0].source == "memory"
+    assert 5 < alive < 400, alive  # kept for a while, then forgotten
+    assert imps == sorted(imps) and imps[-1] <= 0.3
+    # the heading follows the turn: 0.05 rad a step to the right
+    vm2 = VisualMemory()
+    vm2.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+    for _ in range(4):
+        vm2.on_message(ctx, "base/odom", "base", odom(dyaw=0.05), None)
+    d, h = vm2.landmarks[4].polar()
+    assert h.mid == pytest.approx(-0.2, abs=1e-6) and d.mid == pytest.approx(2.0, abs=1e-6)
+
+
+def test_visual_memory_imprecision_grows_faster_when_turning():
+    def after(dx, dyaw, s):
+        ctx = Ctx("visual_memory")
+        vm = VisualMemory()
+        vm.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+        for _ in range(20):
+            vm.on_message(ctx, "base/odom", "base", odom(dx=dx, dyaw=dyaw, s=s), None)
+        return imprecision(*vm.landmarks[4].polar())
+    straight = after(0.02, 0.0, (0.001, 0.0005, 0.0005))
+    turning = after(0.0, 0.05, (0.0005, 0.0005, 0.004))
+    assert turning > straight
+
+
+def test_visual_memory_remembers_bumps_once():
+    ctx = Ctx("visual_memory")
+    vm = VisualMemory()
+    for _ in range(5):
+        vm.on_message(ctx, "base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.1), None)
+    vm.on_tick(ctx)
+    assert len(ctx.take("obstacles")[-1].points) == 1
+
+
+# ------------------------------------------------------------ Risk Manager
+def test_risk_equation_9():
+    assert risk(0, 0, 0, 0, 1, 1) == 1.0
+    assert risk(6, 0, 1.0, 0.0, 1, 1) == 0.0
+    assert risk(3, 3, 0.8, 0.5, 1, 1) == pytest.approx(1 - (0.8 * 0.5 + 0.5 * 0.5))
+    assert risk(3, 0, 1.0, 0, 2.0, 1) == pytest.approx(0.75)
+
+
+# ------------------------------------------------------------ Pilot
+def test_grown_obstacle_is_passed_tangentially():
+    ob = Circle(1.0, 0.0, 0.5, "a")
+    assert blocks(ob, 0.0, 1.0) and not blocks(ob, 0.0, 0.4)  # beyond the look-ahead
+    ob_, direction, side = avoid([ob], 0.0, 1.0)
+    tangent = math.asin(0.5 / 1.0)
+    assert abs(direction) == pytest.approx(tangent, abs=math.radians(5.01))
+    assert not blocks(ob, direction, 1.0)
+    assert avoid([ob], math.pi / 2, 1.0) is None  # safe: no bid
+    # keep the side chosen before
+    assert avoid([ob], 0.0, 1.0, prefer_side=-1)[2] == -1
+    # inside a grown obstacle: only directions away from it are free
+    inside = Circle(0.2, 0.0, 0.5, "b")
+    _, d2, _ = avoid([inside], 0.0, 1.0)
+    assert math.cos(d2) <= 0.0 + 1e-9
+    # a capsule (a blocked edge) across the way
+    cap = Capsule(0.8, -2.0, 0.8, 2.0, 0.5, "e")
+    assert blocks(cap, 0.0, 0.5)
+
+
+def test_pilot_bids_to_avoid_below_one_and_nothing_when_safe():
+    ctx = Ctx("pilot")
+    p = Pilot()
+    nav = Decision(stamp=0, sender="communicator", resource="motion", winner="target_tracker",
+                   origin="target_tracker", action=Move(direction=0.0), value=0.7)
+    p.on_message(ctx, "communicator/decision", "communicator", nav, None)
+    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 0.0),)), None)
+    p.on_tick(ctx)
+    motion = [b for b in ctx.take("bid") if b.resource == "motion"]
+    assert motion and motion[0].value == pytest.approx(0.95) and motion[0].value < 1.0
+    assert abs(motion[0].action.direction) > 0.3
+    # the landmark to the side: safe, no motion bid
+    p2 = Pilot()
+    p2.on_message(ctx, "communicator/decision", "communicator", nav, None)
+    p2.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 1.5),)), None)
+    p2.on_tick(ctx)
+    assert not [b for b in ctx.take("bid") if b.resource == "motion"]
+
+
+def test_linear_obstacle_from_a_series_of_bumps_between_two_landmarks():
+    lms = {1: (1.0, -1.0), 2: (1.0, 1.0), 3: (3.0, 0.0)}
+    bumps = [(1.0, -0.4), (1.05, 0.1), (0.95, 0.55)]
+    assert linear_obstacles(bumps, lms, tol=0.3, max_gap=0.7, min_points=3) == [(1, 2)]
+    assert linear_obstacles(bumps[:2], lms, tol=0.3, max_gap=0.7, min_points=3) == []
+    spread = [(1.0, -0.9), (1.0, 0.0), (1.0, 0.9)]  # gaps of 0.9 m: separate obstacles
+    assert linear_obstacles(spread, lms, tol=0.3, max_gap=0.7, min_points=3) == []
+
+
+def test_pilot_look_ahead_bid_equation_5():
+    p = Pilot({"max_dist_not_looking": 2.0, "exp": 2.0, "look_bid_max": 0.9})
+    p.dist_since_look = 1.0
+    assert p.look_ahead_bid() == pytest.approx(0.25)
+    p.dist_since_look = 10.0
+    assert p.look_ahead_bid() == pytest.approx(0.9)
+
+
+# ------------------------------------------------------------ Rescuer
+def _status(target, imp, at=False):
+    return TargetStatus(stamp=0, sender="target_tracker", target=target, imprecision=imp, at_target=at)
+
+
+def test_rescuer_scans_first_then_announces_the_target():
+    ctx = Ctx("rescuer")
+    r = Rescuer({"target": 7, "scan_dwell_s": 0.5, "scan_pans_deg": (0, 90, -90)})
+    pans = []
+    while ctx.now < 2.0:
+        r.on_tick(ctx)
+        bids = ctx.take("nav_bid")
+        assert not ctx.take("target") or ctx.now >= 1.5
+        pans += [b.action.pan for b in bids if b.resource == "camera"]
+        assert all(b.value == pytest.approx(0.9) for b in bids)
+        assert all(b.action.kind == "stop" for b in bids if b.resource == "motion")
+        ctx.now += 0.1
+    assert sorted(set(round(p, 3) for p in pans)) == sorted({0.0, round(math.pi / 2, 3), round(-math.pi / 2, 3)})
+    assert r.current == LandmarkTarget(code=7) and r.state == "navigate"
+
+
+def test_rescuer_diverting_targets_direction_device_and_turn_around():
+    ctx = Ctx("rescuer")
+    r = Rescuer({"target": 7})
+    r.state = "navigate"
+    r.current = LandmarkTarget(code=7)
+    from schemas.messages import BlockedEdge
+
+    r.on_message(ctx, "pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2), None)
+    req = ctx.take("map_request")[-1]
+    assert req.kind == "diverting_target" and req.target == 7
+    r.on_message(ctx, "map_manager/reply", "map_manager", MapReply(
+        stamp=0, sender="map_manager", request_id=req.request_id, requester="rescuer", kind="diverting_target",
+        diverting=DivertingTarget(kind="direction", heading=1.0)), None)
+    ann = ctx.take("target")[-1]
+    assert ann.target == LandmarkTarget(code=NONEXISTENT) and ann.diverting == 1
+    r.on_tick(ctx)
+    move = [b for b in ctx.take("nav_bid") if b.resource == "motion"][0]
+    assert move.action.direction == pytest.approx(1.0)
+    # the phantom target cannot be located: imprecision 1 wakes the Rescuer, which asks again
+    ctx.now = r.p.direction_time_s + 0.1
+    r.on_tick(ctx)
+    for _ in range(15):
+        r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=NONEXISTENT), 1.0), None)
+        ctx.now += 0.1
+        r.on_tick(ctx)
+    req2 = ctx.take("map_request")[-1]
+    assert req2.target == 7
+    # no diverting target: turn around by pi +- pi/6
+    r.on_message(ctx, "map_manager/reply", "map_manager", MapReply(
+        stamp=0, sender="map_manager", request_id=req2.request_id, requester="rescuer", kind="diverting_target",
+        diverting=DivertingTarget(kind="none", reason="no map")), None)
+    assert r.state == "turn"
+    assert abs(abs(r.turn_goal - r.yaw) - math.pi) <= math.pi / 6 + 1e-9 or \
+        abs(abs(r.turn_goal - r.yaw) - math.pi) >= 2 * math.pi - math.pi / 6 - 1e-9
+
+
+def test_rescuer_stops_and_scans_when_the_target_is_lost():
+    ctx = Ctx("rescuer")
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3})
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    for _ in range(5):
+        r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.8), None)
+        r.on_tick(ctx)
+        ctx.now += 0.1
+    assert r.state == "scan"
+    r.on_tick(ctx)
+    assert any(b.action.kind == "stop" for b in ctx.take("nav_bid"))
+    # found again during the scan: back to navigating, same target
+    r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.0), None)
+    r.on_tick(ctx)
+    assert r.state == "navigate" and r.current == LandmarkTarget(code=7)

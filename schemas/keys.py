@@ -33,6 +33,10 @@ def key(robot: str, service: str, topic: str) -> str:
     return f"{ROOT}/{robot}/{service}/{topic}"
 
 
+def query_key(robot: str, service: str, name: str) -> str:
+    return f"{ROOT}/{robot}/{service}/query/{name}"
+
+
 def alive_key(robot: str, service: str) -> str:
     return f"{ROOT}/{robot}/alive/{service}"
 
@@ -96,6 +100,28 @@ _TOPICS = [
 ]
 
 TOPICS: dict[str, Topic] = {t.path: t for t in _TOPICS}
+
+
+@dataclass(frozen=True)
+class Query:
+    """A question a service answers in real time as a Zenoh queryable, on
+    ``qnav/<robot>/<service>/query/<name>``: the request's model (None: no
+    payload) and the reply's."""
+
+    service: str
+    name: str
+    request: type[BaseModel] | None
+    reply: type[BaseModel]
+    doc: str = ""
+
+    def key(self, robot: str) -> str:
+        return query_key(robot, self.service, self.name)
+
+
+QUERIES: dict[str, Query] = {f"{q.service}/{q.name}": q for q in [
+    Query("map_manager", "map_request", m.MapRequest, m.MapReply, "a diverting target or a quality, answered at once"),
+    Query("map_manager", "snapshot", None, m.MapSnapshot, "the latest map snapshot (for agents that (re)start)"),
+]}
 
 
 def topic_for_key(k: str) -> Topic | None:

@@ -299,3 +299,28 @@ def test_rescuer_stops_and_scans_when_the_target_is_lost():
     r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.0), None)
     r.on_tick(ctx)
     assert r.state == "navigate" and r.current == LandmarkTarget(code=7)
+
+
+def test_map_manager_answers_requests_as_topics_and_as_queries():
+    from schemas import keys
+    from schemas.messages import MapReply, MapRequest, MapSnapshot
+    from services.map_manager.service import MapManager
+
+    mm = MapManager()
+    bus = LocalBus()
+    node = Node(mm, bus, clock="realtime")
+    node.open()
+    view = tuple(sighting(c, d, h) for c, d, h in [(1, 2.0, 0.6), (2, 2.5, -0.4), (3, 3.5, 0.2), (4, 1.5, -1.2)])
+    bus.publish(keys.key("r1", "vision", "sightings"),
+                Sightings(stamp=node.ctx.now, sender="vision", sightings=view).model_dump_json().encode())
+    node.ctx.now = __import__("time").time()
+    mm.on_tick(node.ctx)
+    req = MapRequest(stamp=0, sender="risk_manager", request_id=5, kind="quality", codes=(1, 2, 3, 4))
+    out = bus.query(keys.query_key("r1", "map_manager", "map_request"), req.model_dump_json().encode())
+    rep = MapReply.model_validate_json(out[0])
+    assert rep.request_id == 5 and rep.requester == "risk_manager" and 0.0 < rep.quality <= 1.0
+    snap = MapSnapshot.model_validate_json(bus.query(keys.query_key("r1", "map_manager", "snapshot"))[0])
+    assert len(snap.regions) >= 2 and set(snap.located) == {1, 2, 3, 4} and snap.beta_units
+    # a malformed query is refused and counted, not answered
+    assert bus.query(keys.query_key("r1", "map_manager", "map_request"), b"{}") == []
+    assert node.rejects == 1

@@ -5,8 +5,10 @@ feeds them to :class:`~services.map_manager.mapcore.MapCore`, and publishes
 the fuzzy egocentric location of every located landmark (seen or computed
 through the beta-coefficient network) and, when it changes, a snapshot of
 the map.  It answers diverting-target and quality requests (request and
-reply topics, so lockstep runs stay deterministic) and takes the Pilot's
-blocked-edge reports.
+reply topics, so lockstep runs stay deterministic; in real time also as a
+Zenoh queryable, ``qnav/<robot>/map_manager/query/map_request``, whose
+``snapshot`` sibling gives a (re)started agent the latest map) and takes the
+Pilot's blocked-edge reports.
 """
 from __future__ import annotations
 
@@ -38,6 +40,7 @@ class MapManager(Service):
     inputs = ("vision/sightings", "visual_memory/sightings", "pilot/blocked_edge", "*/map_request")
     period = 0.1
     Params = MapManagerParams
+    queries = ("map_request", "snapshot")
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
@@ -80,18 +83,23 @@ class MapManager(Service):
         self.requests.clear()
         self.publish_snapshot(ctx)
 
-    def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
-        if req.kind == "quality":
-            ctx.publish("reply", MapReply, request_id=req.request_id, requester=sender, kind="quality",
-                        quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
-        else:
-            if req.target is None:
-                dt = DivertingTarget(kind="none", reason="no target given")
-            else:
-                dt = self.diverting(req.target)
-            ctx.publish("reply", MapReply, request_id=req.request_id, requester=sender, kind="diverting_target",
-                        diverting=dt)
+    def reply_fields(self, sender: str, req: MapRequest) -> dict:
         self.answered += 1
+        if req.kind == "quality":
+            return dict(request_id=req.request_id, requester=sender, kind="quality",
+                        quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
+        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target)
+        return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
+
+    def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
+        ctx.publish("reply", MapReply, **self.reply_fields(sender, req))
+
+    def on_query(self, ctx: Context, name: str, request):
+        if name == "map_request":
+            return MapReply, self.reply_fields(request.sender, request)
+        if name == "snapshot" and self._last_snapshot is not None:
+            return MapSnapshot, self._last_snapshot.model_dump(exclude={"stamp", "sender", "seq"})
+        return None
 
     def diverting(self, target: int) -> DivertingTarget:
         r = self.core.diverting_target(target)

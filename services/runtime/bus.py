@@ -27,6 +27,33 @@ class Bus(Protocol):
     def close(self) -> None: ...
 
 
+class LocalQuery:
+    """A query on the local bus: the same interface as :class:`ZenohQuery`."""
+
+    def __init__(self, payload: bytes | None) -> None:
+        self.payload = payload
+        self.replies: list[bytes] = []
+
+    def reply(self, data: bytes) -> None:
+        self.replies.append(data)
+
+    def done(self) -> None:
+        pass
+
+
+class ZenohQuery:
+    def __init__(self, query) -> None:
+        self._q = query
+        p = query.payload
+        self.payload = p.to_bytes() if p is not None else None
+
+    def reply(self, data: bytes) -> None:
+        self._q.reply(self._q.key_expr, data)
+
+    def done(self) -> None:
+        self._q.drop()
+
+
 class LocalBus:
     """In-process bus: a publish appends the sample to each matching
     subscriber's delivery, in subscription order, synchronously.  Used for
@@ -36,6 +63,7 @@ class LocalBus:
         self._subs: list[tuple[str, Callback]] = []
         self._match_cache: dict[str, list[Callback]] = {}
         self.alive: set[str] = set()
+        self._queryables: dict[str, Callable] = {}
         self.published = 0
 
     def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
@@ -53,6 +81,17 @@ class LocalBus:
 
     def declare_alive(self, key: str) -> None:
         self.alive.add(key)
+
+    def declare_queryable(self, key: str, callback: Callable[[LocalQuery], None]) -> None:
+        self._queryables[key] = callback
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 2.0) -> list[bytes]:
+        """Ask a queryable; on the local bus it must be answered synchronously."""
+        q = LocalQuery(payload)
+        cb = self._queryables.get(key)
+        if cb is not None:
+            cb(q)
+        return q.replies
 
     def close(self) -> None:
         self._subs.clear()
@@ -123,6 +162,27 @@ class ZenohBus:
 
     def declare_alive(self, key: str) -> None:
         self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def declare_queryable(self, key: str, callback: Callable[[ZenohQuery], None]) -> None:
+        """``callback`` gets each query (on a zenoh thread); it must reply and call ``done``."""
+        def _cb(query) -> None:
+            try:
+                callback(ZenohQuery(query))
+            except Exception:
+                log.exception("queryable %s failed", key)
+
+        self._subs.append(self.session.declare_queryable(key, _cb))
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 2.0) -> list[bytes]:
+        """Ask every queryable on ``key``; the payloads of the good replies."""
+        out = []
+        kw = {"timeout": timeout}
+        if payload is not None:
+            kw["payload"] = payload
+        for rep in self.session.get(key, **kw):
+            if rep.ok is not None:
+                out.append(rep.ok.payload.to_bytes())
+        return out
 
     def watch_alive(self, keyexpr: str, callback: Callable[[str, bool], None]) -> None:
         """Call ``callback(key, alive)`` for every liveliness change (history included)."""

@@ -83,6 +83,10 @@ class Node:
         if self.clock == "lockstep":
             tick_key = keys.TOPICS["clock/tick"].key(self.robot)
             self.bus.subscribe(tick_key, lambda k, p, a: self._enqueue(self, k, p, a))
+        for qname in self.service.queries:
+            q = keys.QUERIES[f"{self.service.name}/{qname}"]
+            self.bus.declare_queryable(keys.query_key(self.robot, self.name, qname),
+                                       lambda query, q=q: self._enqueue_call(lambda: self.answer(q, query)))
         self.ctx.now = 0.0 if self.clock == "lockstep" else time.time()
         self.service.start(self.ctx)
         self.bus.declare_alive(keys.alive_key(self.robot, self.name))
@@ -94,6 +98,34 @@ class Node:
                 self.service.stop(self.ctx)
             except Exception:
                 log.exception("%s: stop failed", self.name)
+
+    def _enqueue_call(self, fn) -> None:
+        """Run ``fn`` on the host's loop thread (queries come on zenoh threads)."""
+        self._enqueue(self, "", b"", fn)
+
+    def answer(self, q, query) -> None:
+        """Answer one query with the service's reply, validated like a message."""
+        try:
+            req = None
+            if q.request is not None:
+                try:
+                    req = q.request.model_validate_json(query.payload or b"")
+                except ValidationError as e:
+                    err = e.errors()[0]
+                    self.reject(q.key(self.robot), "?", err.get("type", "invalid"), err.get("msg", ""))
+                    return
+            if self.clock == "realtime":
+                self.ctx.now = time.time()
+            res = self.service.on_query(self.ctx, q.name, req)
+            if res is not None:
+                model, fields = res
+                msg = model(stamp=self.ctx.now, sender=self.name, seq=0, **fields)
+                query.reply(msg.model_dump_json().encode())
+                self.msgs_out += 1
+        except Exception:
+            log.exception("%s: query %s failed", self.name, q.name)
+        finally:
+            query.done()
 
     # ------------------------------------------------------------ publishing
     def _publish(self, topic: str, model: type[Msg], payload: bytes | None, fields: dict[str, Any]) -> Msg:
@@ -148,6 +180,9 @@ class Node:
     def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """One sample from the bus (called on the host's loop thread)."""
         if self.finished:
+            return
+        if callable(attachment):  # a call queued for this thread (a query)
+            attachment()
             return
         if self.clock == "lockstep" and key.endswith("/clock/tick"):
             dec = self.decode(key, payload, attachment)

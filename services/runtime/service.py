@@ -72,6 +72,9 @@ class Service:
     inputs: ClassVar[tuple[str, ...]] = ()
     period: ClassVar[float | None] = None  # seconds between on_tick; None = every step
     Params: ClassVar[type[BaseModel]] = NoParams
+    # questions answered at once in real time (see schemas.keys.QUERIES):
+    # the runtime calls on_query(ctx, name, request) on the service's thread
+    queries: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, params: BaseModel | dict | None = None) -> None:
         if isinstance(params, BaseModel):
@@ -91,6 +94,10 @@ class Service:
 
     def on_tick(self, ctx: Context) -> None:
         pass
+
+    def on_query(self, ctx: Context, name: str, request: Msg | None) -> tuple[type[Msg], dict] | None:
+        """Answer a query: the reply's model and fields (None: no answer)."""
+        return None
 
     def stop(self, ctx: Context) -> None:
         pass

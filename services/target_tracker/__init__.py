@@ -107,6 +107,17 @@ class TargetTracker(Service):
             return None, TWO_PI
         return best[1], angle_width(best[1].heading, 0.7)
 
+    def distance_bound(self, now: float, code: int) -> float:
+        """The upper bound of the phi-cut of the distance to a landmark.  Every
+        fresh estimate (seen, remembered, computed) is an outer bound of the
+        truth, so the tightest of their upper bounds is one too."""
+        best = math.inf
+        for name, loc in self.locs.get(code, {}).items():
+            fresh = self.p.in_view_s if name == "vision" else self.p.location_timeout_s
+            if now - loc.time <= fresh:
+                best = min(best, loc.distance.cut(self.p.phi)[1])
+        return best
+
     def arrival_distance(self, code: int) -> float:
         """delta times the robot's size from the box's surface, as a distance to its centre."""
         half_side = 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(code), 1.0))
@@ -140,8 +151,7 @@ class TargetTracker(Service):
                 distance = loc.distance
                 look_at = heading
                 tilt = loc.elevation or 0.0
-                _, hi = loc.distance.cut(self.p.phi)
-                self.at_target = hi < self.arrival_distance(tgt.code)
+                self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
         else:  # edge target: cross between left and right
             (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
             il, ir = self.imprecision_of(el), self.imprecision_of(er)

@@ -15,6 +15,13 @@ heading spread times the item's distance - which is why the imprecision
 grows faster when the robot turns.  The reported distance and heading are
 the sighting's shape widened by that radius, an outer bound that does not
 suffer the wrapping effect of re-boxing a rotated interval every step.
+
+Beyond the paper, a bump can sharpen a landmark: when the bumper touches
+something where a remembered landmark's box can be (inside its fuzzy
+location, dilated by half the box), and only one landmark fits, the contact
+point is taken as a point of that box's face.  Close to a landmark the
+camera can no longer frame its label, so without this the robot arriving at
+an unseen target would have only ever more imprecise odometry to go on.
 """
 from __future__ import annotations
 
@@ -23,6 +30,7 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from schemas import label as L
 from schemas.messages import BumperContact, LandmarkSighting, ObstaclePoint, Obstacles, Odometry, Sightings
 from services.core.fuzzy import LEVELS, Fuzzy, imprecision, normalize_angle
 from services.runtime.service import Context, Service
@@ -78,6 +86,9 @@ class VisualMemoryParams(BaseModel):
     obstacle_spread: float = Field(default=0.05, ge=0, description="initial spread of a bumped point, m")
     max_obstacles: int = Field(default=200, ge=1)
     obstacle_merge: float = Field(default=0.08, ge=0, description="a bump this close to a remembered one is the same")
+    bump_margin: float = Field(default=0.4, ge=0, description="the next landmark must be this much farther from a bump")
+    bump_fusion: bool = Field(default=True, description="a bump where exactly one landmark's box can be locates it")
+    label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
 
 
 class VisualMemory(Service):
@@ -91,6 +102,7 @@ class VisualMemory(Service):
         self.landmarks: dict[int, Item] = {}
         self.obstacles: list[Item] = []
         self.forgotten = 0
+        self.fused = 0
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Odometry):
@@ -104,6 +116,8 @@ class VisualMemory(Service):
                 self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),
                                                          s.elevation)
         elif isinstance(msg, BumperContact):
+            if self.p.bump_fusion:
+                self.fuse_bump(msg.x, msg.y)
             if any(math.hypot(o.x - msg.x, o.y - msg.y) < self.p.obstacle_merge for o in self.obstacles):
                 return  # the same contact again (the bumper stays pressed)
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
@@ -111,6 +125,39 @@ class VisualMemory(Service):
             it.err = _dev(sp)
             self.obstacles.append(it)
             del self.obstacles[: max(0, len(self.obstacles) - self.p.max_obstacles)]
+
+    def half_side(self, code: int) -> float:
+        return 0.5 * L.BOX_SIDE_M * float(self.p.label_scales.get(str(code), 1.0))
+
+    def fuse_bump(self, bx: float, by: float) -> int | None:
+        """Locate the one landmark whose box the bump can be on (see the module doc)."""
+        rb, tb = math.hypot(bx, by), math.atan2(by, bx)
+        fits = []
+        for code, it in self.landmarks.items():
+            d, h = it.polar()
+            half = self.half_side(code)
+            dl, dh_ = d.support
+            hl, hh = h.support
+            widen = math.asin(min(1.0, half * math.sqrt(2) / max(rb, 1e-6)))
+            off = math.atan2(math.sin(tb - h.mid), math.cos(tb - h.mid))
+            if dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen:
+                # how far the contact is from where this box's face is believed to be
+                gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half)
+                fits.append((gap, code))
+        fits.sort()
+        # exactly one landmark must explain the contact: the best, and clearly better than the next
+        if not fits or (len(fits) > 1 and fits[1][0] - fits[0][0] < self.p.bump_margin):
+            return None
+        fits = [fits[0][1]]
+        code = fits[0]
+        half = self.half_side(code)
+        r = rb + half  # the centre lies behind the face, along the ray through the contact
+        it = Item(r * math.cos(tb), r * math.sin(tb), Fuzzy.around(0.0, 0.03), Fuzzy.crisp(0.0),
+                  self.landmarks[code].height)
+        it.err = (0.5 * half + 0.03) * (1.0 - LEVELS) + 0.01  # the box's unknown orientation
+        self.landmarks[code] = it
+        self.fused += 1
+        return code
 
     def on_tick(self, ctx: Context) -> None:
         out = []

@@ -30,6 +30,21 @@ def _load_params(path: str | None) -> dict:
     return data
 
 
+def _file_and_env_params(path: str | None) -> dict:
+    """Parameters of every trial service from a file, overridden by QNAV_<SERVICE>_<PARAM> variables."""
+    from services import registry
+    from services.params import ParamError, env_params
+
+    params = _load_params(path)
+    for s in registry.DEFAULT_SERVICES:
+        if any(k.startswith(f"QNAV_{s.upper()}_") for k in os.environ):
+            try:
+                params.setdefault(s, {}).update(env_params(s, registry.load(s).Params))
+            except ParamError as e:
+                raise SystemExit(str(e)) from None
+    return params
+
+
 def cmd_run(a) -> int:
     from sim.scenario import ScenarioError, load_scenario
     from sim.trial import run_trial
@@ -41,7 +56,7 @@ def cmd_run(a) -> int:
         return 2
     log_dir = os.path.join(a.out, "logs") if a.out else None
     rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
-                    params=_load_params(a.params), log_dir=log_dir)
+                    params=_file_and_env_params(a.params), log_dir=log_dir)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "trial.json"), "w") as f:
@@ -63,17 +78,144 @@ def cmd_service(a) -> int:
     from services.runtime.host import Host
     from services.runtime.node import Node
 
-    params = _load_params(a.params).get(a.name, {})
-    if a.params_json:
-        params.update(json.loads(a.params_json))
     cls = registry.load(a.name)
-    try:
-        svc = cls(params)
-    except Exception as e:  # pydantic ValidationError: name the parameter
-        raise SystemExit(f"{a.name}: bad parameters: {e}") from None
+    svc = _build_service(cls, a.name, a)
     bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
     node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
     Host(bus, [node]).run()
+    return 0
+
+
+def _start_params(cls, name: str, a) -> dict:
+    """A service's start parameters: defaults < file (--params, --params-json) < QNAV_<SERVICE>_<PARAM> < --set."""
+    from services.params import ParamError, merge_start_params
+
+    params = dict(_load_params(a.params).get(name, {}))
+    if getattr(a, "params_json", None):
+        try:
+            extra = json.loads(a.params_json)
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"{name}: --params-json is not valid JSON: {e}") from None
+        if not isinstance(extra, dict):
+            raise SystemExit(f"{name}: --params-json must be a JSON object")
+        params.update(extra)
+    try:
+        return merge_start_params(name, cls.Params, file=params, flags=a.set)
+    except ParamError as e:
+        raise SystemExit(str(e)) from None
+
+
+def _build_service(cls, name: str, a):
+    from services.params import ParamError, build
+
+    try:
+        return build(cls, name, _start_params(cls, name, a))
+    except ParamError as e:
+        raise SystemExit(str(e)) from None
+
+
+def cmd_param(a) -> int:
+    """Get or set a parameter of a running service over the bus (exit 1: refused, 3: no answer)."""
+    import queue
+    import threading
+    import time
+
+    from schemas import keys
+    from schemas.messages import ParamReply, ParamRequest
+    from services.runtime.bus import ZenohBus
+
+    if a.op == "set" and a.value is None:
+        print("qnav param set SERVICE NAME VALUE: a value is needed", file=sys.stderr)
+        return 2
+    if a.op == "get" and a.value is not None:
+        print("qnav param get SERVICE NAME takes no value", file=sys.stderr)
+        return 2
+    try:
+        keys.check_chunk(a.service, "service name")
+        keys.check_chunk(a.robot, "robot name")
+    except ValueError as e:
+        print(e, file=sys.stderr)
+        return 2
+    me = f"param-{os.getpid()}"
+    bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    try:
+        replies: queue.Queue = queue.Queue()
+        alive = threading.Event()
+        bus.subscribe(keys.key(a.robot, a.service, "param_reply"), lambda k, p, at: replies.put(p))
+        bus.watch_alive(keys.alive_key(a.robot, a.service), lambda k, up: alive.set() if up else alive.clear())
+        deadline = time.monotonic() + a.timeout
+        if not alive.wait(max(0.0, deadline - time.monotonic())):
+            print(f"qnav param: no service {a.service!r} is alive on robot {a.robot!r} "
+                  f"(waited {a.timeout:g} s)", file=sys.stderr)
+            return 3
+        seq = 0
+        while time.monotonic() < deadline:
+            req = ParamRequest(stamp=time.time(), sender=me, seq=seq, op=a.op, service=a.service, name=a.name,
+                               value=a.value)
+            bus.publish(keys.key(a.robot, me, "param"), req.model_dump_json().encode())
+            resend = min(deadline, time.monotonic() + 1.0)
+            while time.monotonic() < resend:
+                try:
+                    raw = replies.get(timeout=max(0.01, resend - time.monotonic()))
+                except queue.Empty:
+                    continue
+                try:
+                    rep = ParamReply.model_validate_json(raw)
+                except ValueError:
+                    continue
+                if rep.requester != me or rep.name != a.name:
+                    continue
+                if a.json:
+                    print(rep.model_dump_json())
+                elif not rep.ok:
+                    print(f"qnav param: refused: {rep.error}", file=sys.stderr)
+                elif a.name == "*" and isinstance(rep.value, str):
+                    print(json.dumps(json.loads(rep.value), indent=2, sort_keys=True))
+                elif a.op == "set":
+                    print(f"{a.service}.{a.name} = {json.dumps(rep.value) if not isinstance(rep.value, str) else rep.value}")
+                else:
+                    print(rep.value if isinstance(rep.value, str) else json.dumps(rep.value))
+                return 0 if rep.ok else 1
+            seq += 1
+        print(f"qnav param: {a.service!r} on robot {a.robot!r} did not answer within {a.timeout:g} s", file=sys.stderr)
+        return 3
+    finally:
+        bus.close()
+
+
+def cmd_teleop(a) -> int:
+    """Teleoperation from stdin: one command a line (see services/teleop)."""
+    import threading
+
+    from services.runtime.bus import ZenohBus
+    from services.runtime.host import Host
+    from services.runtime.node import Node
+    from services.teleop import HELP, Teleop
+
+    svc = _build_service(Teleop, "teleop", a)
+    bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    node = Node(svc, bus, robot=a.robot, clock="realtime", instance=a.instance)
+    host = Host(bus, [node])
+    svc.on_quit = host.request_stop
+    quiet = a.quiet or not sys.stdin.isatty()
+
+    def read_stdin() -> None:
+        if not quiet:
+            print(f"qnav teleop on robot {a.robot}: {HELP}", file=sys.stderr, flush=True)
+        for line in sys.stdin:
+            try:
+                cmd = svc.submit(line)
+            except ValueError as e:
+                print(f"teleop: {e}", file=sys.stderr, flush=True)
+                continue
+            if cmd is not None and not quiet:
+                print(f"teleop: {cmd[0]}{f' {cmd[1]:g} deg' if cmd[0] == 'move' else ''}", file=sys.stderr, flush=True)
+            if cmd is not None and cmd[0] == "quit":
+                return
+        svc.submit("quit")  # end of input: release and end
+
+    threading.Thread(target=read_stdin, name="teleop-stdin", daemon=True).start()
+    host.run()
     return 0
 
 
@@ -222,7 +364,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dt", type=float, default=0.05)
     s.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     s.add_argument("--params-json", help="this service's parameters as a JSON object")
+    s.add_argument("--set", action="append", default=None, metavar="NAME=VALUE",
+                   help="set a parameter (repeatable; VALUE is JSON when it parses; NAME.KEY sets one entry); "
+                        "precedence: defaults < --params/--params-json < QNAV_<SERVICE>_<PARAM> < --set")
     s.set_defaults(func=cmd_service)
+
+    pa = sub.add_parser("param", help="get or set a parameter of a running service over the bus")
+    pa.add_argument("op", choices=("get", "set"))
+    pa.add_argument("service", help="the service (instance) name, e.g. coordinator")
+    pa.add_argument("name", help="parameter name, NAME.KEY for one entry of a mapping, '*' for all (get)")
+    pa.add_argument("value", nargs="?", help="for set: the new value (JSON when it parses, else a string)")
+    pa.add_argument("--robot", default="r1")
+    pa.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
+    pa.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
+    pa.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    pa.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the service's answer")
+    pa.add_argument("--json", action="store_true", help="print the whole reply as JSON")
+    pa.set_defaults(func=cmd_param)
+
+    te = sub.add_parser("teleop", help="teleoperation: bid 1.0 for motion from commands on stdin")
+    te.add_argument("--robot", default="r1")
+    te.add_argument("--instance", help="bidder name (default: teleop; it must be one of the Coordinator's caps)")
+    te.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
+    te.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
+    te.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    te.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
+    te.add_argument("--set", action="append", default=None, metavar="NAME=VALUE", help="set a parameter (repeatable)")
+    te.add_argument("--quiet", action="store_true", help="no prompt or echo on stderr")
+    te.set_defaults(func=cmd_teleop)
 
     sm = sub.add_parser("sim", help="run the simulated robot as its own process over Zenoh")
     sm.add_argument("scenario")

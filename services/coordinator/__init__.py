@@ -55,5 +55,13 @@ class Coordinator(Service):
             self.decisions += 1
         self.arbiter.prune(ctx.now)
 
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        """New caps take effect at once: a held bid whose bidder is gone or now over its cap is dropped."""
+        if name == "caps":
+            self.arbiter.caps = dict(self.p.caps)
+            for k in [k for k, h in self.arbiter.held.items()
+                      if h.bid.value > self.arbiter.caps.get(h.bid.bidder, -1.0) + 1e-12]:
+                del self.arbiter.held[k]
+
     def status_extra(self) -> dict[str, int]:
         return {"bids": self.arbiter.accepted}

@@ -16,6 +16,12 @@ Clocks:
 ``realtime``
     Messages are handed over as they arrive; ``on_tick`` runs on the wall
     clock at the service's period.
+
+Parameters: every node answers the :class:`ParamRequest` messages addressed
+to it (``qnav/<robot>/<anyone>/param`` with ``service`` its name) on
+``qnav/<robot>/<name>/param_reply``, on either clock, as soon as they arrive
+(outside the lockstep manifests; see :mod:`services.params`).  After a good
+set it calls the service's optional ``on_params_changed(ctx, name)``.
 """
 from __future__ import annotations
 
@@ -28,7 +34,8 @@ from typing import Any, Callable
 from pydantic import ValidationError
 
 from schemas import keys
-from schemas.messages import Msg, ServiceStatus, Tick, TickDone
+from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
+from services import params as P
 
 from .service import Context, Service
 
@@ -83,6 +90,7 @@ class Node:
         if self.clock == "lockstep":
             tick_key = keys.TOPICS["clock/tick"].key(self.robot)
             self.bus.subscribe(tick_key, lambda k, p, a: self._enqueue(self, k, p, a))
+        self.bus.subscribe(self.prefix + "*/param", lambda k, p, a: self._enqueue(self, k, p, a))
         for qname in self.service.queries:
             q = keys.QUERIES[f"{self.service.name}/{qname}"]
             self.bus.declare_queryable(keys.query_key(self.robot, self.name, qname),
@@ -140,7 +148,7 @@ class Node:
         else:
             self.bus.publish(k, data)
         self.msgs_out += 1
-        if self.clock == "lockstep" and topic != "done":
+        if self.clock == "lockstep" and topic not in ("done", "param_reply"):
             self._published_tick[k] += 1
         return msg
 
@@ -190,6 +198,9 @@ class Node:
                 tick = dec[2]
                 self._ticks[tick.tick] = tick
             return
+        if key.endswith("/param"):
+            self.handle_param(key, payload, attachment)
+            return
         dec = self.decode(key, payload, attachment)
         if dec is None:
             return
@@ -214,6 +225,29 @@ class Node:
                     self._next_tick_rt = now + (self.service.period or self.dt)
                 else:
                     self._next_tick_rt = min(self._next_tick_rt, self._last_tick_rt + MIN_TRIGGER_S)
+
+    def handle_param(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        """A run-time parameter request: answer it if it is addressed to this node."""
+        dec = self.decode(key, payload, attachment)
+        if dec is None or not isinstance(dec[2], ParamRequest) or dec[2].service != self.name:
+            return
+        req = dec[2]
+        self.msgs_in += 1
+        if self.clock == "realtime":
+            self.ctx.now = time.time()
+        fields, changed = P.handle_request(self.service, req)
+        if changed is not None:
+            log.info("%s: parameter %s set to %r by %s", self.name, req.name, fields.get("value"), req.sender)
+            hook = getattr(self.service, "on_params_changed", None)
+            if hook is not None:
+                try:
+                    hook(self.ctx, changed)
+                except Exception as e:
+                    log.exception("%s: on_params_changed(%s) failed", self.name, changed)
+                    fields = dict(fields, ok=False, error=f"{self.name}: {changed} was set but applying it failed: {e}")
+        elif not fields["ok"]:
+            log.warning("%s: parameter request from %s refused: %s", self.name, req.sender, fields["error"])
+        self.ctx.publish("param_reply", ParamReply, **fields)
 
     def _deliver(self, topic: str, sender: str, msg: Msg, raw: bytes | None) -> bool:
         try:

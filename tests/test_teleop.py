@@ -1,0 +1,159 @@
+"""Teleoperation: a new robot-level bidder overrides every other system without touching them."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.messages import Bid, Decision, Move
+from services.coordinator import Coordinator
+from services.runtime.bus import LocalBus, ZenohBus
+from services.runtime.node import Node
+from services.supervisor import Supervisor, qnav_cmd
+from services.teleop import Teleop
+from sim.trial import free_port, wait_port
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_commands_parse_and_unknown_ones_are_refused():
+    assert Teleop.parse("w") == ("forward", 0.0) and Teleop.parse("  Forward \n") == ("forward", 0.0)
+    assert Teleop.parse("a") == ("left", 0.0) and Teleop.parse("d") == ("right", 0.0)
+    assert Teleop.parse("s") == ("stop", 0.0) and Teleop.parse("x") == ("release", 0.0)
+    assert Teleop.parse("q") == ("quit", 0.0) and Teleop.parse("move -30") == ("move", -30.0)
+    assert Teleop.parse("") is None
+    for bad in ("jump", "move", "move 200", "move left", "move nan", "w w"):
+        with pytest.raises(ValueError):
+            Teleop.parse(bad)
+
+
+def test_teleop_bids_its_commands_every_period_until_released():
+    bus = LocalBus()
+    t = Teleop()
+    node = Node(t, bus, clock="realtime")
+    node.open()
+    bids: list[Bid] = []
+    bus.subscribe("qnav/r1/teleop/bid", lambda k, p, a: bids.append(Bid.model_validate_json(p)))
+    t.on_tick(node.ctx)
+    assert bids == []  # released at start
+    for line, check in [("w", lambda a: a.kind == "move" and a.direction == 0.0),
+                        ("a", lambda a: a.direction == pytest.approx(math.pi / 2)),
+                        ("d", lambda a: a.direction == pytest.approx(-math.pi / 2)),
+                        ("move 30", lambda a: a.direction == pytest.approx(math.radians(30))),
+                        ("s", lambda a: a.kind == "stop")]:
+        t.submit(line)
+        t.on_tick(node.ctx)
+        b = bids[-1]
+        assert b.bidder == "teleop" and b.resource == "motion" and b.value == 1.0 and check(b.action), (line, b)
+    n = len(bids)
+    t.on_tick(node.ctx)
+    assert len(bids) == n + 1  # holds until released
+    t.submit("x")
+    t.on_tick(node.ctx)
+    assert len(bids) == n + 1
+    quit_called = []
+    t.on_quit = lambda: quit_called.append(True)
+    t.submit("w")
+    t.submit("q")
+    t.on_tick(node.ctx)
+    assert quit_called == [True] and len(bids) == n + 1  # quit wins over a command queued before it
+
+
+@pytest.mark.timeout(60)
+def test_teleop_overrides_the_pilot_through_a_coordinator_process_and_release_gives_it_back():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor()
+    bus = None
+    tele = None
+    stop = threading.Event()
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        sup.start("coordinator", qnav_cmd("service", "coordinator", "--connect", ep))
+        bus = ZenohBus(connect=[ep])
+        lock = threading.Lock()
+        winners: list[tuple[float, str | None, str | None]] = []
+
+        def on_decision(k, p, a):
+            d = Decision.model_validate_json(p)
+            if d.resource == "motion":
+                with lock:
+                    winners.append((time.monotonic(), d.winner, d.action.kind if d.action else None))
+
+        bus.subscribe(keys.key("r1", "coordinator", "decision"), on_decision)
+
+        def pilot_like():  # the Pilot's avoidance bid, 0.95, at 10 Hz
+            seq = 0
+            while not stop.is_set():
+                b = Bid(stamp=time.time(), sender="pilot", seq=seq, bidder="pilot", resource="motion",
+                        action=Move(direction=0.5, speed=0.6), value=0.95, ttl=0.5)
+                bus.publish(keys.key("r1", "pilot", "bid"), b.model_dump_json().encode())
+                seq += 1
+                stop.wait(0.1)
+
+        threading.Thread(target=pilot_like, daemon=True).start()
+
+        def wait_for(winner, kind=None, timeout=15.0, since=0.0):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end:
+                with lock:
+                    recent = [w for w in winners if w[0] > since]
+                if len(recent) >= 3 and all(w[1] == winner and (kind is None or w[2] == kind) for w in recent[-3:]):
+                    return True
+                time.sleep(0.05)
+            return False
+
+        assert wait_for("pilot"), winners[-5:]
+        tele = subprocess.Popen(qnav_cmd("teleop", "--connect", ep, "--quiet"), cwd=ROOT, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        tele.stdin.write("w\n")
+        tele.stdin.flush()
+        assert wait_for("teleop", "move"), winners[-5:]
+        t = time.monotonic()
+        tele.stdin.write("s\n")
+        tele.stdin.flush()
+        assert wait_for("teleop", "stop", since=t), winners[-5:]
+        t = time.monotonic()
+        tele.stdin.write("x\n")
+        tele.stdin.flush()
+        assert wait_for("pilot", since=t), winners[-5:]
+        # released within the bid's time-to-live (0.3 s) plus a decision period, generous for a loaded machine
+        with lock:
+            first_pilot = next(w[0] for w in winners if w[0] > t and w[1] == "pilot")
+        assert first_pilot - t < 2.0
+        tele.stdin.write("q\n")
+        tele.stdin.flush()
+        assert tele.wait(timeout=10) == 0
+        assert sup.poll() == {}
+    finally:
+        stop.set()
+        if tele is not None and tele.poll() is None:
+            os.killpg(tele.pid, signal.SIGKILL)
+            tele.wait()
+        if tele is not None:
+            tele.stdin.close()
+            tele.stdout.close()
+            tele.stderr.close()
+        if bus is not None:
+            bus.close()
+        sup.stop_all()
+
+
+def test_the_coordinator_refuses_teleop_over_its_cap():
+    bus = LocalBus()
+    c = Coordinator({"caps": {"pilot": 0.95, "teleop": 0.5}})
+    node = Node(c, bus, clock="realtime")
+    node.open()
+    t = Teleop()
+    tn = Node(t, bus, clock="realtime")
+    tn.open()
+    t.submit("w")
+    t.on_tick(tn.ctx)
+    assert node.rejects_by_reason == {"over_cap": 1}

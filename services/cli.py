@@ -431,6 +431,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex = scs.add_parser("export", help="write JSON Schema for every message")
     ex.add_argument("dir")
     ex.set_defaults(func=cmd_schemas)
+
+    from services.tools import register as register_tools  # ls, tap, hz, record, replay
+
+    register_tools(sub)
     return p
 
 

@@ -1,0 +1,286 @@
+"""qnav ls, tap, hz, record and replay against a real router (and a real service)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+from schemas import keys
+from schemas.fuzzy import ALPHA_LEVELS, FuzzyMsg
+from schemas.messages import CameraFrameHeader, MotionCommand, Odometry
+from services.runtime.bus import ZenohBus
+from services.supervisor import Supervisor, qnav_cmd
+from services.tools.live import decode_sample, render_fuzzy, render_line
+from sim.trial import free_port, wait_port
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BAD_BID = b'{"stamp": 0, "sender": "pilot", "bidder": "pilot"}'
+
+
+@pytest.fixture(scope="module")
+def router():
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor()
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        yield ep
+    finally:
+        sup.stop_all()
+
+
+def _run(*args: str, timeout: float = 30) -> subprocess.CompletedProcess:
+    return subprocess.run(qnav_cmd(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _popen(*args: str, text: bool = True) -> subprocess.Popen:
+    return subprocess.Popen(qnav_cmd(*args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=text,
+                            start_new_session=True)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _fuzzy(c: float, w: float) -> FuzzyMsg:
+    return FuzzyMsg(lo=tuple(c - w * (1 - a) for a in ALPHA_LEVELS), hi=tuple(c + w * (1 - a) for a in ALPHA_LEVELS))
+
+
+def _frame(robot: str, seq: int, w: int = 8, h: int = 6) -> tuple[str, bytes, bytes]:
+    hdr = CameraFrameHeader(stamp=seq * 0.1, sender="base", seq=seq, width=w, height=h, pan=0.1, tilt=0.0, hfov=0.8)
+    pixels = bytes((seq + i) % 256 for i in range(w * h))
+    return keys.key(robot, "base", "frame"), pixels, hdr.model_dump_json().encode()
+
+
+def _cmd(robot: str, seq: int) -> tuple[str, bytes, None]:
+    m = MotionCommand(stamp=seq * 0.1, sender="pilot", seq=seq, v=0.25, w=-0.5)
+    return keys.key(robot, "pilot", "cmd_vel"), m.model_dump_json().encode(), None
+
+
+# ------------------------------------------------------------- in-process parts
+@pytest.mark.timeout(10)
+def test_decode_and_render_without_a_bus():
+    odo = Odometry(stamp=1.5, sender="base", seq=3, dx=_fuzzy(0.1, 0.02), dy=_fuzzy(0.0, 0.0), dyaw=_fuzzy(0.0, 0.01),
+                   dt=0.05)
+    d = decode_sample("qnav/r1/base/odom", odo.model_dump_json().encode(), None)
+    assert d.ok and d.sender == "base"
+    line = render_line(d, time.time())
+    assert "qnav/r1/base/odom base #3 t=1.500" in line
+    assert "dx=[0.08 (0.1) 0.12]" in line and "dy=0 " in line
+    assert render_fuzzy(_fuzzy(2.0, 0.5)) == "[1.5 (2) 2.5]"
+    bad = decode_sample("qnav/r1/pilot/bid", BAD_BID, None)
+    assert not bad.ok and bad.reason == "missing"
+    assert "REJECTED qnav/r1/pilot/bid from pilot: missing" in render_line(bad, time.time())
+    wrong = decode_sample("qnav/r1/vision/cmd_vel", _cmd("r1", 0)[1], None)
+    assert wrong.reason == "unknown_topic"
+    spoof = decode_sample("qnav/r1/vision/bid", b"{}", None)
+    assert not spoof.ok
+    k, px, hdr = _frame("r1", 1)
+    assert decode_sample(k, px, None).reason == "missing_header"
+    f = decode_sample(k, px, hdr)
+    assert f.ok and "<48 bytes>" in render_line(f, time.time())
+    assert decode_sample("qnav/r1/pilot/cmd_vel", b"not json", None).reason == "json_invalid"
+
+
+# ----------------------------------------------------------------------- ls
+@pytest.mark.timeout(60)
+def test_ls_shows_a_live_service_with_its_status(router):
+    sup = Supervisor()
+    bus = None
+    try:
+        sup.start("coordinator", qnav_cmd("service", "coordinator", "--robot", "lsbot", "--connect", router))
+        bus = ZenohBus(connect=[router])
+        alive = threading.Event()
+        bus.watch_alive(keys.alive_key("lsbot", "coordinator"), lambda k, up: alive.set() if up else alive.clear())
+        assert alive.wait(20), "the coordinator never came up"
+        bus.publish("qnav/lsbot/pilot/bid", BAD_BID)  # dropped and counted as a reject
+        end = time.monotonic() + 15
+        row = {}
+        while time.monotonic() < end:
+            r = _run("ls", "--connect", router, "--robot", "lsbot", "--json", "--wait", "3")
+            assert r.returncode == 0, r.stderr
+            row = json.loads(r.stdout).get("lsbot", {}).get("coordinator", {})
+            if row.get("rejects") == 1:
+                break
+            time.sleep(0.3)
+        assert row["alive"] is True and row["state"] == "running" and row["clock"] == "realtime"
+        assert row["rejects"] == 1 and row["rejects_by_reason"] == {"missing": 1}
+        assert row["msgs_out"] > 0 and row["uptime_s"] > 0 and row["pid"] > 0 and "bids" in row
+        text = _run("ls", "--connect", router, "--robot", "lsbot", "--wait", "3")
+        assert text.returncode == 0
+        assert "robot lsbot: 1 alive" in text.stdout
+        line = next(ln for ln in text.stdout.splitlines() if "coordinator" in ln)
+        assert "yes" in line and "running" in line and "{'missing': 1}" in line
+        # a robot with nothing alive
+        none = _run("ls", "--connect", router, "--robot", "nobody", "--wait", "0.5")
+        assert none.returncode == 1 and "no live services" in none.stderr
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop_all()
+
+
+# ---------------------------------------------------------------------- tap
+@pytest.mark.timeout(60)
+def test_tap_decodes_messages_and_shows_a_malformed_one_as_rejected(router):
+    bus = ZenohBus(connect=[router])
+    as_json = _popen("tap", "qnav/tapbot/**", "--connect", router, "--json", "--count", "9")
+    as_text = _popen("tap", "qnav/tapbot/**", "--connect", router, "--count", "9")
+    no_frames = _popen("tap", "qnav/tapbot/**", "--connect", router, "--json", "--count", "4", "--no-frames")
+    procs = (as_json, as_text, no_frames)
+    try:
+        seq = 0
+        end = time.monotonic() + 30
+        while time.monotonic() < end and any(p.poll() is None for p in procs):
+            for k, p, a in (_cmd("tapbot", seq), ("qnav/tapbot/pilot/bid", BAD_BID, None), _frame("tapbot", seq)):
+                bus.publish(k, p, a)
+            seq += 1
+            time.sleep(0.1)
+        outs = [p.communicate(timeout=10) for p in procs]
+        assert all(p.returncode == 0 for p in procs), outs
+    finally:
+        bus.close()
+        for p in procs:
+            _kill(p)
+    rows = [json.loads(ln) for ln in outs[0][0].splitlines()]
+    assert len(rows) == 9
+    cmd = next(r for r in rows if r["key"] == "qnav/tapbot/pilot/cmd_vel")
+    assert cmd["ok"] and cmd["model"] == "MotionCommand" and cmd["msg"]["v"] == 0.25 and cmd["sender"] == "pilot"
+    bad = next(r for r in rows if r["key"] == "qnav/tapbot/pilot/bid")
+    assert bad["ok"] is False and bad["reason"] == "missing" and "at " in bad["detail"]
+    frame = next(r for r in rows if r["key"] == "qnav/tapbot/base/frame")
+    assert frame["ok"] and frame["payload_bytes"] == 48 and frame["msg"]["width"] == 8
+    assert "pixels" not in json.dumps(frame)
+    text = outs[1][0].splitlines()
+    assert len(text) == 9
+    assert any("qnav/tapbot/pilot/cmd_vel pilot #" in ln and "v=0.25 w=-0.5" in ln for ln in text)
+    assert any("REJECTED qnav/tapbot/pilot/bid from pilot: missing" in ln for ln in text)
+    assert any("qnav/tapbot/base/frame base" in ln and "width=8 height=6" in ln and "<48 bytes>" in ln for ln in text)
+    nf = [json.loads(ln) for ln in outs[2][0].splitlines()]
+    assert len(nf) == 4 and not any(r["key"].endswith("/frame") for r in nf)
+
+
+# ----------------------------------------------------------------------- hz
+@pytest.mark.timeout(60)
+def test_hz_reports_the_rate_published(router):
+    bus = ZenohBus(connect=[router])
+    proc = _popen("hz", "qnav/hzbot/**", "--connect", router, "--json", "--window", "2", "--duration", "4")
+    try:
+        seq = 0
+        t0 = time.monotonic()
+        end = t0 + 30
+        while time.monotonic() < end and proc.poll() is None:
+            bus.publish(*_cmd("hzbot", seq)[:2])
+            if seq % 4 == 0:
+                bus.publish(*_frame("hzbot", seq))
+            seq += 1
+            time.sleep(max(0.0, t0 + seq * 0.05 - time.monotonic()))  # 20 Hz, frames at 5 Hz
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+    finally:
+        bus.close()
+        _kill(proc)
+    reports = [json.loads(ln) for ln in out.splitlines()]
+    assert len(reports) >= 3
+    last = reports[-1]["keys"]
+    cmd, frame = last["qnav/hzbot/pilot/cmd_vel"], last["qnav/hzbot/base/frame"]
+    assert 14 <= cmd["hz"] <= 26, cmd
+    assert 3 <= frame["hz"] <= 7, frame
+    size = len(_cmd("hzbot", 0)[1])
+    assert 0.5 * 20 * size <= cmd["bytes_per_s"] <= 1.5 * 20 * size, cmd
+    assert frame["bytes_per_s"] > 5 * 48 * 0.5
+
+
+# ---------------------------------------------------------- record, replay
+@pytest.mark.timeout(90)
+def test_record_then_replay_round_trips_every_message(router, tmp_path):
+    from mcap.reader import make_reader
+
+    path = str(tmp_path / "run.mcap")
+    sent: list[tuple[str, bytes, bytes | None]] = []
+    for i in range(30):
+        if i % 3 == 0:
+            sent.append(_frame("recbot", i))
+        elif i == 7:
+            sent.append(("qnav/recbot/pilot/bid", BAD_BID, None))  # malformed: recorded as it was
+        elif i == 11:
+            sent.append(("qnav/recbot/someone/unknown_topic", b"\x00\x01 not ours", None))
+        else:
+            sent.append(_cmd("recbot", i))
+    gap = 0.05
+    rec = _popen("record", path, "qnav/recbot/**", "--connect", router)
+    bus = ZenohBus(connect=[router])
+    replay = None
+    try:
+        assert "qnav record:" in rec.stderr.readline()
+        time.sleep(1.0)  # the recorder's subscription reaches the router
+        for k, p, a in sent:
+            bus.publish(k, p, a)
+            time.sleep(gap)
+        time.sleep(0.5)
+        rec.send_signal(signal.SIGINT)
+        _, err = rec.communicate(timeout=15)
+        assert rec.returncode == 0, err
+        assert "30 messages" in err
+
+        # the file is plain MCAP: schemas, channels and messages for any reader
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            assert summary.statistics.message_count == 30 + 10  # ten frames have a pixel part
+            schemas = {s.name: s for s in summary.schemas.values()}
+            assert {"qnav.MotionCommand", "qnav.CameraFrameHeader", "qnav.Bid"} <= set(schemas)
+            assert all(s.encoding == "jsonschema" for s in schemas.values())
+            assert json.loads(schemas["qnav.MotionCommand"].data)["title"] == "MotionCommand"
+            chans = {c.topic: c for c in summary.channels.values()}
+            assert chans["qnav/recbot/pilot/cmd_vel"].message_encoding == "json"
+            assert chans["qnav/recbot/base/frame"].message_encoding == "json"
+            assert chans["qnav/recbot/base/frame#payload"].message_encoding == "application/octet-stream"
+            assert chans["qnav/recbot/base/frame#payload"].metadata == {"qnav_key": "qnav/recbot/base/frame",
+                                                                        "qnav_part": "payload"}
+            msgs = list(reader.iter_messages())
+            cmds = [m for s, c, m in msgs if c.topic == "qnav/recbot/pilot/cmd_vel"]
+            assert len(cmds) == 18 and json.loads(cmds[0].data)["v"] == 0.25
+            assert cmds[0].publish_time == int(json.loads(cmds[0].data)["stamp"] * 1e9)
+            pix = [m.data for s, c, m in msgs if c.topic.endswith("#payload")]
+            assert pix == [p for k, p, a in sent if a is not None]
+            times = [m.log_time for s, c, m in reader.iter_messages(log_time_order=False)]
+            assert times == sorted(times)
+            assert abs((times[-1] - times[0]) / 1e9 - 29 * gap) < 1.0
+
+        # back onto the bus, at twice the speed
+        got: list[tuple[float, str, bytes, bytes | None]] = []
+        bus.subscribe("qnav/recbot/**", lambda k, p, a: got.append((time.monotonic(), k, p, a)))
+        time.sleep(0.5)
+        replay = _popen("replay", path, "--connect", router, "--speed", "2")
+        _, err = replay.communicate(timeout=30)
+        assert replay.returncode == 0, err
+        end = time.monotonic() + 5
+        while time.monotonic() < end and len(got) < len(sent):
+            time.sleep(0.05)
+        assert [(k, p, a) for _, k, p, a in got] == sent
+        span = got[-1][0] - got[0][0]
+        assert 0.3 * 29 * gap / 2 < span < 29 * gap / 2 + 1.0, span
+
+        # a key expression replays only part of the file, as fast as it can
+        got.clear()
+        only = _run("replay", path, "qnav/recbot/base/*", "--connect", router, "--speed", "0")
+        assert only.returncode == 0, only.stderr
+        end = time.monotonic() + 5
+        while time.monotonic() < end and len(got) < 10:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        assert [(k, p, a) for _, k, p, a in got] == [s for s in sent if s[0].endswith("/base/frame")]
+    finally:
+        bus.close()
+        _kill(rec)
+        if replay is not None:
+            _kill(replay)

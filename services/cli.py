@@ -434,10 +434,6 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
-    from sim.experiment import register as register_experiment  # qnav experiment
-
-    register_experiment(sub)
-
     sc = sub.add_parser("schemas", help="wire contract tools")
     scs = sc.add_subparsers(dest="sub", required=True)
     ex = scs.add_parser("export", help="write JSON Schema for every message")

@@ -1,8 +1,11 @@
 """The Rescuer (paper section 5.4): gets the robot out of trouble.
 
 * At the start it stops the robot and scans around, then announces the target.
-* When the path is blocked (the Pilot reports a linear obstacle) it asks
-  the Map Manager for a diverting target and announces it.  A diverting
+* When the path is blocked it asks the Map Manager for a diverting target
+  and announces it.  Blocked means the Pilot reports a linear obstacle, or
+  the Pilot's avoidance has held the motion for most of the last
+  ``blocked_window_s``: an obstacle it cannot easily get round, whether or
+  not it lies between two located landmarks.  A diverting
   target that is only a direction is handled with the paper's device: the
   Rescuer turns the robot that way and keeps it moving there for a while,
   announcing a landmark that does not exist, so that the Target Tracker,
@@ -23,7 +26,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import (BlockedEdge, Bid, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move, Odometry,
+from schemas.messages import (BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move, Odometry,
                               Stop, TargetAnnouncement, TargetStatus)
 from services.runtime.service import Context, Service
 
@@ -49,12 +52,16 @@ class RescuerParams(BaseModel):
     turn_tolerance_deg: float = Field(default=10.0, gt=0)
     turn_timeout_s: float = Field(default=8.0, gt=0)
     reply_timeout_s: float = Field(default=1.0, gt=0)
+    blocked_window_s: float = Field(default=15.0, gt=0, description="judge 'blocked' over this long")
+    blocked_fraction: float = Field(default=0.85, gt=0, le=1,
+                                    description="blocked when the Pilot won this share of the window's motion")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
 
 class Rescuer(Service):
     name = "rescuer"
-    inputs = ("target_tracker/tracking", "pilot/blocked_edge", "map_manager/reply", "base/odom")
+    inputs = ("target_tracker/tracking", "pilot/blocked_edge", "map_manager/reply", "base/odom",
+              "coordinator/decision")
     period = 0.1
     Params = RescuerParams
 
@@ -79,6 +86,7 @@ class Rescuer(Service):
         self.bids = 0
         self.next_announce = 0.0
         self.started = False
+        self.motion_wins: list[tuple[float, bool]] = []  # (time, won by the Pilot)
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -90,6 +98,8 @@ class Rescuer(Service):
             if self.state == "navigate" and not self.reached:
                 ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
                 self.ask(ctx)
+        elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
+            self.motion_wins.append((ctx.now, msg.winner == "pilot"))
         elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
             self.pending = None
             self.on_diverting(ctx, msg.diverting)
@@ -178,8 +188,21 @@ class Rescuer(Service):
         self.bid(ctx, "motion", Stop())
         self.bid(ctx, "camera", Look(pan=math.radians(pans[i]), tilt=math.radians(self.p.scan_tilt_deg)))
 
+    def pilot_share(self, now: float) -> float:
+        """The Pilot's share of the motion decisions over the blocked window."""
+        start = now - self.p.blocked_window_s
+        self.motion_wins = [(t, p) for t, p in self.motion_wins if t >= start]
+        if not self.motion_wins or self.motion_wins[0][0] > start + 1.0:
+            return 0.0  # not a whole window yet
+        return sum(p for _, p in self.motion_wins) / len(self.motion_wins)
+
     def _navigate(self, ctx, st, on_current) -> None:
         if not on_current:
+            return
+        if self.pilot_share(ctx.now) >= self.p.blocked_fraction:
+            ctx.log.info("the Pilot keeps avoiding: blocked, asking for a diverting target")
+            self.motion_wins.clear()
+            self.ask(ctx)
             return
         if st.imprecision > self.p.imprecision_threshold:
             if self.high_since is None:

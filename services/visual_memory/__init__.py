@@ -87,6 +87,8 @@ class VisualMemoryParams(BaseModel):
     max_obstacles: int = Field(default=200, ge=1)
     obstacle_merge: float = Field(default=0.08, ge=0, description="a bump this close to a remembered one is the same")
     bump_margin: float = Field(default=0.4, ge=0, description="the next landmark must be this much farther from a bump")
+    bump_alpha: float = Field(default=0.5, ge=0, le=1, description="the bump must lie in this alpha-cut of the location")
+    bump_gap: float = Field(default=0.2, ge=0, description="... and this close to the believed face (or half the cut)")
     bump_fusion: bool = Field(default=True, description="a bump where exactly one landmark's box can be locates it")
     label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
 
@@ -136,13 +138,14 @@ class VisualMemory(Service):
         for code, it in self.landmarks.items():
             d, h = it.polar()
             half = self.half_side(code)
-            dl, dh_ = d.support
-            hl, hh = h.support
+            dl, dh_ = d.cut(self.p.bump_alpha)
+            hl, hh = h.cut(self.p.bump_alpha)
             widen = math.asin(min(1.0, half * math.sqrt(2) / max(rb, 1e-6)))
             off = math.atan2(math.sin(tb - h.mid), math.cos(tb - h.mid))
-            if dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen:
-                # how far the contact is from where this box's face is believed to be
-                gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half)
+            # how far the contact is from where this box's face is believed to be
+            gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half * math.sqrt(2))
+            if (dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen
+                    and gap <= max(self.p.bump_gap, 0.5 * (dh_ - dl))):
                 fits.append((gap, code))
         fits.sort()
         # exactly one landmark must explain the contact: the best, and clearly better than the next

@@ -284,3 +284,13 @@ def test_record_then_replay_round_trips_every_message(router, tmp_path):
         _kill(rec)
         if replay is not None:
             _kill(replay)
+
+
+@pytest.mark.timeout(30)
+def test_the_tools_say_so_in_one_line_when_no_router_answers(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    path = tmp_path / "never.mcap"
+    for args in (("ls",), ("tap",), ("hz",), ("record", str(path))):
+        r = _run(*args, "--connect", ep)
+        assert r.returncode == 1 and "cannot open a Zenoh session" in r.stderr and "Traceback" not in r.stderr, r
+    assert not path.exists()

@@ -26,7 +26,11 @@ def open_bus(a):
     from services.runtime.bus import ZenohBus
 
     connect = a.connect or ([] if a.zenoh_config else [DEFAULT_CONNECT])
-    return ZenohBus(connect=connect or None, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    try:
+        return ZenohBus(connect=connect or None, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    except Exception as e:  # no router answers: one line, no traceback
+        raise SystemExit(f"qnav {a.cmd}: cannot open a Zenoh session ({', '.join(connect) or a.zenoh_config}): "
+                         f"{str(e).split(' at ')[0]}") from None
 
 
 def _lazy(module: str, name: str):

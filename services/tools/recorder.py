@@ -140,15 +140,15 @@ def _keep(key: str, keyexpr: str) -> bool:
 def cmd_record(a) -> int:
     stop = stop_event()
     q: queue.Queue = queue.Queue()
+    bus = open_bus(a)  # first: no empty file when no router answers
     try:
         log = McapLog(a.file, meta={"keyexpr": a.keyexpr, "started_unix": f"{time.time():.6f}",
                                     "connect": ",".join(a.connect or []), "host": os.uname().nodename})
     except OSError as e:
+        bus.close()
         print(f"qnav record: {a.file}: {e.strerror}", file=sys.stderr)
         return 2
-    bus = None
     try:
-        bus = open_bus(a)
         bus.subscribe(a.keyexpr, lambda k, p, at: q.put((time.time_ns(), k, p, at)))
         print(f"qnav record: {a.keyexpr} to {a.file}; Ctrl-C stops", file=sys.stderr, flush=True)
         end = None if a.duration is None else time.monotonic() + a.duration
@@ -162,8 +162,7 @@ def cmd_record(a) -> int:
                 continue
             _write(log, item, a.no_frames)
     finally:
-        if bus is not None:
-            bus.close()
+        bus.close()
         while True:  # what arrived before the session closed
             try:
                 _write(log, q.get_nowait(), a.no_frames)

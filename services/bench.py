@@ -23,6 +23,7 @@ BENCHES: dict[str, str] = {
     "latency": "services.bench:bench_latency",
     "vision": "services.vision.bench:run_bench",
     "map": "services.bench:bench_map",
+    "sim": "sim.experiment:bench_sim",
 }
 
 

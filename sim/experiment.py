@@ -1,0 +1,596 @@
+"""Experiments: many trials, their summary and the paper's Table 1.
+
+``qnav experiment SCENARIO...`` runs N trials from every start of every
+scenario, in worker processes (spawned, never forked: a forked Zenoh session
+hangs), and writes into its output directory:
+
+* ``trials.jsonl``: one trial record (as ``qnav run --json`` prints it, plus
+  ``trial``, the trial's index) a line, appended as each trial finishes, so an
+  interrupted experiment keeps its work and ``--resume`` finishes it;
+* ``summary.json``: per scenario class and per scenario, the statistics of
+  the paper's section 7 (success rate, the "#d.t." histogram, the winning
+  bids per agent in percent, failures by cause, median time and path);
+* ``table.md``: the measured Table 1 next to the paper's, with a generated
+  paragraph per class on where they differ;
+* ``experiment.json``: the experiment's settings;
+* ``plots/``: PNG plots of a few sampled trials (see :mod:`sim.plots`).
+
+Trial seeds come from the experiment seed, the scenario's name, the start
+and the trial's index (:func:`trial_seed`), so the whole experiment is
+reproducible and a resumed one runs exactly the trials that are missing.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import random
+import statistics
+import sys
+import time
+import traceback
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Iterable, TextIO
+
+# agent name -> the paper's abbreviation (Table 1)
+ABBREV = {"target_tracker": "TT", "rescuer": "RE", "pilot": "PS", "risk_manager": "RM"}
+# Table 1's columns
+MOTION_COLS = ("TT", "RE", "PS")
+CAMERA_COLS = ("TT", "RM", "RE", "PS")
+
+# The paper's Table 1 (section 7.1): success rate in percent, the "#d.t."
+# column as percent of trials per number of diverting targets, and the
+# winning bids in percent.
+PAPER_TABLE1: dict[str, dict[str, Any]] = {
+    "1": {"success": 100, "dt": {"0": 100}, "motion": {"TT": 100, "RE": 0, "PS": 0},
+          "camera": {"TT": 0, "RM": 54, "RE": 0, "PS": 46}},
+    "2": {"success": 100, "dt": {"0": 100}, "motion": {"TT": 79, "RE": 0, "PS": 21},
+          "camera": {"TT": 0, "RM": 66, "RE": 0, "PS": 34}},
+    "3": {"success": 85, "dt": {"0": 100}, "motion": {"TT": 78, "RE": 0, "PS": 22},
+          "camera": {"TT": 0, "RM": 56, "RE": 0, "PS": 44}},
+    "4": {"success": 85, "dt": {"0": 25, "1": 55, "2": 20}, "motion": {"TT": 71, "RE": 1, "PS": 28},
+          "camera": {"TT": 1, "RM": 52, "RE": 0, "PS": 47}},
+}
+
+FAILURE_WORDS = {
+    "timeout": "the time ran out before the Target Tracker declared arrival",
+    "false_arrival": "the Target Tracker declared arrival farther than 0.6 m from the target (the paper's failure)",
+    "aborted": "the trial did not finish (wall-clock timeout or a service stopped)",
+    "error": "the trial raised an exception",
+}
+
+
+# --------------------------------------------------------------------- plan
+def trial_seed(seed: int, scenario: str, start: int, index: int) -> int:
+    """The seed of one trial, derived from the experiment's seed."""
+    h = hashlib.sha256(f"qnav-experiment/{seed}/{scenario}/{start}/{index}".encode()).digest()
+    return int.from_bytes(h[:4], "big") & 0x7FFFFFFF
+
+
+@dataclass(frozen=True)
+class Job:
+    path: str
+    scenario: str
+    scenario_class: int | None
+    start: int
+    trial: int
+    seed: int
+
+    @property
+    def key(self) -> tuple[str, int, int]:
+        return (self.scenario, self.start, self.seed)
+
+
+def plan(paths: Iterable[str], trials: int, seed: int) -> list[Job]:
+    """Every trial of an experiment: ``trials`` from every start of every
+    scenario, interleaved so that an early stop has some of each."""
+    from sim.scenario import load_scenario
+
+    per: list[list[Job]] = []
+    names: set[str] = set()
+    for path in paths:
+        sc = load_scenario(path)
+        if sc.name in names:
+            raise ValueError(f"{path}: scenario name {sc.name!r} appears twice in this experiment")
+        names.add(sc.name)
+        for s in range(len(sc.starts)):
+            per.append([Job(os.path.abspath(path), sc.name, sc.scenario_class, s, i, trial_seed(seed, sc.name, s, i))
+                        for i in range(trials)])
+    out: list[Job] = []
+    for i in range(trials):
+        out.extend(jobs[i] for jobs in per)
+    return out
+
+
+# ----------------------------------------------------------------- records
+def read_records(path: str) -> list[dict]:
+    """The records of a trials.jsonl; a torn last line (an interrupted
+    write) is skipped."""
+    out = []
+    if not os.path.exists(path):
+        return out
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(rec, dict) and {"scenario", "start", "seed"} <= rec.keys():
+                out.append(rec)
+    return out
+
+
+def record_key(rec: dict) -> tuple[str, int, int]:
+    return (rec["scenario"], int(rec["start"]), int(rec["seed"]))
+
+
+def _error_record(job: Job, mode: str, wall: float, err: str) -> dict:
+    return {"scenario": job.scenario, "class": job.scenario_class, "start": job.start, "seed": job.seed,
+            "mode": mode, "reached": False, "failure": "error", "sim_time_s": 0.0, "wall_time_s": round(wall, 3),
+            "path_length_m": 0.0, "final_distance_m": None, "collisions": 0, "diverting_targets": 0,
+            "winning_bids": {"motion": {}, "camera": {}}, "trajectory_sha256": None, "error": err}
+
+
+def run_job(job: Job, mode: str, max_time: float, params: dict | None, timeout: float | None) -> dict:
+    """One trial (in a worker process); an exception becomes a failed record."""
+    import logging
+
+    from sim.trial import run_trial
+
+    logging.getLogger().setLevel(logging.ERROR)
+    t0 = time.monotonic()
+    try:
+        rec = run_trial(job.path, start=job.start, seed=job.seed, mode=mode, max_time=max_time, params=params,
+                        timeout=timeout)
+    except Exception as e:  # the experiment goes on; the record says what happened
+        tb = traceback.format_exc(limit=3)
+        rec = _error_record(job, mode, time.monotonic() - t0, f"{type(e).__name__}: {e}\n{tb}")
+    rec["trial"] = job.trial
+    return rec
+
+
+def _worker(args: tuple) -> dict:
+    return run_job(*args)
+
+
+# ----------------------------------------------------------------- progress
+class Progress:
+    """A one-line progress bar with an estimate of the time left, on stderr
+    (a line per tenth of the work when stderr is not a terminal)."""
+
+    def __init__(self, total: int, done: int = 0, stream: TextIO | None = None, width: int = 28) -> None:
+        self.total, self.done0, self.done = total, done, done
+        self.ok = 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.width = width
+        self.t0 = time.monotonic()
+        self.last_tenth = -1
+
+    @staticmethod
+    def _fmt(s: float) -> str:
+        s = int(round(s))
+        return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+    def line(self) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        fill = int(round(frac * self.width))
+        el = time.monotonic() - self.t0
+        ran = self.done - self.done0
+        eta = "--:--" if ran == 0 else self._fmt(el / ran * (self.total - self.done))
+        return (f"[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {frac:4.0%} "
+                f"elapsed {self._fmt(el)} ETA {eta}  reached {self.ok}/{ran}")
+
+    def update(self, rec: dict | None = None) -> None:
+        if rec is not None:
+            self.done += 1
+            self.ok += bool(rec.get("reached"))
+        if self.tty:
+            self.stream.write("\r" + self.line())
+            self.stream.flush()
+        else:
+            tenth = int(10 * self.done / self.total) if self.total else 10
+            if tenth != self.last_tenth:
+                self.last_tenth = tenth
+                self.stream.write(self.line() + "\n")
+                self.stream.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ------------------------------------------------------------------ running
+def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers: int | None = None,
+               max_time: float = 120.0, params: dict | None = None, timeout: float | None = None,
+               progress: Progress | None = None) -> list[dict]:
+    """Run ``jobs`` in ``workers`` spawned processes, appending each record
+    to ``out_path`` as it finishes; returns the new records."""
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
+    new: list[dict] = []
+    if not jobs:
+        return new
+    args = [(j, mode, max_time, params, timeout) for j in jobs]
+    ctx = mp.get_context("spawn")
+    with open(out_path, "a") as f, ctx.Pool(workers) as pool:
+        for rec in pool.imap_unordered(_worker, args):
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+            new.append(rec)
+            if progress is not None:
+                progress.update(rec)
+    return new
+
+
+# ------------------------------------------------------------------ summary
+def _median(xs: list[float]) -> float | None:
+    xs = [x for x in xs if x is not None]
+    return round(statistics.median(xs), 3) if xs else None
+
+
+def _shares(counts: Counter, cols: tuple[str, ...]) -> dict[str, float]:
+    total = sum(counts.values())
+    out = {c: round(100.0 * counts.get(c, 0) / total, 1) if total else 0.0 for c in cols}
+    other = total - sum(counts.get(c, 0) for c in cols)
+    if other:
+        out["other"] = round(100.0 * other / total, 1)
+    return out
+
+
+def summarise_records(records: list[dict]) -> dict:
+    """One summary entry (of a class or a scenario) from its trial records."""
+    n = len(records)
+    ok = sum(bool(r.get("reached")) for r in records)
+    dt = Counter(int(r.get("diverting_targets") or 0) for r in records)
+    wins = {"motion": Counter(), "camera": Counter()}
+    for r in records:
+        for res, by_agent in (r.get("winning_bids") or {}).items():
+            if res in wins:
+                for agent, k in by_agent.items():
+                    wins[res][ABBREV.get(agent, agent)] += int(k)
+    failures = Counter(r.get("failure") or "unknown" for r in records if not r.get("reached"))
+    factors = [r["sim_time_s"] / r["wall_time_s"] for r in records
+               if r.get("wall_time_s") and r.get("sim_time_s") and r.get("failure") != "error"]
+    return {
+        "trials": n,
+        "successes": ok,
+        "success_rate": round(ok / n, 4) if n else None,
+        "diverting_targets": {str(k): dt[k] for k in sorted(dt)},
+        "winning_bids": {"motion": _shares(wins["motion"], MOTION_COLS),
+                         "camera": _shares(wins["camera"], CAMERA_COLS)},
+        "winning_bid_counts": {res: {a: c[a] for a in sorted(c)} for res, c in wins.items()},
+        "failures": {k: failures[k] for k in sorted(failures)},
+        "sim_time_s": _median([r.get("sim_time_s") for r in records]),
+        "sim_time_s_reached": _median([r.get("sim_time_s") for r in records if r.get("reached")]),
+        "path_length_m": _median([r.get("path_length_m") for r in records]),
+        "realtime_factor": _median(factors),
+    }
+
+
+def class_name(rec: dict) -> str:
+    c = rec.get("class")
+    return str(c) if c is not None else "none"
+
+
+def summarise(records: list[dict]) -> dict:
+    """``{"classes": {"1": entry, ...}, "scenarios": {name: entry, ...}}``."""
+    by_class: dict[str, list[dict]] = {}
+    by_scn: dict[str, list[dict]] = {}
+    for r in records:
+        by_class.setdefault(class_name(r), []).append(r)
+        by_scn.setdefault(r["scenario"], []).append(r)
+
+    def order(k: str) -> tuple:
+        return (0, int(k)) if k.isdigit() else (1, k)
+
+    return {"classes": {k: summarise_records(by_class[k]) for k in sorted(by_class, key=order)},
+            "scenarios": {k: dict(summarise_records(by_scn[k]), **{"class": by_scn[k][0].get("class")})
+                          for k in sorted(by_scn)}}
+
+
+# -------------------------------------------------------------------- table
+def dt_cell(hist: dict[str, int]) -> str:
+    """The paper's "#d.t." notation: "0" when no trial needed one, else
+    "k:percent" per number of diverting targets."""
+    n = sum(hist.values())
+    if not n:
+        return "-"
+    if set(hist) == {"0"}:
+        return "0"
+    return " ".join(f"{k}:{round(100.0 * v / n):.0f}" for k, v in sorted(hist.items(), key=lambda kv: int(kv[0])))
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}"
+
+
+def table_rows(summary: dict) -> list[str]:
+    head = ("| class | source | trials | success (%) | #d.t. | move TT | move RE | move PS "
+            "| look TT | look RM | look RE | look PS |")
+    rows = [head, "|" + "---|" * 12]
+    classes = summary.get("classes", {})
+    for c in sorted(set(classes) | set(PAPER_TABLE1), key=lambda k: (0, int(k)) if k.isdigit() else (1, k)):
+        e = classes.get(c)
+        if e is not None:
+            wm, wc = e["winning_bids"]["motion"], e["winning_bids"]["camera"]
+            rows.append(f"| {c} | measured | {e['trials']} | {_pct(100 * e['success_rate'])} | "
+                        f"{dt_cell(e['diverting_targets'])} | "
+                        + " | ".join(_pct(wm[k]) for k in MOTION_COLS) + " | "
+                        + " | ".join(_pct(wc[k]) for k in CAMERA_COLS) + " |")
+        p = PAPER_TABLE1.get(c)
+        if p is not None:
+            dt = "0" if set(p["dt"]) == {"0"} else " ".join(f"{k}:{v}" for k, v in p["dt"].items())
+            rows.append(f"| {c} | paper | 20 per start | {p['success']} | {dt} | "
+                        + " | ".join(str(p["motion"][k]) for k in MOTION_COLS) + " | "
+                        + " | ".join(str(p["camera"][k]) for k in CAMERA_COLS) + " |")
+    return rows
+
+
+NAMES = {"TT": "the Target Tracker", "RE": "the Rescuer", "PS": "the Pilot", "RM": "the Risk Manager"}
+
+
+def explain_class(c: str, e: dict, threshold: float = 10.0) -> str:
+    """A generated paragraph on where a measured class differs from the paper."""
+    p = PAPER_TABLE1.get(c)
+    n = e["trials"]
+    s = []
+    succ = 100.0 * (e["success_rate"] or 0.0)
+    fails = e["failures"]
+    if p is None:
+        s.append(f"The paper has no class {c}; {e['successes']} of {n} trials reached the target ({succ:.0f}%).")
+    else:
+        cmp = "as in the paper" if abs(succ - p["success"]) < 5 else \
+            f"against the paper's {p['success']}%"
+        s.append(f"{e['successes']} of {n} trials reached the target ({succ:.0f}%, {cmp}).")
+    if fails:
+        parts = [f"{k} in {v} ({FAILURE_WORDS.get(k, k)})" for k, v in fails.items()]
+        s.append("Failures: " + "; ".join(parts) + ".")
+        if p is not None and p["success"] < 100 and "false_arrival" not in fails:
+            s.append("No trial failed the paper's way (a false arrival); the failures here are of other kinds.")
+    elif p is not None and p["success"] < 100:
+        s.append("No trial failed, where the paper lost some to false arrivals.")
+    if p is not None:
+        dt, pdt = dt_cell(e["diverting_targets"]), ("0" if set(p["dt"]) == {"0"}
+                                                     else " ".join(f"{k}:{v}" for k, v in p["dt"].items()))
+        if dt != pdt:
+            mx = max((int(k) for k in e["diverting_targets"]), default=0)
+            s.append(f"Diverting targets (#d.t., % of trials): {dt} here, {pdt} in the paper"
+                     + (f"; up to {mx} were computed in one trial." if mx > 2 else "."))
+        for res, cols, word in (("motion", MOTION_COLS, "motion"), ("camera", CAMERA_COLS, "camera")):
+            got = e["winning_bids"][res]
+            diffs = [(k, got[k], p[res][k]) for k in cols if abs(got[k] - p[res][k]) >= threshold]
+            if diffs:
+                s.append(f"Winning {word} bids differ by {threshold:.0f} points or more for "
+                         + ", ".join(f"{NAMES[k]} ({v:.0f}% here, {q}% in the paper)" for k, v, q in diffs) + ".")
+            if got.get("other"):
+                s.append(f"{got['other']:.0f}% of the {word} bids went to agents the table has no column for.")
+        re_m, re_c = e["winning_bids"]["motion"]["RE"], e["winning_bids"]["camera"]["RE"]
+        if re_m >= 5 or re_c >= 5:
+            s.append(f"The Rescuer wins {re_m:.0f}% of the motion and {re_c:.0f}% of the camera rounds, where the "
+                     "paper's Rescuer wins at most 1%: here its wins include the initial scan at the start of "
+                     "every trial (section 5.4, turning robot and camera to find the target), and any later "
+                     "search for a lost target (the bids plots show when); the paper counts no scan.")
+    if e.get("sim_time_s") is not None:
+        s.append(f"Median simulated time {e['sim_time_s']:.1f} s"
+                 + (f" ({e['sim_time_s_reached']:.1f} s for the trials that reached the target)"
+                    if e.get("sim_time_s_reached") is not None else "")
+                 + f", median path {e['path_length_m']:.2f} m.")
+    return " ".join(s)
+
+
+def render_table(summary: dict, config: dict | None = None, plots: list[str] | None = None) -> str:
+    lines = ["# Measured Table 1", ""]
+    if config:
+        lines += [f"Scenarios: {', '.join(config.get('scenario_names', []))}; {config.get('trials')} trials per start, "
+                  f"experiment seed {config.get('seed')}, mode {config.get('mode')}, "
+                  f"at most {config.get('max_time')} simulated seconds per trial.", ""]
+    lines += ["Each class has the measured row and the paper's (Busquets et al., Table 1). Success is the share "
+              "of trials in which the Target Tracker declared arrival within 0.6 m of the target. #d.t. gives the "
+              "share of trials (%) per number of diverting targets computed; \"0\" means none in any trial. "
+              "Winning bids are the share (%) of arbitration rounds each agent won, over all trials, for motion "
+              "and for the camera (TT Target Tracker, RE Rescuer, PS Pilot, RM Risk Manager).", ""]
+    lines += table_rows(summary)
+    lines += ["", "## Where the measurement differs from the paper", ""]
+    for c, e in summary.get("classes", {}).items():
+        lines += [f"**Class {c}.** " + explain_class(c, e), ""]
+    scn = summary.get("scenarios", {})
+    if scn:
+        lines += ["## Per scenario", "", "| scenario | class | trials | success (%) | #d.t. | failures | "
+                  "median sim time (s) | median path (m) |", "|---|---|---|---|---|---|---|---|"]
+        for name, e in scn.items():
+            fails = ", ".join(f"{k} {v}" for k, v in e["failures"].items()) or "-"
+            lines.append(f"| {name} | {e.get('class')} | {e['trials']} | {_pct(100 * e['success_rate'])} | "
+                         f"{dt_cell(e['diverting_targets'])} | {fails} | {e['sim_time_s']} | {e['path_length_m']} |")
+        lines.append("")
+    if plots:
+        lines += ["## Plots", ""] + [f"- [{os.path.basename(p)}]({os.path.relpath(p, config.get('out', '.')) if config else p})"
+                                     for p in plots] + [""]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------- the lot
+def sample_for_plots(records: list[dict], k: int, seed: int) -> list[dict]:
+    """``k`` trials to plot: one per class in turn, chosen at random (seeded)."""
+    rng = random.Random(seed)
+    pools: dict[str, list[dict]] = {}
+    for r in sorted(records, key=lambda r: (class_name(r), r["scenario"], r["start"], r.get("trial", 0))):
+        if r.get("failure") != "error":
+            pools.setdefault(class_name(r), []).append(r)
+    for p in pools.values():
+        rng.shuffle(p)
+    out: list[dict] = []
+    while len(out) < k and any(pools.values()):
+        for c in sorted(pools):
+            if pools[c] and len(out) < k:
+                out.append(pools[c].pop())
+    return out
+
+
+def _plot_worker(args: tuple) -> list[str]:
+    from sim import plots
+
+    path, rec, max_time, params, out_dir = args
+    try:
+        return plots.plot_trial(path, rec["start"], rec["seed"], out_dir, max_time=max_time, params=params,
+                                record=rec)
+    except Exception:  # a plot must not lose the experiment
+        sys.stderr.write(f"plot of {rec['scenario']} start {rec['start']} seed {rec['seed']} failed:\n"
+                         f"{traceback.format_exc(limit=4)}")
+        return []
+
+
+def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = None, seed: int = 0,
+                   mode: str = "inproc", out: str = "experiment", max_time: float = 120.0,
+                   resume: bool = False, overwrite: bool = False, plots: int = 4, params: dict | None = None,
+                   trial_timeout: float | None = None, progress_stream: TextIO | None = None,
+                   quiet: bool = False) -> dict:
+    """Run (or finish) an experiment and write its files; returns the summary."""
+    jobs = plan(paths, trials, seed)
+    os.makedirs(out, exist_ok=True)
+    tpath = os.path.join(out, "trials.jsonl")
+    existing = read_records(tpath)
+    if existing and not resume:
+        if not overwrite:
+            raise SystemExit(f"{tpath} already holds {len(existing)} trials: pass --resume to finish that "
+                             f"experiment, --overwrite to start again, or another --out")
+    if not resume and os.path.exists(tpath):
+        os.remove(tpath)
+        existing = []
+    wanted = {j.key for j in jobs}
+    have = {record_key(r) for r in existing}
+    todo = [j for j in jobs if j.key not in have]
+    timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
+    config = {"scenarios": [os.path.abspath(p) for p in paths], "scenario_names": sorted({j.scenario for j in jobs}),
+              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "workers": workers,
+              "params": params or {}, "out": os.path.abspath(out), "planned": len(jobs)}
+    with open(os.path.join(out, "experiment.json"), "w") as f:
+        json.dump(config, f, indent=2)
+    prog = None
+    if not quiet:
+        prog = Progress(len(jobs), done=len(jobs) - len(todo), stream=progress_stream)
+        prog.update()
+    try:
+        run_trials(todo, tpath, mode=mode, workers=workers, max_time=max_time, params=params, timeout=timeout,
+                   progress=prog)
+    finally:
+        if prog is not None:
+            prog.close()
+    records = [r for r in read_records(tpath) if record_key(r) in wanted]
+    # one record per trial (a resumed run never repeats one, but be safe)
+    uniq: dict[tuple, dict] = {}
+    for r in records:
+        uniq[record_key(r)] = r
+    records = list(uniq.values())
+    summary = summarise(records)
+    with open(os.path.join(out, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    plot_files: list[str] = []
+    if plots > 0 and records:
+        pdir = os.path.join(out, "plots")
+        os.makedirs(pdir, exist_ok=True)
+        by_name = {j.scenario: j.path for j in jobs}
+        chosen = sample_for_plots(records, plots, seed)
+        args = [(by_name[r["scenario"]], r, max_time, params, pdir) for r in chosen]
+        if not quiet:
+            sys.stderr.write(f"plotting {len(args)} sampled trials (re-run in-process) ...\n")
+        w = max(1, min(workers or os.cpu_count() or 1, len(args)))
+        with mp.get_context("spawn").Pool(w) as pool:
+            for files in pool.imap(_plot_worker, args):
+                plot_files.extend(files)
+    with open(os.path.join(out, "table.md"), "w") as f:
+        f.write(render_table(summary, config, plot_files))
+    return summary
+
+
+# ---------------------------------------------------------------- benchmark
+BENCH_SCENARIO = "class4_walls.yaml"
+
+
+def bench_sim(quick: bool = False) -> dict:
+    """``qnav bench sim``: simulated seconds per wall second of one class-4
+    trial (class4_walls, start 0, seed 1), in-process and over Zenoh in
+    lockstep.  The Zenoh figure's wall time includes starting the router and
+    the service processes."""
+    from sim.scenario import SCENARIO_DIR
+    from sim.trial import run_trial
+
+    path = os.path.join(SCENARIO_DIR, BENCH_SCENARIO)
+    max_time = 20.0 if quick else 60.0
+    out: dict[str, Any] = {"scenario": "class4_walls", "start": 0, "seed": 1, "max_time_s": max_time}
+    for mode in ("inproc", "zenoh"):
+        t0 = time.monotonic()
+        rec = run_trial(path, start=0, seed=1, mode=mode, max_time=max_time, timeout=600.0)
+        wall = time.monotonic() - t0
+        out[f"{mode}_realtime_factor"] = round(rec["sim_time_s"] / wall, 2) if wall > 0 else None
+        out[f"{mode}_sim_s"] = rec["sim_time_s"]
+        out[f"{mode}_wall_s"] = round(wall, 3)
+        out[f"{mode}_outcome"] = "reached" if rec["reached"] else rec["failure"]
+        out[f"{mode}_sha256"] = rec["trajectory_sha256"]
+    out["same_trajectory"] = out["inproc_sha256"] == out["zenoh_sha256"]
+    out["cpu_count"] = os.cpu_count()
+    return out
+
+
+# ---------------------------------------------------------------------- CLI
+def cmd_experiment(a) -> int:
+    from sim.scenario import ScenarioError
+
+    params: dict = {}
+    if getattr(a, "params", None) or any(k.startswith("QNAV_") for k in os.environ):
+        try:
+            from services.cli import _file_and_env_params  # the same parameter layers as ``qnav run``
+        except ImportError:  # pragma: no cover - the CLI moved it
+            _file_and_env_params = None
+        if _file_and_env_params is not None:
+            params = _file_and_env_params(a.params)
+        elif a.params:
+            import yaml
+
+            with open(a.params) as f:
+                params = yaml.safe_load(f) or {}
+    if a.trials < 1:
+        raise SystemExit("--trials must be at least 1")
+    try:
+        summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
+                                 out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
+                                 plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet)
+    except ScenarioError as e:
+        print(e, file=sys.stderr)
+        return 2
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print("\n".join(table_rows(summary)))
+        print(f"\nwrote {os.path.join(a.out, 'trials.jsonl')}, summary.json, table.md"
+              + (" and plots/" if a.plots else ""))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``qnav experiment`` to the CLI's subcommands."""
+    e = subparsers.add_parser("experiment", help="run many trials and write the paper's Table 1, a summary and plots")
+    e.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files")
+    e.add_argument("--trials", type=int, default=20, help="trials from every start of every scenario (default 20)")
+    e.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    e.add_argument("--seed", type=int, default=0, help="experiment seed; every trial's seed derives from it")
+    e.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
+    e.add_argument("--out", default="experiment", help="output directory (default ./experiment)")
+    e.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before a trial fails")
+    e.add_argument("--trial-timeout", type=float, default=None,
+                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
+    e.add_argument("--resume", action="store_true", help="finish the experiment in --out, skipping recorded trials")
+    e.add_argument("--overwrite", action="store_true", help="discard the trials already in --out")
+    e.add_argument("--plots", type=int, default=4, metavar="K", help="plot K sampled trials (default 4; 0: none)")
+    e.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
+    e.set_defaults(func=cmd_experiment)
+    return e

@@ -74,13 +74,12 @@ def cmd_run(a) -> int:
 
 def cmd_service(a) -> int:
     from services import registry
-    from services.runtime.bus import ZenohBus
     from services.runtime.host import Host
     from services.runtime.node import Node
 
     cls = registry.load(a.name)
     svc = _build_service(cls, a.name, a)
-    bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    bus = _open_bus(a)
     node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
     Host(bus, [node]).run()
     return 0
@@ -105,6 +104,17 @@ def _start_params(cls, name: str, a) -> dict:
         raise SystemExit(str(e)) from None
 
 
+def _open_bus(a):
+    """A Zenoh session for a command, or a one-line error (no traceback) when no router answers."""
+    from services.runtime.bus import ZenohBus
+
+    try:
+        return ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    except Exception as e:
+        raise SystemExit(f"qnav {a.cmd}: cannot open a Zenoh session ({', '.join(a.connect or ['default'])}): "
+                         f"{str(e).split(' at ')[0]}") from None
+
+
 def _build_service(cls, name: str, a):
     from services.params import ParamError, build
 
@@ -122,7 +132,6 @@ def cmd_param(a) -> int:
 
     from schemas import keys
     from schemas.messages import ParamReply, ParamRequest
-    from services.runtime.bus import ZenohBus
 
     if a.op == "set" and a.value is None:
         print("qnav param set SERVICE NAME VALUE: a value is needed", file=sys.stderr)
@@ -137,7 +146,7 @@ def cmd_param(a) -> int:
         print(e, file=sys.stderr)
         return 2
     me = f"param-{os.getpid()}"
-    bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    bus = _open_bus(a)
     try:
         replies: queue.Queue = queue.Queue()
         alive = threading.Event()
@@ -187,13 +196,12 @@ def cmd_teleop(a) -> int:
     """Teleoperation from stdin: one command a line (see services/teleop)."""
     import threading
 
-    from services.runtime.bus import ZenohBus
     from services.runtime.host import Host
     from services.runtime.node import Node
     from services.teleop import HELP, Teleop
 
     svc = _build_service(Teleop, "teleop", a)
-    bus = ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+    bus = _open_bus(a)
     node = Node(svc, bus, robot=a.robot, clock="realtime", instance=a.instance)
     host = Host(bus, [node])
     svc.on_quit = host.request_stop
@@ -435,6 +443,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex = scs.add_parser("export", help="write JSON Schema for every message")
     ex.add_argument("dir")
     ex.set_defaults(func=cmd_schemas)
+
+    from services.tools import register as register_tools  # ls, tap, hz, record, replay
+
+    register_tools(sub)
     return p
 
 

@@ -159,3 +159,24 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
         if bus is not None:
             bus.close()
         sup.stop_all()
+
+
+SCENARIO_DIR = os.path.join(ROOT, "sim", "scenarios")
+CLASS23 = [(name, s) for name in ("class2_small_obstacles", "class3_landmarks", "class3_landmarks_b")
+           for s in range(len(load_scenario(os.path.join(SCENARIO_DIR, name + ".yaml")).starts))]
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("name,start", CLASS23, ids=[f"{n}-{s}" for n, s in CLASS23])
+def test_classes_2_and_3_reach_the_target_inproc(name, start):
+    rec = run_trial(os.path.join(SCENARIO_DIR, name + ".yaml"), start=start, seed=0, mode="inproc", max_time=120,
+                    timeout=200)
+    assert rec["reached"], rec
+
+
+@pytest.mark.timeout(300)
+def test_class3_over_zenoh_is_the_same_trial_as_inproc():
+    path = os.path.join(SCENARIO_DIR, "class3_landmarks.yaml")
+    a = run_trial(path, start=2, seed=0, mode="inproc", max_time=60)
+    b = run_trial(path, start=2, seed=0, mode="zenoh", max_time=60, timeout=240)
+    assert b["reached"] and a["trajectory_sha256"] == b["trajectory_sha256"]

@@ -294,3 +294,64 @@ def test_the_tools_say_so_in_one_line_when_no_router_answers(tmp_path):
         r = _run(*args, "--connect", ep)
         assert r.returncode == 1 and "cannot open a Zenoh session" in r.stderr and "Traceback" not in r.stderr, r
     assert not path.exists()
+
+
+# -------------------------------------------------------------------- rerun
+@pytest.mark.timeout(90)
+def test_the_rerun_bridge_writes_map_camera_and_bids_to_an_rrd_file(router, tmp_path):
+    import sys
+
+    from schemas.messages import Bid, Decision, LandmarkSighting, MapSnapshot, Sightings, TargetStatus
+    from services.tools.rerun_bridge import analytics_off_env
+
+    rrd = str(tmp_path / "live.rrd")
+    proc = _popen("rerun", "qnav/rrbot/**", "--connect", router, "--save", rrd, "--duration", "6")
+    bus = ZenohBus(connect=[router])
+    try:
+        while not (line := proc.stderr.readline()).startswith("qnav rerun: qnav/rrbot/**"):
+            assert line, "the bridge ended before it subscribed"
+        time.sleep(1.0)
+
+        def seen(code: int, d: float, h: float, source: str = "vision") -> LandmarkSighting:
+            return LandmarkSighting(code=code, distance=_fuzzy(d, 0.3), heading=_fuzzy(h, 0.05), source=source)
+
+        for i in range(5):
+            t = 1.0 + i * 0.1
+            msgs = [
+                ("base/odom", Odometry(stamp=t, sender="base", seq=i, dx=_fuzzy(0.05, 0.01), dy=_fuzzy(0.0, 0.0),
+                                       dyaw=_fuzzy(0.02, 0.01), dt=0.1)),
+                ("vision/sightings", Sightings(stamp=t, sender="vision", seq=i, pan=0.0, tilt=0.0,
+                                               sightings=(seen(3, 2.0, 0.1),))),
+                ("map_manager/locations", Sightings(stamp=t, sender="map_manager", seq=i, sightings=(
+                    seen(1, 2.0, 0.5, "map"), seen(2, 3.0, -0.4, "map"), seen(3, 2.0, 0.1, "map")))),
+                ("map_manager/snapshot", MapSnapshot(stamp=t, sender="map_manager", seq=i, regions=((1, 2, 3),),
+                                                     blocked=((1, 2),))),
+                ("pilot/bid", Bid(stamp=t, sender="pilot", seq=i, bidder="pilot", resource="motion",
+                                  action={"kind": "move", "direction": 0.2}, value=0.4 + 0.1 * i)),
+                ("risk_manager/nav_bid", Bid(stamp=t, sender="risk_manager", seq=i, bidder="risk_manager",
+                                             resource="camera", action={"kind": "look", "pan": 0.5}, value=0.7)),
+                ("coordinator/decision", Decision(stamp=t, sender="coordinator", seq=i, resource="motion",
+                                                  winner="pilot", value=0.4 + 0.1 * i)),
+                ("target_tracker/tracking", TargetStatus(stamp=t, sender="target_tracker", seq=i, imprecision=0.3)),
+            ]
+            k, px, hdr = _frame("rrbot", i)
+            bus.publish(k, px, hdr)
+            for path, m in msgs:
+                bus.publish(f"qnav/rrbot/{path}", m.model_dump_json().encode())
+            bus.publish("qnav/rrbot/pilot/bid", BAD_BID)  # ignored, never fatal
+            time.sleep(0.1)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert "logged 45 messages" in err
+    finally:
+        bus.close()
+        _kill(proc)
+    env = {**os.environ, **analytics_off_env(str(tmp_path / "rerun-config"))}
+    rerun_cli = os.path.join(os.path.dirname(sys.executable), "rerun")
+    out = subprocess.run([rerun_cli, "rrd", "print", rrd], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    for entity in ("/camera/image", "/camera/detections", "/ego/vision/regions", "/ego/map/cores",
+                   "/ego/map/triangles", "/ego/map/blocked", "/odom/path", "/odom/robot", "/bids/robot/motion/pilot",
+                   "/bids/nav/camera/risk_manager", "/decisions/robot/motion", "/target/imprecision"):
+        assert f" - {entity} - " in out.stdout, entity
+    assert "Image:buffer" in out.stdout or "Image" in out.stdout

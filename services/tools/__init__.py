@@ -43,7 +43,7 @@ def _lazy(module: str, name: str):
 
 
 def register(sub) -> None:
-    """Add ``ls``, ``tap``, ``hz``, ``record`` and ``replay`` to the subparsers ``sub``."""
+    """Add ``ls``, ``tap``, ``hz``, ``record``, ``replay`` and ``rerun`` to the subparsers ``sub``."""
     ls = sub.add_parser("ls", help="the live services of each robot, with their latest status")
     add_zenoh_args(ls)
     ls.add_argument("--robot", help="only this robot (default: every robot)")
@@ -88,3 +88,13 @@ def register(sub) -> None:
                     help="seconds to wait after connecting, so that subscribers are known before the first message")
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=_lazy("services.tools.recorder", "cmd_replay"))
+
+    rr = sub.add_parser("rerun", help="live traffic to the Rerun viewer or an .rrd file (map, camera, bids)")
+    rr.add_argument("keyexpr", nargs="?", default="qnav/**")
+    add_zenoh_args(rr)
+    rr.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file")
+    rr.add_argument("--serve", action="store_true", help="serve the recording over gRPC for a viewer to connect")
+    rr.add_argument("--grpc-port", type=int, default=None, help="port for --serve (default rerun's 9876)")
+    rr.add_argument("--spawn", action="store_true", help="start a local Rerun viewer")
+    rr.add_argument("--duration", type=float, help="stop after this many seconds")
+    rr.set_defaults(func=_lazy("services.tools.rerun_bridge", "cmd_rerun"))

@@ -118,9 +118,14 @@ def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, ste
 def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0):
     """Pairs of landmarks (a, b) with a series of bumped points along the
     segment between them, consecutive points closer than ``max_gap``
-    (paper 4.1).  ``points``: [(x, y)]; ``landmarks``: {code: (x, y)}."""
-    out = []
+    (paper 4.1).  ``points``: [(x, y)]; ``landmarks``: {code: (x, y)}.
+
+    A bump can only belong to one linear obstacle: pairs are taken greedily,
+    the one whose segment explains the most bumps, most closely, first, and
+    its bumps are not counted again (two segments from one landmark that
+    both pass near the same bumps would otherwise both be reported)."""
     codes = sorted(landmarks)
+    cands = []
     for i, a in enumerate(codes):
         ax, ay = landmarks[a]
         for b in codes[i + 1:]:
@@ -129,22 +134,30 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
             L = math.hypot(dx, dy)
             if L < 1e-6 or L > max_len:
                 continue
-            ts = []
-            for px, py in points:
+            on = []
+            for k, (px, py) in enumerate(points):
                 t = ((px - ax) * dx + (py - ay) * dy) / (L * L)
                 if not 0.0 <= t <= 1.0:
                     continue
                 dist = abs((px - ax) * dy - (py - ay) * dx) / L
                 if dist <= tol:
-                    ts.append(t * L)
-            if len(ts) < min_points:
+                    on.append((t * L, dist, k))
+            if len(on) < min_points:
                 continue
-            ts.sort()
+            on.sort()
             # the longest run of points with gaps below max_gap
-            run = best = 1
-            for k in range(1, len(ts)):
-                run = run + 1 if ts[k] - ts[k - 1] <= max_gap else 1
-                best = max(best, run)
-            if best >= min_points:
-                out.append((a, b))
+            best, run = [on[0]], [on[0]]
+            for prev, cur in zip(on, on[1:]):
+                run = run + [cur] if cur[0] - prev[0] <= max_gap else [cur]
+                if len(run) > len(best):
+                    best = run
+            if len(best) >= min_points:
+                cands.append((-len(best), sum(d for _, d, _ in best) / len(best), (a, b), {k for _, _, k in best}))
+    cands.sort()
+    out, used = [], set()
+    for _, _, pair, ks in cands:
+        if ks & used:
+            continue
+        used |= ks
+        out.append(pair)
     return out

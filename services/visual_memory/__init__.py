@@ -81,8 +81,8 @@ class Item:
 
 class VisualMemoryParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-    forget_imprecision: float = Field(default=0.3, gt=0, le=1, description="forget a landmark above this eq. (3) value")
-    obstacle_forget_err: float = Field(default=1.0, gt=0, description="forget an obstacle whose error radius (support) passes this, m")
+    forget_imprecision: float = Field(default=0.45, gt=0, le=1, description="forget a landmark above this eq. (3) value")
+    obstacle_forget_err: float = Field(default=2.0, gt=0, description="forget an obstacle whose error radius (support) passes this, m")
     obstacle_spread: float = Field(default=0.05, ge=0, description="initial spread of a bumped point, m")
     max_obstacles: int = Field(default=200, ge=1)
     obstacle_merge: float = Field(default=0.08, ge=0, description="a bump this close to a remembered one is the same")

@@ -155,8 +155,38 @@ def run_job(job: Job, mode: str, max_time: float, params: dict | None, timeout: 
     return rec
 
 
+_STOP = None       # the parent's "stop" event, in a worker
+_PARENT = None     # the parent's pid, in a worker
+
+
+def _worker_signals() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+    def _term(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, _term)
+
+
+def _worker_init(stop=None) -> None:
+    """A worker ignores Ctrl-C and leaves on SIGTERM.  A Zenoh trial's Host
+    takes SIGTERM over while it runs, to stop its router and services; the
+    worker then leaves after the trial when the parent has set ``stop`` or
+    has gone."""
+    global _STOP, _PARENT
+    _STOP, _PARENT = stop, os.getppid()
+    _worker_signals()
+
+
 def _worker(args: tuple) -> dict:
-    return run_job(*args)
+    try:
+        return run_job(*args)
+    finally:
+        _worker_signals()  # the Host may have replaced them
+        if (_STOP is not None and _STOP.is_set()) or (_PARENT is not None and os.getppid() != _PARENT):
+            os._exit(1)
 
 
 # ----------------------------------------------------------------- progress
@@ -219,14 +249,19 @@ def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers:
         return new
     args = [(j, mode, max_time, params, timeout) for j in jobs]
     ctx = mp.get_context("spawn")
-    with open(out_path, "a") as f, ctx.Pool(workers) as pool:
-        for rec in pool.imap_unordered(_worker, args):
-            f.write(json.dumps(rec) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-            new.append(rec)
-            if progress is not None:
-                progress.update(rec)
+    stop = ctx.Event()
+    with open(out_path, "a") as f, ctx.Pool(workers, initializer=_worker_init, initargs=(stop,)) as pool:
+        try:
+            for rec in pool.imap_unordered(_worker, args):
+                f.write(json.dumps(rec) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+                new.append(rec)
+                if progress is not None:
+                    progress.update(rec)
+        except BaseException:
+            stop.set()  # then the pool's terminate: workers leave, Zenoh trials stop their processes first
+            raise
     return new
 
 
@@ -502,9 +537,15 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
         if not quiet:
             sys.stderr.write(f"plotting {len(args)} sampled trials (re-run in-process) ...\n")
         w = max(1, min(workers or os.cpu_count() or 1, len(args)))
-        with mp.get_context("spawn").Pool(w) as pool:
-            for files in pool.imap(_plot_worker, args):
-                plot_files.extend(files)
+        pctx = mp.get_context("spawn")
+        stop = pctx.Event()
+        with pctx.Pool(w, initializer=_worker_init, initargs=(stop,)) as pool:
+            try:
+                for files in pool.imap(_plot_worker, args):
+                    plot_files.extend(files)
+            except BaseException:
+                stop.set()
+                raise
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(render_table(summary, config, plot_files))
     return summary
@@ -565,6 +606,11 @@ def cmd_experiment(a) -> int:
     except ScenarioError as e:
         print(e, file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        done = len(read_records(os.path.join(a.out, "trials.jsonl")))
+        print(f"\ninterrupted: {done} trials are kept in {os.path.join(a.out, 'trials.jsonl')}; "
+              f"the same command with --resume finishes the experiment", file=sys.stderr)
+        return 130
     if a.json:
         print(json.dumps(summary))
     else:

@@ -88,7 +88,7 @@ class VisualMemoryParams(BaseModel):
     obstacle_merge: float = Field(default=0.08, ge=0, description="a bump this close to a remembered one is the same")
     bump_margin: float = Field(default=0.4, ge=0, description="the next landmark must be this much farther from a bump")
     bump_alpha: float = Field(default=0.5, ge=0, le=1, description="the bump must lie in this alpha-cut of the location")
-    bump_gap: float = Field(default=0.2, ge=0, description="... and this close to the believed face (or half the cut)")
+    bump_gap: float = Field(default=0.2, ge=0, description="... and this close to the believed face (plus half the cut, up to 0.25 m)")
     bump_fusion: bool = Field(default=True, description="a bump where exactly one landmark's box can be locates it")
     label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
 
@@ -145,7 +145,7 @@ class VisualMemory(Service):
             # how far the contact is from where this box's face is believed to be
             gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half * math.sqrt(2))
             if (dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen
-                    and gap <= max(self.p.bump_gap, 0.5 * (dh_ - dl))):
+                    and gap <= self.p.bump_gap + min(0.25, 0.5 * (dh_ - dl))):
                 fits.append((gap, code))
         fits.sort()
         # exactly one landmark must explain the contact: the best, and clearly better than the next

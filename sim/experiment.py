@@ -504,7 +504,7 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
     todo = [j for j in jobs if j.key not in have]
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
     config = {"scenarios": [os.path.abspath(p) for p in paths], "scenario_names": sorted({j.scenario for j in jobs}),
-              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "workers": workers,
+              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "workers": workers or os.cpu_count(),
               "params": params or {}, "out": os.path.abspath(out), "planned": len(jobs)}
     with open(os.path.join(out, "experiment.json"), "w") as f:
         json.dump(config, f, indent=2)

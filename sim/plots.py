@@ -215,7 +215,7 @@ def plot_target(data: TrialData, path: str, dt: float = 0.05) -> str:
         tr = truth_at(traj, r["t"], dt, true_target_point(data.scenario, r["target"]))
         td.append(tr[0] if tr else math.nan)
         th.append(math.degrees(tr[1]) if tr else math.nan)
-    ad.plot(t, td, color="black", lw=1.2, ls="--", label="true")
+    ad.plot(t, td, color="black", lw=1.2, ls="--", label="true (to the box centre)")
     ah.plot(t, th, color="black", lw=1.2, ls="--", label="true")
     # target changes (diverting targets)
     prev, n = object(), 0

@@ -23,7 +23,7 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
-from schemas.messages import (BlockedEdge, Bid, BumperContact, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
+from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
                               Sightings, TargetStatus)
 from services.runtime.service import Context, Service
 
@@ -62,7 +62,7 @@ class Pilot(Service):
     inputs = ("coordinator/decision", "communicator/decision", "base/odom", "base/bumper", "base/camera_state",
               "vision/sightings",
               "visual_memory/sightings", "visual_memory/obstacles", "map_manager/locations",
-              "target_tracker/tracking")
+              "target_tracker/tracking", "map_manager/snapshot")
     period = 0.1
     Params = PilotParams
 
@@ -80,6 +80,7 @@ class Pilot(Service):
         self.points_changed = False
         self.blocked: set[tuple[int, int]] = set()
         self.exclude: set[int] = set()
+        self.map_edges: set[frozenset] | None = None
         self.side = 0
         self.side_until = -1.0
         self.avoiding: str | None = None
@@ -110,6 +111,9 @@ class Pilot(Service):
             # a reflex: a square robot flush against a wall cannot turn in place, so back away first
             self.backoff_until = ctx.now + self.p.backoff_s
             self.backoff_dir = -1.0 if msg.side == "front" else 1.0
+            return
+        if isinstance(msg, MapSnapshot):
+            self.map_edges = {frozenset(e) for r in msg.regions for e in ((r[0], r[1]), (r[1], r[2]), (r[0], r[2]))} or None
             return
         if isinstance(msg, TargetStatus):
             t = msg.target
@@ -178,7 +182,8 @@ class Pilot(Service):
             return
         self.points_changed = False
         lms = {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
-        for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps):
+        for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
+                                     edges=self.map_edges):
             if (a, b) not in self.blocked:
                 self.blocked.add((a, b))
                 ctx.log.info("linear obstacle between landmarks %d and %d", a, b)

@@ -115,7 +115,8 @@ def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, ste
     return first, found[side], side
 
 
-def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0):
+def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0,
+                     edges: set | None = None):
     """Pairs of landmarks (a, b) with a series of bumped points along the
     segment between them, consecutive points closer than ``max_gap``
     (paper 4.1).  ``points``: [(x, y)]; ``landmarks``: {code: (x, y)}.
@@ -123,12 +124,17 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
     A bump can only belong to one linear obstacle: pairs are taken greedily,
     the one whose segment explains the most bumps, most closely, first, and
     its bumps are not counted again (two segments from one landmark that
-    both pass near the same bumps would otherwise both be reported)."""
+    both pass near the same bumps would otherwise both be reported).
+    ``edges`` (frozensets of two codes), when given, are the only pairs
+    considered: the edges of the topological map, where a blocked arc is
+    what the Navigation system can use."""
     codes = sorted(landmarks)
     cands = []
     for i, a in enumerate(codes):
         ax, ay = landmarks[a]
         for b in codes[i + 1:]:
+            if edges is not None and frozenset((a, b)) not in edges:
+                continue
             bx, by = landmarks[b]
             dx, dy = bx - ax, by - ay
             L = math.hypot(dx, dy)

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import Bid, Decision
-from services.core.arbiter import Arbiter
-from services.runtime.service import Context, Service
+from schemas.messages import Bid
+from services.core.arbiter import ArbitrationService
+from services.runtime.service import Context
 
 
 class CommunicatorParams(BaseModel):
@@ -22,46 +22,13 @@ class CommunicatorParams(BaseModel):
         description="navigation agents and the highest bid each may make; others are refused")
 
 
-class Communicator(Service):
+class Communicator(ArbitrationService):
     name = "communicator"
     inputs = ("*/nav_bid",)
     period = 0.1
     Params = CommunicatorParams
 
-    def __init__(self, params=None) -> None:
-        super().__init__(params)
-        self.arbiter = Arbiter(self.p.caps)
-
-    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
-        if isinstance(msg, Bid):
-            reason = self.arbiter.offer(ctx.now, sender, msg)
-            if reason:
-                ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
-                return False
-            return self.arbiter.changes_outcome(ctx.now, msg)
-
-    def on_tick(self, ctx: Context) -> None:
-        for resource in ("motion", "camera"):
-            held, n = self.arbiter.winner(ctx.now, resource)
-            self.arbiter.mark(resource, held)
-            if held is None:
-                ctx.publish("decision", Decision, resource=resource, candidates=0)
-                continue
-            b = held.bid
-            ttl = max(1e-3, held.expires - ctx.now)
-            ctx.publish("decision", Decision, resource=resource, winner=b.bidder, origin=b.bidder, action=b.action,
-                        value=b.value, ttl=ttl, candidates=n)
-            ctx.publish("bid", Bid, bidder=ctx.name, resource=resource, action=b.action, value=b.value, ttl=ttl,
-                        origin=b.bidder)
-        self.arbiter.prune(ctx.now)
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        """New caps take effect at once: a held bid whose bidder is gone or now over its cap is dropped."""
-        if name == "caps":
-            self.arbiter.caps = dict(self.p.caps)
-            for k in [k for k, h in self.arbiter.held.items()
-                      if h.bid.value > self.arbiter.caps.get(h.bid.bidder, -1.0) + 1e-12]:
-                del self.arbiter.held[k]
-
-    def status_extra(self) -> dict[str, int]:
-        return {"bids": self.arbiter.accepted}
+    def forward(self, ctx: Context, bid: Bid, ttl: float) -> None:
+        """The Navigation system's bid to the Coordinator, naming the agent it speaks for."""
+        ctx.publish("bid", Bid, bidder=ctx.name, resource=bid.resource, action=bid.action, value=bid.value, ttl=ttl,
+                    origin=bid.bidder)

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import Bid, Decision
-from services.core.arbiter import Arbiter
-from services.runtime.service import Context, Service
+from services.core.arbiter import ArbitrationService
 
 
 class CoordinatorParams(BaseModel):
@@ -23,45 +21,8 @@ class CoordinatorParams(BaseModel):
         description="robot-level bidders and the highest bid each may make; others are refused")
 
 
-class Coordinator(Service):
+class Coordinator(ArbitrationService):
     name = "coordinator"
     inputs = ("*/bid",)
     period = 0.1
     Params = CoordinatorParams
-
-    def __init__(self, params=None) -> None:
-        super().__init__(params)
-        self.arbiter = Arbiter(self.p.caps)
-        self.decisions = 0
-
-    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
-        if isinstance(msg, Bid):
-            reason = self.arbiter.offer(ctx.now, sender, msg)
-            if reason:
-                ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
-                return False
-            return self.arbiter.changes_outcome(ctx.now, msg)
-
-    def on_tick(self, ctx: Context) -> None:
-        for resource in ("motion", "camera"):
-            held, n = self.arbiter.winner(ctx.now, resource)
-            self.arbiter.mark(resource, held)
-            if held is None:
-                ctx.publish("decision", Decision, resource=resource, candidates=0)
-            else:
-                b = held.bid
-                ctx.publish("decision", Decision, resource=resource, winner=b.bidder, origin=b.origin or b.bidder,
-                            action=b.action, value=b.value, ttl=max(1e-3, held.expires - ctx.now), candidates=n)
-            self.decisions += 1
-        self.arbiter.prune(ctx.now)
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        """New caps take effect at once: a held bid whose bidder is gone or now over its cap is dropped."""
-        if name == "caps":
-            self.arbiter.caps = dict(self.p.caps)
-            for k in [k for k, h in self.arbiter.held.items()
-                      if h.bid.value > self.arbiter.caps.get(h.bid.bidder, -1.0) + 1e-12]:
-                del self.arbiter.held[k]
-
-    def status_extra(self) -> dict[str, int]:
-        return {"bids": self.arbiter.accepted}

@@ -89,7 +89,16 @@ def _start_params(cls, name: str, a) -> dict:
     """A service's start parameters: defaults < file (--params, --params-json) < QNAV_<SERVICE>_<PARAM> < --set."""
     from services.params import ParamError, merge_start_params
 
-    params = dict(_load_params(a.params).get(name, {}))
+    params = {}
+    if getattr(a, "scenario", None):  # what a user tells the robot of a scenario: its target, large labels
+        from sim.scenario import ScenarioError, load_scenario
+        from sim.trial import scenario_params
+
+        try:
+            params.update(scenario_params(load_scenario(a.scenario)).get(name, {}))
+        except ScenarioError as e:
+            raise SystemExit(str(e)) from None
+    params.update(_load_params(a.params).get(name, {}))
     if getattr(a, "params_json", None):
         try:
             extra = json.loads(a.params_json)
@@ -372,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dt", type=float, default=0.05)
     s.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     s.add_argument("--params-json", help="this service's parameters as a JSON object")
+    s.add_argument("--scenario", help="take the target and the label sizes from this scenario file")
     s.add_argument("--set", action="append", default=None, metavar="NAME=VALUE",
                    help="set a parameter (repeatable; VALUE is JSON when it parses; NAME.KEY sets one entry); "
                         "precedence: defaults < --params/--params-json < QNAV_<SERVICE>_<PARAM> < --set")

@@ -93,3 +93,37 @@ def test_a_service_declares_liveliness_and_publishes_status():
         if bus is not None:
             bus.close()
         sup.stop_all()
+
+
+@pytest.mark.timeout(60)
+def test_a_frozen_service_is_noticed_within_its_lease():
+    """SIGSTOP: the process is alive but silent; its liveliness token must
+    drop when its 1 s Zenoh lease runs out (zenoh's default would be 10 s)."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor()
+    bus = None
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+        child = sup.start("coordinator", qnav_cmd("service", "coordinator", "--connect", ep))
+        bus = ZenohBus(connect=[ep])
+        alive: dict[str, float] = {}
+        gone: dict[str, float] = {}
+        bus.watch_alive("qnav/**", lambda k, up: (alive if up else gone).__setitem__(k, time.monotonic()))
+        key = keys.alive_key("r1", "coordinator")
+        end = time.monotonic() + 20
+        while time.monotonic() < end and key not in alive:
+            time.sleep(0.05)
+        assert key in alive
+        os.kill(child.proc.pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        while time.monotonic() < t0 + 8 and key not in gone:
+            time.sleep(0.02)
+        assert key in gone, "a frozen service kept its liveliness token"
+        assert gone[key] - t0 < 3.0, gone[key] - t0
+        os.kill(child.proc.pid, signal.SIGCONT)
+    finally:
+        if bus is not None:
+            bus.close()
+        sup.stop_all()

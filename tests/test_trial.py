@@ -180,3 +180,43 @@ def test_class3_over_zenoh_is_the_same_trial_as_inproc():
     a = run_trial(path, start=2, seed=0, mode="inproc", max_time=60)
     b = run_trial(path, start=2, seed=0, mode="zenoh", max_time=60, timeout=240)
     assert b["reached"] and a["trajectory_sha256"] == b["trajectory_sha256"]
+
+
+@pytest.mark.timeout(300)
+def test_killing_each_navigation_agent_in_turn_the_robot_still_reaches_the_target(tmp_path):
+    """Real time, class 3: SIGKILL each navigation agent in turn mid-run and
+    start a new one; no other service crashes and the robot reaches the target."""
+    from sim.trial import scenario_params
+
+    path = os.path.join(SCENARIO_DIR, "class3_landmarks.yaml")
+    sp = scenario_params(load_scenario(path))
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sup = Supervisor(log_dir=str(tmp_path / "logs"))
+    record = tmp_path / "trial.json"
+    try:
+        sup.start("router", qnav_cmd("router", "--listen", ep))
+        wait_port(port)
+
+        def start(name):
+            sup.start(name, qnav_cmd("service", name, "--connect", ep, "--clock", "realtime",
+                                     "--params-json", json.dumps(sp.get(name, {}))))
+
+        for s in registry.DEFAULT_SERVICES:
+            start(s)
+        time.sleep(1.5)
+        sup.start("sim", qnav_cmd("sim", path, "--start", "2", "--connect", ep, "--clock", "realtime",
+                                  "--max-time", "150", "--record", str(record)))
+        time.sleep(9.0)  # past the initial scan: the robot is under way
+        for victim in ("target_tracker", "risk_manager", "rescuer", "map_manager", "communicator"):
+            sup.stop(victim, sig=9)
+            time.sleep(1.0)
+            assert set(sup.poll()) <= {"sim"}, f"a service crashed when {victim} died: {sup.poll()}"
+            start(victim)
+            time.sleep(2.0)
+        rc = sup.children["sim"].proc.wait(timeout=200)
+        rec = json.loads(record.read_text())
+        assert rc == 0 and rec["reached"] is True, rec
+        assert set(sup.poll()) == {"sim"}, f"a service crashed: {sup.poll()}"
+    finally:
+        sup.stop_all()

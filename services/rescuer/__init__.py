@@ -94,6 +94,13 @@ class Rescuer(Service):
             self.yaw = _wrap(self.yaw + 0.5 * (msg.dyaw.lo[-1] + msg.dyaw.hi[-1]))
         elif isinstance(msg, TargetStatus):
             self.status = msg
+            if self.state == "scan" and self.scan_reason == "initial" and self.current is None \
+                    and msg.target is not None and self.goal is not None:
+                # a Rescuer (re)started in a running system: the robot is already under
+                # way to this target (the goal or a diverting one): carry on, no scan
+                ctx.log.info("joining a run under way to %s", msg.target)
+                self.current = msg.target
+                self.set_state(ctx, "navigate")
         elif isinstance(msg, BlockedEdge):
             if self.state == "navigate" and not self.reached:
                 ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)

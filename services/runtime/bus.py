@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 from collections import deque
 from typing import Callable, Protocol
@@ -99,9 +100,17 @@ class LocalBus:
         self.alive.clear()
 
 
+# A frozen process (SIGSTOP, a hung robot computer) is noticed only when its
+# lease runs out; zenoh's default is 10 s.  1 s (keep-alives every 250 ms)
+# drops a frozen service's liveliness token in about a second and still
+# takes four lost keep-alives in a row to cut a lossy wireless link.
+DEFAULT_LEASE_MS = int(os.environ.get("QNAV_ZENOH_LEASE_MS", "1000"))
+
+
 def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None,
                  config_file: str | None = None, lease_ms: int | None = None):
-    """A Zenoh config with multicast scouting off and explicit endpoints."""
+    """A Zenoh config with multicast scouting off, explicit endpoints and a
+    short lease (:data:`DEFAULT_LEASE_MS`, unless a config file is given)."""
     import zenoh
 
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
@@ -111,6 +120,8 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if lease_ms is None and not config_file:
+        lease_ms = DEFAULT_LEASE_MS
     if lease_ms:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     return conf

@@ -121,6 +121,7 @@ class Query:
 QUERIES: dict[str, Query] = {f"{q.service}/{q.name}": q for q in [
     Query("map_manager", "map_request", m.MapRequest, m.MapReply, "a diverting target or a quality, answered at once"),
     Query("map_manager", "snapshot", None, m.MapSnapshot, "the latest map snapshot (for agents that (re)start)"),
+    Query("supervisor", "swap", m.SwapRequest, m.SwapReply, "replace a service's process (qnav up)"),
 ]}
 
 

@@ -294,6 +294,21 @@ class ParamRequest(Msg):
     value: float | int | bool | str | None = None
 
 
+class SwapRequest(Msg):
+    """Ask a supervisor (``qnav up``) to replace a service's process: the new
+    one is started, and the old one stopped once the new one reports."""
+
+    service: Name
+
+
+class SwapReply(Msg):
+    service: Name
+    ok: bool
+    old_pid: int | None = Field(default=None, ge=0)
+    new_pid: int | None = Field(default=None, ge=0)
+    error: str | None = None
+
+
 # ---------------------------------------------------------------- lockstep
 class Tick(Msg):
     """Lockstep tick t: consume the messages stamped t-1 listed in ``manifest``."""
@@ -312,5 +327,5 @@ class TickDone(Msg):
 MODELS: tuple[type[Msg], ...] = (
     Odometry, BumperContact, CameraState, CameraFrameHeader, TrialEvent, MotionCommand, CameraCommand,
     Sightings, Obstacles, Bid, Decision, TargetAnnouncement, TargetStatus, MapSnapshot, BlockedEdge,
-    MapRequest, MapReply, ServiceStatus, ParamRequest, ParamReply, Tick, TickDone,
+    MapRequest, MapReply, ServiceStatus, ParamRequest, ParamReply, SwapRequest, SwapReply, Tick, TickDone,
 )

@@ -272,6 +272,7 @@ def cmd_up(a) -> int:
     if a.out:
         os.makedirs(a.out, exist_ok=True)
     rc = 1
+    bus = None
     try:
         sup.start("router", qnav_cmd("router", "--listen", ep))
         wait_port(port)
@@ -285,9 +286,16 @@ def cmd_up(a) -> int:
         if record:
             sim_cmd += ["--record", record]
         sup.start("sim", sim_cmd)
+        from services.runtime.bus import ZenohBus
+        from services.swap import SwapHandler
+
+        bus = ZenohBus(connect=[ep])
+        swapper = SwapHandler(bus, sup)
         print(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
-              f"{' (logs in ' + log_dir + ')' if log_dir else ''}; Ctrl-C stops everything", file=sys.stderr)
+              f"{' (logs in ' + log_dir + ')' if log_dir else ''}; `qnav swap NAME --connect {ep}` replaces one;"
+              f" Ctrl-C stops everything", file=sys.stderr)
         while True:
+            swapper.poll()
             exited = sup.poll()
             if "sim" in exited:
                 rc = exited["sim"]
@@ -300,6 +308,8 @@ def cmd_up(a) -> int:
     except KeyboardInterrupt:
         rc = 130
     finally:
+        if bus is not None:
+            bus.close()
         sup.stop_all()
     if record and os.path.exists(record):
         with open(record) as f:
@@ -307,6 +317,25 @@ def cmd_up(a) -> int:
         outcome = "reached the target" if rec["reached"] else f"failed ({rec['failure']})"
         print(f"{rec['scenario']} start {rec['start']}: {outcome} in {rec['sim_time_s']:.1f} s")
     return rc
+
+
+def cmd_swap(a) -> int:
+    from services.swap import request_swap
+
+    bus = _open_bus(a)
+    try:
+        rep = request_swap(bus, a.name, robot=a.robot, timeout=a.timeout)
+    finally:
+        bus.close()
+    if rep is None:
+        print(f"qnav swap: no supervisor answered (is `qnav up` running on {', '.join(a.connect or ['the default'])}?)",
+              file=sys.stderr)
+        return 3
+    if not rep.ok:
+        print(f"qnav swap {a.name}: {rep.error}", file=sys.stderr)
+        return 1
+    print(f"{a.name}: pid {rep.old_pid} replaced by pid {rep.new_pid}")
+    return 0
 
 
 def cmd_router(a) -> int:
@@ -431,6 +460,15 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--params")
     up.add_argument("--out", help="directory for logs and the trial record")
     up.set_defaults(func=cmd_up)
+
+    sw = sub.add_parser("swap", help="replace a service's process in a running `qnav up` (new one first)")
+    sw.add_argument("name")
+    sw.add_argument("--connect", action="append", default=None)
+    sw.add_argument("--robot", default="r1")
+    sw.add_argument("--timeout", type=float, default=30.0)
+    sw.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
+    sw.add_argument("--zenoh-config")
+    sw.set_defaults(func=cmd_swap)
 
     ro = sub.add_parser("router", help="run an embedded zenoh router")
     ro.add_argument("--listen", action="append", default=None)

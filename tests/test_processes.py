@@ -34,6 +34,14 @@ def _descendants(pid: int) -> set[int]:
     return seen
 
 
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "zombie" not in f.read().lower()
+    except OSError:
+        return False
+
+
 @pytest.mark.timeout(90)
 def test_qnav_up_stops_every_process_on_ctrl_c():
     proc = subprocess.Popen(qnav_cmd("up", CLASS1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -51,7 +59,7 @@ def test_qnav_up_stops_every_process_on_ctrl_c():
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
         time.sleep(0.5)
-        alive = [k for k in kids if os.path.exists(f"/proc/{k}") and "zombie" not in open(f"/proc/{k}/status").read()]
+        alive = [k for k in kids if _running(k)]
         assert alive == [], f"left behind: {alive}"
     finally:
         if proc.poll() is None:
@@ -127,3 +135,29 @@ def test_a_frozen_service_is_noticed_within_its_lease():
         if bus is not None:
             bus.close()
         sup.stop_all()
+
+
+@pytest.mark.timeout(150)
+def test_qnav_swap_replaces_a_service_of_a_running_qnav_up(tmp_path):
+    port = free_port()
+    out = tmp_path / "run"
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(out)), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        time.sleep(8.0)  # the scan is over, the robot is under way
+        sw = subprocess.run(qnav_cmd("swap", "target_tracker", "--connect", f"tcp/127.0.0.1:{port}"),
+                            capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert sw.returncode == 0, sw.stderr
+        old_pid, new_pid = [int(w) for w in sw.stdout.split() if w.isdigit()]
+        assert old_pid != new_pid
+        assert not _running(old_pid), "the old process was not stopped"
+        assert _running(new_pid)
+        bad = subprocess.run(qnav_cmd("swap", "nobody", "--connect", f"tcp/127.0.0.1:{port}"),
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert bad.returncode == 1 and "nobody" in bad.stderr
+        stdout, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 0 and "reached the target" in stdout
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

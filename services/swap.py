@@ -1,0 +1,102 @@
+"""Hot-swapping a service of a local run (``qnav up``; ``qnav swap SERVICE``).
+
+The supervisor answers ``qnav/<robot>/supervisor/query/swap``: it starts a
+new process for the service with the same command, waits until that process
+reports its status (so the service is subscribed and alive), and only then
+stops the old one - the robot never loses the service for longer than the
+handover, and the old process's bids simply go stale if it had any.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+
+from pydantic import ValidationError
+
+from schemas import keys
+from schemas.messages import SwapReply, SwapRequest
+
+log = logging.getLogger("qnav.swap")
+
+NOT_SWAPPABLE = ("router", "sim")
+
+
+class SwapHandler:
+    """Runs in the supervising process: queries arrive on zenoh threads and
+    are carried out on the supervisor's loop by :meth:`poll`."""
+
+    def __init__(self, bus, sup, robot: str = "r1", ready_timeout: float = 20.0) -> None:
+        self.bus, self.sup, self.robot, self.ready_timeout = bus, sup, robot, ready_timeout
+        self._q: queue.Queue = queue.Queue()
+        self._pids: dict[str, int] = {}
+        self._lock = threading.Lock()
+        bus.subscribe(f"{keys.ROOT}/{robot}/*/status", self._on_status)
+        bus.declare_queryable(keys.query_key(robot, "supervisor", "swap"), self._q.put)
+        self.swaps = 0
+
+    def _on_status(self, key: str, payload: bytes, attachment) -> None:
+        try:
+            st = json.loads(payload)
+            with self._lock:
+                self._pids[st["service"]] = int(st["pid"])
+        except (ValueError, KeyError, TypeError):
+            pass
+
+    def poll(self) -> None:
+        while True:
+            try:
+                query = self._q.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._answer(query)
+            finally:
+                query.done()
+
+    def _answer(self, query) -> None:
+        def reply(**fields) -> None:
+            query.reply(SwapReply(stamp=time.time(), sender="supervisor", **fields).model_dump_json().encode())
+
+        try:
+            req = SwapRequest.model_validate_json(query.payload or b"")
+        except ValidationError as e:
+            log.warning("dropped swap request: %s", e.errors()[0].get("type"))
+            return
+        name = req.service
+        old = self.sup.children.get(name)
+        if name in NOT_SWAPPABLE or old is None or old.proc is None:
+            reply(service=name, ok=False, error=f"no swappable service {name!r} in this run")
+            return
+        old_pid = old.proc.pid
+        parked = f"{name}~{old_pid}"
+        self.sup.children[parked] = self.sup.children.pop(name)
+        new = self.sup.start(name, old.cmd)
+        end = time.monotonic() + self.ready_timeout
+        while time.monotonic() < end:
+            with self._lock:
+                if self._pids.get(name) == new.proc.pid:
+                    break
+            if new.proc.poll() is not None:
+                break
+            time.sleep(0.02)
+        with self._lock:
+            ready = self._pids.get(name) == new.proc.pid
+        if not ready:  # keep the old one running
+            self.sup.stop(name)
+            self.sup.children[name] = self.sup.children.pop(parked)
+            reply(service=name, ok=False, old_pid=old_pid, error="the new process did not report in time")
+            return
+        self.sup.stop(parked)
+        self.swaps += 1
+        log.info("swapped %s: pid %d -> %d", name, old_pid, new.proc.pid)
+        reply(service=name, ok=True, old_pid=old_pid, new_pid=new.proc.pid)
+
+
+def request_swap(bus, service: str, robot: str = "r1", timeout: float = 30.0) -> SwapReply | None:
+    req = SwapRequest(stamp=time.time(), sender="cli", service=service)
+    for data in bus.query(keys.query_key(robot, "supervisor", "swap"), req.model_dump_json().encode(), timeout=timeout):
+        return SwapReply.model_validate_json(data)
+    return None

@@ -17,7 +17,6 @@ import statistics
 import sys
 import threading
 import time
-from typing import Callable
 
 BENCHES: dict[str, str] = {
     "latency": "services.bench:bench_latency",
@@ -51,7 +50,6 @@ def bench_map(quick: bool = False) -> dict:
 
 
 def map_containment_in_simulation(quick: bool = False) -> dict:
-    import os
 
     from schemas.messages import Sightings
     from services.core.fuzzy import Fuzzy, polar_to_cartesian

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from schemas.messages import (BumperContact, Decision, LandmarkSighting, LandmarkTarget, MapReply, DivertingTarget,
-                              Move, Odometry, Sightings, Stop, TargetAnnouncement, TargetStatus)
+                              Move, Odometry, Sightings, TargetAnnouncement, TargetStatus)
 from services.core.fuzzy import Fuzzy, imprecision
 from services.pilot import Pilot
 from services.pilot.avoid import Capsule, Circle, avoid, blocks, linear_obstacles

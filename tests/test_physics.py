@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim.odometry import Odometry, OdometryParams, compose, relative_motion
-from sim.physics import MAX_V, MAX_W, Bump, PhysicsParams, World, wrap_angle
+from sim.physics import MAX_V, MAX_W, PhysicsParams, World, wrap_angle
 from sim.scenario import SCENARIO_DIR, load_scenario, parse_scenario, robot_footprint
 
 QUIET = PhysicsParams(speed_noise=0.0, turn_noise=0.0, curvature_noise=0.0)

@@ -410,7 +410,6 @@ def apply_beta(poly: np.ndarray, mid: np.ndarray, loc3: np.ndarray, centers: np.
     outer bound, used to screen candidates).  Returns the
     loc array (U, 4, L) of D.  Nesting across levels is *not* enforced here
     (see :func:`nest`)."""
-    U, L = poly.shape[0], poly.shape[1]
     # direction of the estimate's centre (from the cores), and K_OUT
     # directions around it, so that the radial and tangential directions are
     # always among the half-planes

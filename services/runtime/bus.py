@@ -11,7 +11,6 @@ import json
 import logging
 import os
 import threading
-from collections import deque
 from typing import Callable, Protocol
 
 from schemas.keys import keyexpr_matches

@@ -9,7 +9,6 @@ arrival order, and a run is a pure function of the scenario and the seed.
 from __future__ import annotations
 
 import logging
-import time
 from collections import Counter
 from typing import Callable
 

@@ -80,9 +80,14 @@ def cmd_service(a) -> int:
     cls = registry.load(a.name)
     svc = _build_service(cls, a.name, a)
     bus = _open_bus(a)
-    node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
-    Host(bus, [node]).run()
-    return 0
+    try:
+        node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
+    except ValueError as e:
+        bus.close()
+        raise SystemExit(f"qnav service {a.name}: {e}") from None
+    ok = Host(bus, [node]).run()  # closes the bus on every path
+    # a real-time service ends when it is stopped; a lockstep one when the run ends
+    return 0 if ok or a.clock == "realtime" else 1
 
 
 def _start_params(cls, name: str, a) -> dict:

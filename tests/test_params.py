@@ -48,7 +48,8 @@ class _Client:
 
 
 def _bid(bidder, value):
-    return Bid(stamp=0, sender=bidder, bidder=bidder, resource="motion", action=Move(direction=0.0), value=value)
+    return Bid(stamp=time.time(), sender=bidder, bidder=bidder, resource="motion", action=Move(direction=0.0),
+               value=value)
 
 
 # ------------------------------------------------------------------ unit: a node on a local bus

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 
 import pytest
 
@@ -98,9 +99,10 @@ def test_malformed_messages_are_dropped_logged_and_counted(payload, reason, capl
     assert node.status_fields()["rejects"] == 1
 
 
-def _bid(bidder, value, resource="motion", ttl=0.5, direction=0.0):
+def _bid(bidder, value, resource="motion", ttl=0.5, direction=0.0, stamp=0.0):
+    """A bid made at ``stamp`` (it lives ``ttl`` from then)."""
     action = Move(direction=direction) if resource == "motion" else Look(pan=direction)
-    return Bid(stamp=0, sender=bidder, bidder=bidder, resource=resource, action=action, value=value, ttl=ttl)
+    return Bid(stamp=stamp, sender=bidder, bidder=bidder, resource=resource, action=action, value=value, ttl=ttl)
 
 
 def test_bid_outside_unit_interval_is_refused_by_the_schema():
@@ -117,9 +119,10 @@ def test_arbiter_refuses_unknown_bidders_and_bids_over_cap(caplog):
     c = Coordinator()
     bus, node = _node_with(c)
     with caplog.at_level(logging.WARNING):
-        bus.publish(keys.key("r1", "stranger", "bid"), _bid("stranger", 0.3).model_dump_json().encode())
-        bus.publish(keys.key("r1", "pilot", "bid"), _bid("pilot", 0.99).model_dump_json().encode())
-        bus.publish(keys.key("r1", "pilot", "bid"), _bid("pilot", 0.9).model_dump_json().encode())
+        now = time.time()  # a real-time node: bids made now
+        bus.publish(keys.key("r1", "stranger", "bid"), _bid("stranger", 0.3, stamp=now).model_dump_json().encode())
+        bus.publish(keys.key("r1", "pilot", "bid"), _bid("pilot", 0.99, stamp=now).model_dump_json().encode())
+        bus.publish(keys.key("r1", "pilot", "bid"), _bid("pilot", 0.9, stamp=now).model_dump_json().encode())
     assert node.rejects_by_reason == {"unknown_bidder": 1, "over_cap": 1}
     held, n = c.arbiter.winner(node.ctx.now, "motion")
     assert n == 1 and held.bid.value == 0.9
@@ -133,8 +136,8 @@ def test_highest_live_bid_wins_stale_never_wins_ties_deterministic():
     assert a.winner(0.1, "motion")[0].bid.bidder == "rescuer"
     assert a.winner(0.25, "motion")[0].bid.bidder == "target_tracker"  # the rescuer's went stale
     assert a.winner(0.6, "motion") == (None, 0)
-    a.offer(1.0, "target_tracker", _bid("target_tracker", 0.5))
-    a.offer(1.0, "risk_manager", _bid("risk_manager", 0.5))
+    a.offer(1.0, "target_tracker", _bid("target_tracker", 0.5, stamp=1.0))
+    a.offer(1.0, "risk_manager", _bid("risk_manager", 0.5, stamp=1.0))
     assert a.winner(1.1, "motion")[0].bid.bidder == "risk_manager"
 
 

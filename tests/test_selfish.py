@@ -13,6 +13,7 @@ shows the robot then does hit the box.
 from __future__ import annotations
 
 import logging
+import time
 from collections import Counter
 
 import pytest
@@ -151,7 +152,7 @@ def test_over_cap_bid_is_refused_logged_and_counted_in_the_status(caplog):
     bus.subscribe("qnav/r1/communicator/status", lambda k, p, a: st.append(ServiceStatus.model_validate_json(p)))
 
     def bid(value):
-        b = Bid(stamp=0, sender="selfish", bidder="selfish", resource="motion", action=Move(direction=0.0), value=value)
+        b = Bid(stamp=time.time(), sender="selfish", bidder="selfish", resource="motion", action=Move(direction=0.0), value=value)
         bus.publish(keys.key("r1", "selfish", "nav_bid"), b.model_dump_json().encode())
 
     with caplog.at_level(logging.WARNING):

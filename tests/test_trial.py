@@ -219,3 +219,36 @@ def test_killing_each_navigation_agent_in_turn_the_robot_still_reaches_the_targe
         assert set(sup.poll()) == {"sim"}, f"a service crashed: {sup.poll()}"
     finally:
         sup.stop_all()
+
+
+@pytest.mark.timeout(120)
+def test_a_lockstep_run_fails_instead_of_hanging_when_a_participant_dies(tmp_path):
+    """Over Zenoh in lockstep the clock waits for every participant: when one
+    dies the run must end, failed, not wait forever."""
+    import threading
+
+    from services.supervisor import Supervisor as Sup
+
+    killed = {}
+    real_start = Sup.start
+
+    def start(self, name, cmd):
+        child = real_start(self, name, cmd)
+        if name == "risk_manager":
+            def kill_later():
+                time.sleep(4.0)
+                child.proc.kill()
+                killed["t"] = time.monotonic()
+            threading.Thread(target=kill_later, daemon=True).start()
+        return child
+
+    Sup.start = start
+    try:
+        t0 = time.monotonic()
+        rec = run_trial(os.path.join(SCENARIO_DIR, "class3_landmarks.yaml"), start=2, seed=0, mode="zenoh",
+                        max_time=60, timeout=100)
+    finally:
+        Sup.start = real_start
+    assert "t" in killed
+    assert rec["reached"] is False and rec["failure"] == "aborted"
+    assert time.monotonic() - killed["t"] < 20

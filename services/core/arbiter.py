@@ -5,7 +5,9 @@ Per resource, the highest valid bid wins.  A bid is valid for its
 time-to-live after it was received, so an agent that dies stops steering
 within that time.  A bid from an unknown bidder, from a sender that is not
 the bidder, or above the bidder's cap (the paper's "selfish agent") is
-refused and logged.  Ties go to the bidder whose name sorts first.
+refused and logged.  Ties go to the bidder with the higher cap (an override
+over the Pilot over Navigation), then to the name that sorts first.  A bid
+lives its time-to-live from its stamp, so no hop can make it live longer.
 """
 from __future__ import annotations
 
@@ -38,7 +40,8 @@ class Arbiter:
         elif bid.value > self.caps[bid.bidder] + 1e-12:
             reason = "over_cap"
         else:
-            self.held[(bid.resource, bid.bidder)] = Held(bid, now + bid.ttl)
+            # a bid lives ttl from when it was made (its stamp), never longer than ttl from now
+            self.held[(bid.resource, bid.bidder)] = Held(bid, min(now, bid.stamp) + bid.ttl)
             self.accepted += 1
             return None
         self.refused += 1
@@ -59,7 +62,8 @@ class Arbiter:
         live = [h for (res, _), h in self.held.items() if res == resource and h.expires > now + 1e-9]
         if not live:
             return None, 0
-        best = min(live, key=lambda h: (-h.bid.value, h.bid.bidder))
+        # ties go to the bidder allowed to bid higher (teleop, then the Pilot, then Navigation)
+        best = min(live, key=lambda h: (-h.bid.value, -self.caps.get(h.bid.bidder, 0.0), h.bid.bidder))
         return best, len(live)
 
     def prune(self, now: float) -> None:

@@ -7,7 +7,7 @@ through the beta-coefficient network) and, when it changes, a snapshot of
 the map.  It answers diverting-target and quality requests (request and
 reply topics, so lockstep runs stay deterministic; in real time also as a
 Zenoh queryable, ``qnav/<robot>/map_manager/query/map_request``, whose
-``snapshot`` sibling gives a (re)started agent the latest map) and takes the
+``snapshot`` sibling gives tools and other agents the latest map) and takes the
 Pilot's blocked-edge reports.
 """
 from __future__ import annotations

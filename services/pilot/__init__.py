@@ -91,7 +91,7 @@ class Pilot(Service):
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Decision) and topic == "communicator/decision":
             if msg.resource == "motion":
-                self.nav, self.nav_expires = msg, ctx.now + msg.ttl
+                self.nav, self.nav_expires = msg, min(ctx.now, msg.stamp) + msg.ttl
             return
         if isinstance(msg, Sightings):
             rank = {"vision/sightings": 0, "visual_memory/sightings": 1}.get(topic, 2)
@@ -122,7 +122,7 @@ class Pilot(Service):
         if isinstance(msg, Decision) and msg.resource == "motion":
             old = self.motion.action if self.motion is not None and ctx.now < self.motion_expires else None
             if msg.winner is not None and msg.action is not None:
-                self.motion, self.motion_expires = msg, ctx.now + msg.ttl
+                self.motion, self.motion_expires = msg, min(ctx.now, msg.stamp) + msg.ttl
             else:
                 self.motion, self.motion_expires = None, -1.0
             return msg.action != old  # a new motion: execute it now

@@ -107,6 +107,9 @@ class Rescuer(Service):
                 self.ask(ctx)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
             self.motion_wins.append((ctx.now, msg.winner == "pilot"))
+            start = ctx.now - self.p.blocked_window_s - 1.0
+            while self.motion_wins and self.motion_wins[0][0] < start:
+                self.motion_wins.pop(0)
         elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
             self.pending = None
             self.on_diverting(ctx, msg.diverting)

@@ -59,7 +59,8 @@ class RiskManager(Service):
         self.known: dict[int, tuple[float, float]] = {}  # code -> heading, time
         self.motion_dir = 0.0
         self.q = {"ahead": 0.0, "around": 0.0}
-        self.req = {"ahead": 0, "around": 0}
+        self.req = {"ahead": 0, "around": 0}  # id of the newest answer taken, per set
+        self.asked: dict[int, str] = {}  # request id -> set, until answered
         self.req_id = 0
         self.look: Look | None = None
         self.look_kind = ""
@@ -75,9 +76,12 @@ class RiskManager(Service):
             if msg.action.kind == "move":
                 self.motion_dir = msg.action.direction
         elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.kind == "quality":
-            for which, rid in self.req.items():
-                if rid == msg.request_id:
-                    self.q[which] = msg.quality or 0.0
+            which = self.asked.pop(msg.request_id, None)
+            if which is not None and msg.request_id > self.req[which]:
+                self.req[which] = msg.request_id  # the newest answer for this set
+                self.q[which] = msg.quality or 0.0
+            for rid in [r for r in self.asked if r < msg.request_id - 50]:
+                del self.asked[rid]
 
     def sets(self, now: float) -> tuple[list[int], list[int]]:
         half = math.radians(self.p.ahead_half_angle_deg)
@@ -93,7 +97,7 @@ class RiskManager(Service):
         for which, codes in (("ahead", ahead), ("around", around)):
             if len(codes) >= 3:
                 self.req_id += 1
-                self.req[which] = self.req_id
+                self.asked[self.req_id] = which
                 ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="quality", codes=tuple(codes))
             else:
                 self.q[which] = 0.0

@@ -34,6 +34,7 @@ class Host:
         self._dq: deque = deque()
         self._q: queue.Queue = queue.Queue()
         self._stop = threading.Event()
+        self._lost: set[str] = set()  # lockstep participants whose liveliness dropped
         enqueue = self._dq.append if local else self._q.put
         for n in nodes:
             n._enqueue = lambda node, k, p, a: enqueue((node, k, p, a))
@@ -102,6 +103,10 @@ class Host:
         while not self._stop.is_set():
             if self.nodes and self._all_finished():
                 return True
+            if self.conductor is not None and not self.conductor.ending and self._lost:
+                # a lockstep run cannot go on without a participant: fail, do not hang
+                log.error("lockstep participants left the run: %s", sorted(self._lost))
+                return False
             now = time.time()
             wait = 0.1
             for n in realtime:
@@ -131,6 +136,8 @@ class Host:
         def on_alive(k: str, alive: bool) -> None:
             with lock:
                 (seen.add if alive else seen.discard)(k)
+                if k in want and not alive and not self.conductor.ending:
+                    self._lost.add(k.rsplit("/", 1)[-1])
 
         self.bus.watch_alive(f"{keys.ROOT}/{self.conductor.robot}/alive/*", on_alive)
         end = time.monotonic() + timeout

@@ -45,6 +45,11 @@ class Conductor:
     def begin(self) -> None:
         self._publish(0, {}, False)
 
+    @property
+    def ending(self) -> bool:
+        """The stop tick is out: participants leaving now is the run's end."""
+        return self.finished or self._last_was_stop
+
     def request_stop(self) -> None:
         self.stopping = True
 

@@ -175,7 +175,7 @@ class VisualMemory(Service):
                                         imprecision=min(1.0, imp), elevation=self.landmarks[code].elevation()))
         ctx.publish("sightings", Sightings, sightings=tuple(out))
         self.obstacles = [o for o in self.obstacles if o.err[0] <= self.p.obstacle_forget_err]
-        if self.obstacles:
-            pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
-                        for o in self.obstacles)
-            ctx.publish("obstacles", Obstacles, points=pts)
+        # published even when empty: a subscriber must learn that the last bump was forgotten
+        pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
+                    for o in self.obstacles)
+        ctx.publish("obstacles", Obstacles, points=pts)

@@ -187,10 +187,10 @@ class Node:
 
     def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """One sample from the bus (called on the host's loop thread)."""
-        if self.finished:
-            return
-        if callable(attachment):  # a call queued for this thread (a query)
+        if callable(attachment):  # a call queued for this thread (a query): always answered or released
             attachment()
+            return
+        if self.finished:
             return
         if self.clock == "lockstep" and key.endswith("/clock/tick"):
             dec = self.decode(key, payload, attachment)

@@ -173,7 +173,7 @@ class TargetTracker(Service):
                     at_target=self.at_target and tgt is not None)
         if tgt is None:
             return
-        if self.at_target and tgt.kind == "landmark":
+        if self.at_target:  # arrived, or the edge is crossed: no more moving towards it
             self._bid(ctx, "motion", Stop(), self.p.kappa1)
         elif heading is not None:
             speed = 1.0

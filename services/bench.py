@@ -1,7 +1,9 @@
 """``qnav bench``: benchmarks that print measured figures.
 
 * ``latency`` - end to end, from a camera frame published by the simulator
-  to the motion command that reacts to it, over Zenoh with every service a
+  to the motion command that reacts to it (and ``reaction_median_ms``, from
+  the first frame showing the change, which includes Vision's confirmation
+  over two frames), over Zenoh with every service a
   separate real-time process, next to the raw Zenoh round trip through the
   same router measured in the same run, and the peak resident memory of
   every service process.
@@ -188,16 +190,22 @@ def bench_latency(quick: bool = False) -> dict:
             frames[side] = cam.render(0.0, 0.0, L.CAMERA_HEIGHT, 0.0, 0.0,
                                       [(5, 2.0 * math.cos(bearing), 2.0 * math.sin(bearing), 1.0, 0.30)], [],
                                       rng=None).tobytes()
-        state = {"side": 0, "t_pub": 0.0, "done": True}
+        # Vision reports a label once it is confirmed over frames (the paper's
+        # guard), so the first frame of the new side is not reported yet: the
+        # end-to-end latency runs from the frame the reaction answers (the last
+        # one published before it), the reaction time from the first changed frame
+        state = {"side": 0, "t_pub": 0.0, "t_last": 0.0, "done": True}
         e2e: list[float] = []
-        lock = threading.Lock()
+        reaction: list[float] = []
+        lock = threading.RLock()  # publish_frame runs both with and without it held
 
         def on_cmd(k, p, a):
             t = time.perf_counter()
             cmd = MotionCommand.model_validate_json(p)
             with lock:
                 if not state["done"] and cmd.w * state["side"] > 0:
-                    e2e.append((t - state["t_pub"]) * 1e3)
+                    e2e.append((t - state["t_last"]) * 1e3)
+                    reaction.append((t - state["t_pub"]) * 1e3)
                     state["done"] = True
 
         bus.subscribe(keys.key("r1", "pilot", "cmd_vel"), on_cmd)
@@ -212,6 +220,8 @@ def bench_latency(quick: bool = False) -> dict:
             h = CameraFrameHeader(stamp=now, sender="base", seq=seq, **hdr)
             bus.publish(skey, CameraState(stamp=now, sender="base", seq=seq, pan=0.0, tilt=0.0).model_dump_json().encode())
             t = time.perf_counter()
+            with lock:
+                state["t_last"] = t
             bus.publish(fkey, frames[side], h.model_dump_json().encode())
             seq += 1
             return t
@@ -243,6 +253,7 @@ def bench_latency(quick: bool = False) -> dict:
         "zenoh_rtt_median_ms": round(med_rtt, 3),
         "zenoh_rtt_p99_ms": round(_pct(rtt, 0.99), 3),
         "ratio_median": round(med_e2e / med_rtt, 2),
+        "reaction_median_ms": round(statistics.median(reaction), 3),
         "rss_mb_max": round(max(v for v in rss.values() if v is not None), 1),
         "rss_mb": {k: round(v, 1) for k, v in rss.items() if v is not None},
         "reactions": len(e2e),

@@ -141,18 +141,14 @@ def bench_latency(quick: bool = False) -> dict:
     from services.runtime.bus import ZenohBus
     from services.supervisor import Supervisor, qnav_cmd
     from sim.camera import Camera
-    from sim.trial import free_port, wait_port
 
     services = ("coordinator", "communicator", "pilot", "vision", "visual_memory", "target_tracker")
     n_switch = 30 if quick else 120
     n_ping = 200 if quick else 1000
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
     sup = Supervisor()
     bus = None
     try:
-        sup.start("router", qnav_cmd("router", "--listen", ep))
-        wait_port(port)
+        ep = sup.start_router()
         params = {"target_tracker": {"target": 5}}
         for s in services:
             sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime",

@@ -259,7 +259,8 @@ def cmd_sim(a) -> int:
 def cmd_up(a) -> int:
     from services import registry
     from sim.scenario import ScenarioError, load_scenario
-    from sim.trial import free_port, scenario_params, merge_params, wait_port
+    from services.supervisor import free_port
+    from sim.trial import scenario_params, merge_params
     from services.supervisor import Supervisor, qnav_cmd
     import time
 
@@ -279,8 +280,7 @@ def cmd_up(a) -> int:
     rc = 1
     bus = None
     try:
-        sup.start("router", qnav_cmd("router", "--listen", ep))
-        wait_port(port)
+        sup.start_router(port)
         for s in registry.DEFAULT_SERVICES:
             sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime", "--seed", str(a.seed),
                                   "--params-json", json.dumps(params.get(s, {}))))

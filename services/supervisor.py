@@ -10,12 +10,31 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 
 log = logging.getLogger("qnav.supervisor")
+
+
+def free_port() -> int:
+    """A TCP port on the loopback that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 20.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.02)
+    raise RuntimeError(f"the zenoh router did not listen on port {port} within {timeout} s")
 
 
 def qnav_cmd(*args: str) -> list[str]:
@@ -51,6 +70,14 @@ class Supervisor:
         self.children[name] = child
         log.info("started %s (pid %d)", name, child.proc.pid)
         return child
+
+    def start_router(self, port: int | None = None, name: str = "router") -> str:
+        """Start an embedded Zenoh router on the loopback; its endpoint once it listens."""
+        port = port or free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        self.start(name, qnav_cmd("router", "--listen", endpoint))
+        wait_port(port)
+        return endpoint
 
     def poll(self) -> dict[str, int]:
         """Children that have exited, with their return codes."""

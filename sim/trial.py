@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import json
 import logging
-import socket
 import time
 from typing import Any, Callable
 
 from services import registry
+from services.supervisor import free_port, wait_port  # noqa: F401  (re-exported: tests and tools use them)
 from services.runtime.bus import LocalBus, ZenohBus
 from services.runtime.host import Host
 from services.runtime.lockstep import Conductor
@@ -101,32 +101,12 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
     return rec
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, timeout: float = 20.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.02)
-    raise RuntimeError(f"the zenoh router did not listen on port {port} within {timeout} s")
-
-
 def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout):
     from services.supervisor import Supervisor, qnav_cmd
 
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     sup = Supervisor(log_dir=log_dir)
     try:
-        sup.start("router", qnav_cmd("router", "--listen", endpoint))
-        wait_port(port)
+        endpoint = sup.start_router()
         for s in services:
             sup.start(s, qnav_cmd("service", s, "--connect", endpoint, "--clock", "lockstep", "--seed", str(seed),
                                   "--dt", str(DT), "--params-json", json.dumps(params.get(s, {}))))

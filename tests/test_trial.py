@@ -244,7 +244,6 @@ def test_a_lockstep_run_fails_instead_of_hanging_when_a_participant_dies(tmp_pat
 
     Sup.start = start
     try:
-        t0 = time.monotonic()
         rec = run_trial(os.path.join(SCENARIO_DIR, "class3_landmarks.yaml"), start=2, seed=0, mode="zenoh",
                         max_time=60, timeout=100)
     finally:

@@ -45,15 +45,21 @@ def _file_and_env_params(path: str | None) -> dict:
     return params
 
 
-def cmd_run(a) -> int:
+def _scenario(path: str):
+    """The scenario file, or its error (file, key path, reason) and exit status 2."""
     from sim.scenario import ScenarioError, load_scenario
-    from sim.trial import run_trial
 
     try:
-        scenario = load_scenario(a.scenario)
+        return load_scenario(path)
     except ScenarioError as e:
         print(e, file=sys.stderr)
-        return 2
+        raise SystemExit(2) from None
+
+
+def cmd_run(a) -> int:
+    from sim.trial import run_trial
+
+    scenario = _scenario(a.scenario)
     log_dir = os.path.join(a.out, "logs") if a.out else None
     rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
                     params=_file_and_env_params(a.params), log_dir=log_dir)
@@ -242,14 +248,9 @@ def cmd_teleop(a) -> int:
 
 
 def cmd_sim(a) -> int:
-    from sim.scenario import ScenarioError, load_scenario
     from sim.trial import run_sim_process
 
-    try:
-        scenario = load_scenario(a.scenario)
-    except ScenarioError as e:
-        print(e, file=sys.stderr)
-        return 2
+    scenario = _scenario(a.scenario)
     rec = run_sim_process(scenario, a.start, a.seed, a.connect, clock=a.clock, max_time=a.max_time,
                           params=_load_params(a.params), record_path=a.record)
     print(json.dumps(rec), flush=True)
@@ -258,17 +259,12 @@ def cmd_sim(a) -> int:
 
 def cmd_up(a) -> int:
     from services import registry
-    from sim.scenario import ScenarioError, load_scenario
     from services.supervisor import free_port
     from sim.trial import scenario_params, merge_params
     from services.supervisor import Supervisor, qnav_cmd
     import time
 
-    try:
-        scenario = load_scenario(a.scenario)
-    except ScenarioError as e:
-        print(e, file=sys.stderr)
-        return 2
+    scenario = _scenario(a.scenario)
     port = a.port or free_port()
     ep = f"tcp/127.0.0.1:{port}"
     params = merge_params(scenario_params(scenario), _load_params(a.params))

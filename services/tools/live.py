@@ -169,6 +169,21 @@ def stop_event() -> threading.Event:
     return ev
 
 
+def until_stopped(q, stop: threading.Event, duration: float | None):
+    """The items put on ``q`` until ``stop`` is set or ``duration`` seconds pass."""
+    import queue
+
+    end = None if duration is None else time.monotonic() + duration
+    while not stop.is_set():
+        wait = 0.1 if end is None else min(0.1, end - time.monotonic())
+        if wait <= 0:
+            return
+        try:
+            yield q.get(timeout=wait)
+        except queue.Empty:
+            continue
+
+
 def _emit(line: str) -> bool:
     """Print a line; False when stdout is gone (``qnav tap | head``)."""
     try:

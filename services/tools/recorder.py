@@ -34,7 +34,7 @@ import time
 from schemas import keys
 
 from . import open_bus
-from .live import stop_event
+from .live import stop_event, until_stopped
 
 JSON = "json"
 RAW = "application/octet-stream"
@@ -151,15 +151,7 @@ def cmd_record(a) -> int:
     try:
         bus.subscribe(a.keyexpr, lambda k, p, at: q.put((time.time_ns(), k, p, at)))
         print(f"qnav record: {a.keyexpr} to {a.file}; Ctrl-C stops", file=sys.stderr, flush=True)
-        end = None if a.duration is None else time.monotonic() + a.duration
-        while not stop.is_set():
-            wait = 0.1 if end is None else min(0.1, end - time.monotonic())
-            if wait <= 0:
-                break
-            try:
-                item = q.get(timeout=wait)
-            except queue.Empty:
-                continue
+        for item in until_stopped(q, stop, a.duration):
             _write(log, item, a.no_frames)
     finally:
         bus.close()

@@ -41,10 +41,9 @@ import queue
 import shutil
 import sys
 import tempfile
-import time
 
 from . import open_bus
-from .live import decode_sample, stop_event
+from .live import decode_sample, stop_event, until_stopped
 
 SOURCES = {"vision/sightings": "vision", "visual_memory/sightings": "memory", "map_manager/locations": "map"}
 COLORS = {"vision": (80, 200, 255), "memory": (255, 200, 60), "map": (120, 255, 120)}
@@ -219,15 +218,7 @@ def cmd_rerun(a) -> int:
     try:
         bus.subscribe(a.keyexpr, lambda k, p, at: q.put((k, p, at)))
         print(f"qnav rerun: {a.keyexpr}", file=sys.stderr, flush=True)
-        end = None if a.duration is None else time.monotonic() + a.duration
-        while not stop.is_set():
-            wait = 0.1 if end is None else min(0.1, end - time.monotonic())
-            if wait <= 0:
-                break
-            try:
-                k, p, at = q.get(timeout=wait)
-            except queue.Empty:
-                continue
+        for k, p, at in until_stopped(q, stop, a.duration):
             try:
                 bridge.handle(k, p, at)
             except Exception as e:  # one odd message never stops the bridge

@@ -486,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     from sim.experiment import register as register_experiment  # qnav experiment
 
     register_experiment(sub)
+    from sim.tune import register as register_tune  # qnav tune
+    register_tune(sub)
 
     sc = sub.add_parser("schemas", help="wire contract tools")
     scs = sc.add_subparsers(dest="sub", required=True)

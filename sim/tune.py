@@ -1,0 +1,763 @@
+"""``qnav tune``: an evolutionary search (CMA-ES) over the agents' bidding parameters.
+
+The paper's parameters came from an evolutionary search on a simulator
+(section 7, after Ambastha et al. 2002).  ``qnav tune TRAIN... --budget N
+--out DIR`` does the same with the ``cma`` package: every candidate is a set
+of the parameters in :data:`SPACE`, scored by trials on the training
+scenarios (``--trials K`` from every start of every scenario, with the same
+trial seeds for every candidate, so candidates differ by their parameters and
+not by their luck):
+
+    score = success_rate - time_weight * mean normalised time
+
+where a trial's normalised time is its simulated time over ``--max-time``
+when it reached the target and 1 when it did not.  The default time weight,
+0.5 / (trials per evaluation), is below the worth of one more success, so the
+order is lexicographic: success rate first, then time.  The parameters'
+defaults are evaluation 0 (the baseline); the budget counts it.  After the
+search, the best candidate and the defaults are run on the ``--holdout``
+scenarios, which the search never saw.
+
+Everything lives in DIR, so an interrupted search loses at most the trials
+in flight and ``--resume`` continues it (with the same or a larger budget):
+
+* ``trials.jsonl``: every trial's record (as ``qnav experiment`` writes it)
+  plus ``eval`` and ``params_sha``; a resumed evaluation reuses its trials;
+* ``evals.jsonl``: one line per finished evaluation (its parameters, its
+  normalised coordinates, its score and statistics);
+* ``cma.pkl``: the optimiser's state (and NumPy's random state, which CMA-ES
+  draws from) after each ``ask``; without it the search is rebuilt by
+  replaying ``evals.jsonl`` into a fresh optimiser with the same seed;
+* ``tune.json``: the settings (a resume must keep those that change scores);
+* ``best.yaml``: the best parameters, ``{service: {name: value}}``, the
+  format ``qnav run``, ``qnav up`` and ``qnav experiment`` take as
+  ``--params FILE``;
+* ``report.json`` and ``report.md``: default against best, on the training
+  and the hold-out scenarios.
+
+Trials run in spawned worker processes through :mod:`sim.experiment`'s
+worker (the same code path as ``qnav experiment``), in one pool kept for the
+whole search so every core stays busy across candidates.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import multiprocessing as mp
+import os
+import pickle
+import statistics
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Any, Iterable, Sequence, TextIO
+
+from sim import experiment as ex
+
+MARGIN = 0.01  # a bid kept "above" another stays at least this much above it
+SIG_DIGITS = 4  # parameters are rounded to this many significant digits before they are evaluated
+
+
+# ------------------------------------------------------------------- space
+@dataclass(frozen=True)
+class Dim:
+    """One searched parameter: ``service``'s ``Params.name`` in [low, high].
+
+    ``log``: searched on a log scale.  ``bid``: a highest bid, which the
+    Communicator refuses above its cap for ``service``, so ``high`` must not
+    exceed that cap.  ``above``: parameters (``service.name``) this one stays
+    at least :data:`MARGIN` above (searched ones earlier in the table, or a
+    fixed parameter's default)."""
+
+    service: str
+    name: str
+    low: float
+    high: float
+    log: bool = False
+    bid: bool = False
+    above: tuple[str, ...] = ()
+    doc: str = ""
+
+    @property
+    def key(self) -> str:
+        return f"{self.service}.{self.name}"
+
+
+# The search space, in one place.  Not searched, on purpose: the arbiters'
+# caps (the Coordinator's and the Communicator's), the Pilot's obstacle
+# avoidance bid (it must stay above every navigation cap and below teleop's
+# 1.0) and its look-ahead bid's clip; the searched bids stay within the
+# Communicator's caps (checked by :func:`check_space`), and omega stays above
+# kappa1, kappa2 and gamma_r, as the paper wants of the Rescuer.
+SPACE: tuple[Dim, ...] = (
+    Dim("target_tracker", "kappa1", 0.3, 0.8, bid=True, doc="eq. (7): highest move bid"),
+    Dim("target_tracker", "kappa2", 0.2, 0.8, bid=True, doc="eq. (8): highest look bid"),
+    Dim("target_tracker", "alpha", 0.5, 8.0, log=True, doc="eq. (7): how fast move bids fall with imprecision"),
+    Dim("target_tracker", "beta", 0.25, 4.0, log=True, doc="eq. (6): shape of the imprecision function"),
+    Dim("target_tracker", "phi", 0.2, 0.9, doc="alpha-cut level of the at-target test"),
+    Dim("target_tracker", "delta", 0.4, 2.0, doc="at target within delta robot sizes of the box"),
+    Dim("risk_manager", "gamma_a", 0.25, 4.0, log=True, doc="eq. (9): weight shape of landmarks ahead"),
+    Dim("risk_manager", "gamma_b", 0.25, 4.0, log=True, doc="eq. (9): weight shape of landmarks around"),
+    Dim("risk_manager", "gamma_r", 0.2, 0.8, bid=True, doc="eqs. (10)-(11): highest look bid"),
+    Dim("rescuer", "omega", 0.5, 0.9, bid=True,
+        above=("target_tracker.kappa1", "target_tracker.kappa2", "risk_manager.gamma_r"),
+        doc="the Rescuer's constant bid, above every other navigation agent's"),
+    Dim("rescuer", "imprecision_threshold", 0.3, 0.9, above=("rescuer.imprecision_ok",),
+        doc="I-bar: stop and scan above this imprecision"),
+    Dim("pilot", "max_dist_not_looking", 0.3, 3.0, log=True, doc="eq. (5): metres before looking ahead is urgent"),
+    Dim("pilot", "exp", 0.5, 4.0, log=True, doc="eq. (5): exponent"),
+)
+
+
+def _params_class(service: str):
+    from services import registry
+
+    return registry.load(service).Params
+
+
+def defaults(space: Sequence[Dim] = SPACE) -> dict[str, dict[str, float]]:
+    """The searched parameters' defaults, ``{service: {name: value}}``."""
+    out: dict[str, dict[str, float]] = {}
+    for d in space:
+        field = _params_class(d.service).model_fields[d.name]
+        out.setdefault(d.service, {})[d.name] = float(field.get_default(call_default_factory=True))
+    return out
+
+
+def _fixed(key: str) -> float:
+    service, _, name = key.partition(".")
+    return float(_params_class(service).model_fields[name].get_default(call_default_factory=True))
+
+
+def check_space(space: Sequence[Dim] = SPACE) -> None:
+    """Raise ``ValueError`` unless every entry names a float parameter of its
+    service's ``Params``, its bounds are inside the parameter's own, its
+    default is inside them, a bid's high is within the Communicator's cap and
+    every ``above`` can be kept."""
+    from annotated_types import Ge, Gt, Le, Lt
+
+    from services.communicator import CommunicatorParams
+
+    caps = CommunicatorParams().caps
+    keys = [d.key for d in space]
+    if len(set(keys)) != len(keys):
+        raise ValueError("the search space names a parameter twice")
+    highs: dict[str, float] = {}
+    for d in space:
+        P = _params_class(d.service)
+        if d.name not in P.model_fields:
+            raise ValueError(f"search space: {d.service} has no parameter {d.name!r} "
+                             f"(known: {', '.join(sorted(P.model_fields))})")
+        field = P.model_fields[d.name]
+        if field.annotation not in (float, int):
+            raise ValueError(f"search space: {d.key} is a {field.annotation}, not a number")
+        if not d.low < d.high or (d.log and d.low <= 0):
+            raise ValueError(f"search space: {d.key} has bounds [{d.low}, {d.high}]")
+        for m in field.metadata:
+            if (isinstance(m, Ge) and d.low < m.ge) or (isinstance(m, Gt) and d.low <= m.gt) \
+                    or (isinstance(m, Le) and d.high > m.le) or (isinstance(m, Lt) and d.high >= m.lt):
+                raise ValueError(f"search space: {d.key} bounds [{d.low}, {d.high}] leave the parameter's own ({m})")
+        if d.bid:
+            cap = caps.get(d.service)
+            if cap is None or d.high > cap + 1e-12:
+                raise ValueError(f"search space: {d.key} may bid up to {d.high}, above the Communicator's cap "
+                                 f"{cap} for {d.service}")
+        floor = d.low
+        for a in d.above:
+            if a in highs:
+                floor = max(floor, highs[a] + MARGIN)
+            elif a in keys:
+                raise ValueError(f"search space: {d.key} must come after {a}, which it stays above")
+            else:
+                floor = max(floor, _fixed(a) + MARGIN)
+        if floor > d.high + 1e-12:
+            raise ValueError(f"search space: {d.key} cannot stay above {', '.join(d.above)} within {d.high}")
+        default = float(field.get_default(call_default_factory=True))
+        if not d.low <= default <= d.high:
+            raise ValueError(f"search space: the default {default} of {d.key} is outside [{d.low}, {d.high}]")
+        highs[d.key] = d.high
+
+
+def _round(v: float) -> float:
+    return float(f"{v:.{SIG_DIGITS}g}")
+
+
+def _floor(d: Dim, values: dict[str, float]) -> float:
+    lo = d.low
+    for a in d.above:
+        lo = max(lo, (values[a] if a in values else _fixed(a)) + MARGIN)
+    return min(lo, d.high)
+
+
+def decode(x: Sequence[float], space: Sequence[Dim] = SPACE) -> dict[str, dict[str, float]]:
+    """Normalised coordinates (each in [0, 1]) to parameters ``{service: {name: value}}``."""
+    if len(x) != len(space):
+        raise ValueError(f"{len(x)} coordinates for a {len(space)}-parameter space")
+    values: dict[str, float] = {}
+    out: dict[str, dict[str, float]] = {}
+    for d, u in zip(space, x):
+        u = min(1.0, max(0.0, float(u)))
+        lo = _floor(d, values)
+        if d.log:
+            v = math.exp(math.log(lo) + u * (math.log(d.high) - math.log(lo)))
+        else:
+            v = lo + u * (d.high - lo)
+        v = min(d.high, max(lo, _round(v)))
+        values[d.key] = v
+        out.setdefault(d.service, {})[d.name] = v
+    return out
+
+
+def encode(params: dict[str, dict[str, float]], space: Sequence[Dim] = SPACE) -> list[float]:
+    """The inverse of :func:`decode` (clipped to [0, 1])."""
+    values: dict[str, float] = {}
+    x = []
+    for d in space:
+        v = float(params[d.service][d.name])
+        lo = _floor(d, values)
+        if d.high <= lo:
+            u = 0.0
+        elif d.log:
+            u = (math.log(v) - math.log(lo)) / (math.log(d.high) - math.log(lo))
+        else:
+            u = (v - lo) / (d.high - lo)
+        values[d.key] = v
+        x.append(min(1.0, max(0.0, u)))
+    return x
+
+
+def validate(params: dict[str, dict[str, Any]]) -> None:
+    """Build every service's ``Params`` from ``params`` (raises when one refuses a value)."""
+    for service, vals in params.items():
+        _params_class(service)(**vals)
+
+
+def space_table(space: Sequence[Dim] = SPACE) -> list[dict]:
+    dflt = defaults(space)
+    return [dict(asdict(d), above=list(d.above), default=dflt[d.service][d.name]) for d in space]
+
+
+def params_sha(params: dict) -> str:
+    return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------- score
+def evaluate_records(records: list[dict], max_time: float, time_weight: float) -> dict:
+    """An evaluation's score and statistics from its trial records."""
+    n = len(records)
+    ok = [r for r in records if r.get("reached")]
+    norm = [min(1.0, float(r["sim_time_s"]) / max_time) if r.get("reached") else 1.0 for r in records]
+    succ = len(ok) / n if n else 0.0
+    mean_t = statistics.fmean(norm) if norm else 1.0
+    per: dict[str, list[dict]] = {}
+    for r in records:
+        per.setdefault(r["scenario"], []).append(r)
+    failures: dict[str, int] = {}
+    for r in records:
+        if not r.get("reached"):
+            failures[r.get("failure") or "unknown"] = failures.get(r.get("failure") or "unknown", 0) + 1
+
+    def med(rs: list[dict]) -> float | None:
+        xs = [float(r["sim_time_s"]) for r in rs]
+        return round(statistics.median(xs), 3) if xs else None
+
+    return {
+        "score": round(succ - time_weight * mean_t, 6),
+        "success_rate": round(succ, 4),
+        "successes": len(ok),
+        "trials": n,
+        "mean_norm_time": round(mean_t, 4),
+        "median_sim_time_s": med(records),
+        "median_sim_time_s_reached": med(ok),
+        "failures": dict(sorted(failures.items())),
+        "scenarios": {k: {"trials": len(v), "success_rate": round(sum(bool(r.get("reached")) for r in v) / len(v), 4),
+                          "median_sim_time_s": med(v)} for k, v in sorted(per.items())},
+        "wall_s": round(sum(float(r.get("wall_time_s") or 0.0) for r in records), 3),
+    }
+
+
+# --------------------------------------------------------------- files
+def read_jsonl(path: str) -> list[dict]:
+    """The objects of a JSON-lines file; a torn last line is skipped."""
+    out: list[dict] = []
+    if not os.path.exists(path):
+        return out
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(obj, dict):
+                out.append(obj)
+    return out
+
+
+def _append(path: str, obj: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(obj) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _write_atomic(path: str, data: bytes) -> None:
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_params(path: str, params: dict, header: str = "") -> None:
+    """A parameters file ``{service: {name: value}}`` (YAML), with comment lines first."""
+    import yaml
+
+    text = "".join(f"# {line}\n" for line in header.splitlines()) + yaml.safe_dump(params, sort_keys=True)
+    _write_atomic(path, text.encode())
+
+
+# --------------------------------------------------------------- running
+def _tagged(args: tuple) -> tuple[Any, dict]:
+    tag, job_args = args
+    return tag, ex._worker(job_args)
+
+
+class TuneProgress(ex.Progress):
+    """``qnav experiment``'s progress bar, with the best score so far."""
+
+    best: float | None = None
+
+    def line(self) -> str:
+        return super().line() + ("" if self.best is None else f"  best score {self.best:.3f}")
+
+
+@dataclass
+class Candidate:
+    eval: Any            # an int for a training evaluation; "holdout:<eval>" for a hold-out one
+    phase: str           # "train" or "holdout"
+    params: dict
+    jobs: list
+    generation: int | None = None
+    x: list[float] | None = None
+
+
+class Evaluator:
+    """Runs candidates' trials in one pool of spawned workers (created when
+    first needed), reusing trials already in trials.jsonl, and appends each
+    finished evaluation to evals.jsonl."""
+
+    def __init__(self, out: str, *, mode: str, workers: int | None, max_time: float, timeout: float,
+                 time_weight: float, progress: TuneProgress | None) -> None:
+        self.out, self.mode, self.max_time, self.timeout = out, mode, max_time, timeout
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.time_weight, self.progress = time_weight, progress
+        self.trials_path = os.path.join(out, "trials.jsonl")
+        self.evals_path = os.path.join(out, "evals.jsonl")
+        self.have: dict[tuple, dict] = {}
+        for r in read_jsonl(self.trials_path):
+            if "params_sha" in r and {"scenario", "start", "seed"} <= r.keys():
+                self.have[(r["params_sha"],) + ex.record_key(r)] = r
+        self.pool = None
+        self.stop = None
+
+    def _pool(self):
+        if self.pool is None:
+            ctx = mp.get_context("spawn")
+            self.stop = ctx.Event()
+            self.pool = ctx.Pool(self.workers, initializer=ex._worker_init, initargs=(self.stop,))
+        return self.pool
+
+    def close(self, abort: bool = False) -> None:
+        if self.pool is None:
+            return
+        if abort:
+            self.stop.set()  # workers leave after their trial; Zenoh trials stop their processes first
+            self.pool.terminate()
+        else:
+            self.pool.close()
+        self.pool.join()
+        self.pool = None
+
+    def evaluate(self, cands: list[Candidate]) -> list[dict]:
+        """Evaluate ``cands`` (their missing trials in parallel); returns their evals.jsonl lines, in order."""
+        shas = [params_sha(c.params) for c in cands]
+        todo = []
+        for i, (c, sha) in enumerate(zip(cands, shas)):
+            for j in c.jobs:
+                if (sha,) + j.key not in self.have:
+                    todo.append(((i, sha), (j, self.mode, self.max_time, c.params, self.timeout)))
+        missing = [sum(1 for (i, _), _ in todo if i == k) for k in range(len(cands))]
+        results: dict[int, dict] = {}
+
+        def finish(k: int) -> None:
+            c, sha = cands[k], shas[k]
+            recs = [self.have[(sha,) + j.key] for j in c.jobs]
+            if recs and all(r.get("failure") == "error" for r in recs):
+                raise SystemExit(f"every trial of evaluation {c.eval} raised an exception; the first:\n"
+                                 f"{recs[0].get('error')}")
+            line = {"eval": c.eval, "phase": c.phase, "generation": c.generation, "x": c.x, "params": c.params,
+                    "params_sha": sha, **evaluate_records(recs, self.max_time, self.time_weight),
+                    "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            _append(self.evals_path, line)
+            results[k] = line
+            if self.progress is not None and c.phase == "train":
+                self.progress.best = line["score"] if self.progress.best is None else max(self.progress.best,
+                                                                                           line["score"])
+
+        for k in range(len(cands)):
+            if missing[k] == 0:
+                finish(k)
+        if todo:
+            try:
+                for (k, sha), rec in self._pool().imap_unordered(_tagged, todo):
+                    rec["eval"] = cands[k].eval
+                    rec["params_sha"] = sha
+                    _append(self.trials_path, rec)
+                    self.have[(sha,) + ex.record_key(rec)] = rec
+                    if self.progress is not None:
+                        self.progress.update(rec)
+                    missing[k] -= 1
+                    if missing[k] == 0:
+                        finish(k)
+            except BaseException:
+                self.close(abort=True)
+                raise
+        return [results[k] for k in range(len(cands))]
+
+
+# ------------------------------------------------------------------ CMA-ES
+def _cma_seed(seed: int) -> int:
+    return 1 + seed % (2 ** 31 - 2)  # cma takes 0 for "from the clock"
+
+
+def _new_es(x0: list[float], sigma0: float, popsize: int | None, seed: int):
+    import cma
+
+    opts = {"bounds": [0.0, 1.0], "seed": _cma_seed(seed), "verbose": -9, "verb_log": 0, "verb_disp": 0}
+    if popsize:
+        opts["popsize"] = popsize
+    return cma.CMAEvolutionStrategy(x0, sigma0, opts)
+
+
+class Search:
+    """The CMA-ES state: the optimiser, its generation and the points it asked for."""
+
+    def __init__(self, es, generation: int, asked: list[list[float]]) -> None:
+        self.es, self.generation, self.asked = es, generation, asked
+
+    @property
+    def popsize(self) -> int:
+        return int(self.es.popsize)
+
+    def ids(self) -> list[int]:
+        return [1 + self.generation * self.popsize + k for k in range(len(self.asked))]
+
+    def save(self, path: str) -> None:
+        import numpy as np
+
+        _write_atomic(path, pickle.dumps({"version": 1, "es": self.es, "generation": self.generation,
+                                          "asked": self.asked, "np_random": np.random.get_state()}))
+
+    @classmethod
+    def load(cls, path: str) -> "Search | None":
+        import numpy as np
+
+        try:
+            with open(path, "rb") as f:
+                st = pickle.load(f)
+            np.random.set_state(st["np_random"])
+            return cls(st["es"], int(st["generation"]), [list(map(float, x)) for x in st["asked"]])
+        except Exception:  # missing, torn or from another cma: rebuilt from evals.jsonl instead
+            return None
+
+    def ask(self) -> None:
+        self.asked = [[float(v) for v in x] for x in self.es.ask()]
+
+    def tell(self, scores: list[float]) -> None:
+        import numpy as np
+
+        self.es.tell([np.asarray(x) for x in self.asked], [-s for s in scores])  # cma minimises
+        self.generation += 1
+        self.ask()
+
+    @classmethod
+    def fresh(cls, x0: list[float], sigma0: float, popsize: int | None, seed: int) -> "Search":
+        s = cls(_new_es(x0, sigma0, popsize, seed), 0, [])
+        s.ask()
+        return s
+
+    @classmethod
+    def replay(cls, x0: list[float], sigma0: float, popsize: int | None, seed: int,
+               done: dict[int, dict]) -> "Search":
+        """A search rebuilt from the finished evaluations: a fresh optimiser
+        with the same seed asks the same points, and is told their recorded
+        scores, generation by generation."""
+        s = cls.fresh(x0, sigma0, popsize, seed)
+        while all(i in done for i in s.ids()):
+            for i, x in zip(s.ids(), s.asked):
+                if done[i].get("x") is None or max(abs(a - b) for a, b in zip(done[i]["x"], x)) > 1e-9:
+                    raise SystemExit(f"cannot rebuild the search: evaluation {i} in evals.jsonl is not the point a "
+                                     f"fresh optimiser asks for (another cma version?); start again with --overwrite")
+            s.tell([done[i]["score"] for i in s.ids()])
+        return s
+
+
+# ------------------------------------------------------------------ the run
+SCORE_KEYS = ("train", "trials", "seed", "mode", "max_time", "popsize", "sigma0", "time_weight", "space")
+
+
+def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] = (), trials: int = 1,
+             workers: int | None = None, seed: int = 0, mode: str = "inproc", max_time: float = 120.0,
+             popsize: int | None = None, sigma0: float = 0.25, time_weight: float | None = None,
+             trial_timeout: float | None = None, resume: bool = False, overwrite: bool = False,
+             quiet: bool = False, progress_stream: TextIO | None = None) -> dict:
+    """Run (or continue) a search and write its files; returns the report."""
+    check_space()
+    if budget < 1:
+        raise SystemExit("--budget must be at least 1 (evaluation 0 is the defaults)")
+    if trials < 1:
+        raise SystemExit("--trials must be at least 1")
+    train_jobs = ex.plan(train, trials, seed)
+    hold_jobs = ex.plan(holdout, trials, seed) if holdout else []
+    train_names = sorted({j.scenario for j in train_jobs})
+    hold_names = sorted({j.scenario for j in hold_jobs})
+    both = set(train_names) & set(hold_names)
+    if both:
+        raise SystemExit(f"hold-out scenarios must not be trained on: {', '.join(sorted(both))}")
+    n = len(train_jobs)
+    w = time_weight if time_weight is not None else 0.5 / n
+    config = {"train": train_names, "train_paths": [os.path.abspath(p) for p in train],
+              "holdout": hold_names, "holdout_paths": [os.path.abspath(p) for p in holdout],
+              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "popsize": popsize,
+              "sigma0": sigma0, "time_weight": w, "space": space_table(), "budget": budget,
+              "trials_per_evaluation": n, "workers": workers or os.cpu_count()}
+
+    os.makedirs(out, exist_ok=True)
+    paths = {k: os.path.join(out, f) for k, f in (("evals", "evals.jsonl"), ("trials", "trials.jsonl"),
+                                                   ("state", "cma.pkl"), ("config", "tune.json"))}
+    existing = read_jsonl(paths["evals"])
+    if existing and not resume and not overwrite:
+        raise SystemExit(f"{paths['evals']} already holds {len(existing)} evaluations: pass --resume to continue "
+                         f"that search, --overwrite to start again, or another --out")
+    if not resume:
+        for k in ("evals", "trials", "state"):
+            if os.path.exists(paths[k]):
+                os.remove(paths[k])
+        existing = []
+    elif os.path.exists(paths["config"]):
+        with open(paths["config"]) as f:
+            old = json.load(f)
+        diff = [k for k in SCORE_KEYS if old.get(k) != json.loads(json.dumps(config[k]))]
+        if diff:
+            raise SystemExit(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json "
+                             f"(they change the scores); use the same settings, or another --out")
+    with open(paths["config"], "w") as f:
+        json.dump(config, f, indent=2)
+
+    done: dict[int, dict] = {e["eval"]: e for e in existing if e.get("phase") == "train"}
+    held: dict[str, dict] = {e["params_sha"]: e for e in existing if e.get("phase") == "holdout"}
+    dflt = defaults()
+    validate(dflt)
+    x0 = [min(0.95, max(0.05, u)) for u in encode(dflt)]  # CMA-ES starts inside the box, near the defaults
+
+    total = budget * n + (2 * len(hold_jobs) if budget > 1 else len(hold_jobs))
+    prog = None
+    if not quiet:
+        prog = TuneProgress(total, done=min(total, sum(e["trials"] for e in existing)), stream=progress_stream)
+        prog.best = max((e["score"] for e in done.values()), default=None)
+        prog.update()
+    timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
+    ev = Evaluator(out, mode=mode, workers=workers, max_time=max_time, timeout=timeout, time_weight=w, progress=prog)
+    stopped: dict | None = None
+    try:
+        search = None
+        if budget > 1 or any(i >= 1 for i in done):
+            search = Search.load(paths["state"]) if resume else None
+            if search is None:  # a new search, or one whose state file is lost: replayed from evals.jsonl
+                search = Search.replay(x0, sigma0, popsize, seed, done)
+                search.save(paths["state"])
+        while True:
+            cands: list[Candidate] = []
+            if 0 not in done:
+                cands.append(Candidate(0, "train", dflt, train_jobs))
+            if search is not None:
+                for i, x in zip(search.ids(), search.asked):
+                    if i not in done and i < budget:
+                        p = decode(x)
+                        validate(p)
+                        cands.append(Candidate(i, "train", p, train_jobs, search.generation, x))
+            for line in ev.evaluate(cands):
+                done[line["eval"]] = line
+            if search is None or not all(i in done for i in search.ids()):
+                break
+            search.tell([done[i]["score"] for i in search.ids()])
+            search.save(paths["state"])
+            st = search.es.stop()
+            if st and not (set(st) <= {"maxiter", "maxfevals"}):
+                stopped = {str(k): str(v) for k, v in st.items()}
+                break
+            if min(search.ids()) >= budget:
+                break
+        train_done = {i: e for i, e in done.items() if i < budget} or done
+        best_id = max(sorted(train_done), key=lambda i: train_done[i]["score"])  # ties: the earlier one
+        best = train_done[best_id]
+        hold: dict[int, dict] = {}
+        if hold_jobs:
+            want = [(0, dflt)] + ([(best_id, best["params"])] if best_id != 0 else [])
+            need = [Candidate(f"holdout:{i}", "holdout", p, hold_jobs) for i, p in want
+                    if params_sha(p) not in held]
+            if prog is not None:
+                prog.total = prog.done + len(need) * len(hold_jobs)
+            for line in ev.evaluate(need):
+                held[line["params_sha"]] = line
+            hold = {i: held[params_sha(p)] for i, p in want}
+            hold.setdefault(best_id, hold[0])
+        ev.close()
+    except BaseException:
+        ev.close(abort=True)
+        raise
+    finally:
+        if prog is not None:
+            prog.close()
+
+    report = make_report(config, done, best_id, hold, stopped, budget)
+    header = (f"qnav tune: the best of {report['evaluations']} evaluations (eval {best_id}, score "
+              f"{best['score']:.4f}; the defaults scored {done[0]['score']:.4f})\n"
+              f"trained on {', '.join(train_names)}, {trials} trial(s) per start, max time {max_time:g} s\n"
+              f"use with: qnav experiment SCENARIO... --params best.yaml")
+    write_params(os.path.join(out, "best.yaml"), best["params"], header)
+    with open(os.path.join(out, "report.json"), "w") as f:
+        json.dump(report, f, indent=2)
+    with open(os.path.join(out, "report.md"), "w") as f:
+        f.write(render_report(report))
+    return report
+
+
+def _brief(e: dict | None) -> dict | None:
+    if e is None:
+        return None
+    keys = ("score", "success_rate", "successes", "trials", "mean_norm_time", "median_sim_time_s",
+            "median_sim_time_s_reached", "failures", "scenarios")
+    return {k: e[k] for k in keys if k in e}
+
+
+def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[int, dict], stopped: dict | None,
+                budget: int) -> dict:
+    best = done[best_id]
+    d = done[0]
+    changed = {}
+    for dim in SPACE:
+        a, b = d["params"][dim.service][dim.name], best["params"][dim.service][dim.name]
+        changed[dim.key] = {"default": a, "best": b, "low": dim.low, "high": dim.high}
+    return {
+        "train": config["train"], "holdout": config["holdout"], "budget": budget,
+        "evaluations": sum(1 for i in done if i < budget), "trials_per_start": config["trials"],
+        "trials_per_evaluation": config["trials_per_evaluation"], "max_time": config["max_time"],
+        "seed": config["seed"],
+        "score": {"formula": "success_rate - time_weight * mean(sim_time_s / max_time if reached else 1)",
+                  "time_weight": config["time_weight"]},
+        "default": {"eval": 0, "params": d["params"], "train": _brief(d), "holdout": _brief(hold.get(0))},
+        "best": {"eval": best_id, "generation": best.get("generation"), "params": best["params"],
+                 "train": _brief(best), "holdout": _brief(hold.get(best_id))},
+        "parameters": changed,
+        "cma_stop": stopped,
+    }
+
+
+def _cell(e: dict | None, k: str, pct: bool = False) -> str:
+    if not e or e.get(k) is None:
+        return "-"
+    return f"{100 * e[k]:.0f}" if pct else f"{e[k]:.4g}"
+
+
+def render_report(r: dict) -> str:
+    lines = ["# qnav tune", "",
+             f"CMA-ES over {len(r['parameters'])} bidding parameters: {r['evaluations']} evaluations (budget "
+             f"{r['budget']}) of {r['trials_per_evaluation']} trials each ({r['trials_per_start']} per start) on "
+             f"{', '.join(r['train'])}; max time {r['max_time']:g} s; seed {r['seed']}.",
+             f"Score: {r['score']['formula']}, time_weight {r['score']['time_weight']:.4g} "
+             "(below one trial's worth of success: success first, then time).",
+             f"Hold-out scenarios (not trained on): {', '.join(r['holdout']) or 'none'}.", "",
+             "| parameters | set | score | success (%) | median sim time (s) | failures |",
+             "|---|---|---|---|---|---|"]
+    for who in ("default", "best"):
+        e = r[who]
+        label = "defaults (eval 0)" if who == "default" else f"best (eval {e['eval']})"
+        for phase in ("train", "holdout"):
+            s = e[phase]
+            if s is None:
+                continue
+            fails = ", ".join(f"{k} {v}" for k, v in (s.get("failures") or {}).items()) or "-"
+            lines.append(f"| {label} | {phase} | {_cell(s, 'score')} | {_cell(s, 'success_rate', True)} | "
+                         f"{_cell(s, 'median_sim_time_s')} | {fails} |")
+    lines += ["", "The training figures of the best are the search's own (chosen for them, so optimistic); "
+              "the hold-out figures are an unbiased check.", "",
+              "| parameter | default | best | range |", "|---|---|---|---|"]
+    for k, v in r["parameters"].items():
+        lines.append(f"| {k} | {v['default']:g} | {v['best']:g} | [{v['low']:g}, {v['high']:g}] |")
+    if r.get("cma_stop"):
+        lines += ["", f"CMA-ES stopped early: {', '.join(r['cma_stop'])}."]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- CLI
+def cmd_tune(a) -> int:
+    from sim.scenario import ScenarioError
+
+    try:
+        r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
+                     workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
+                     sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
+                     overwrite=a.overwrite, quiet=a.quiet)
+    except ScenarioError as e:
+        print(e, file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        done = len(read_jsonl(os.path.join(a.out, "evals.jsonl")))
+        print(f"\ninterrupted: {done} evaluations are kept in {os.path.join(a.out, 'evals.jsonl')}; the same "
+              f"command with --resume continues the search", file=sys.stderr)
+        return 130
+    if a.json:
+        print(json.dumps(r))
+    else:
+        for who in ("default", "best"):
+            e = r[who]
+            for phase in ("train", "holdout"):
+                if e[phase]:
+                    print(f"{who:8s} {phase:8s} success {100 * e[phase]['success_rate']:5.1f}%  median sim time "
+                          f"{e[phase]['median_sim_time_s']} s  score {e[phase]['score']:.4f}")
+        print(f"wrote {os.path.join(a.out, 'best.yaml')}, report.md, report.json, evals.jsonl")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``qnav tune`` to the CLI's subcommands."""
+    t = subparsers.add_parser("tune", help="CMA-ES search over the agents' bidding parameters; writes best.yaml")
+    t.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="training scenario files")
+    t.add_argument("--budget", type=int, required=True, metavar="N",
+                   help="evaluations in all, the defaults' included (a resume may raise it)")
+    t.add_argument("--out", default="tune", metavar="DIR", help="output and state directory (default ./tune)")
+    t.add_argument("--holdout", nargs="+", metavar="SCENARIO", help="scenarios to report the best on, never trained on")
+    t.add_argument("--trials", type=int, default=1, metavar="K", help="trials from every start per evaluation (default 1)")
+    t.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    t.add_argument("--seed", type=int, default=0, help="seeds the trials and the optimiser")
+    t.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
+    t.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before a trial fails")
+    t.add_argument("--trial-timeout", type=float, default=None,
+                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
+    t.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 11 here)")
+    t.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in normalised units (default 0.25)")
+    t.add_argument("--time-weight", type=float, default=None,
+                   help="score = success_rate - W x mean normalised time (default 0.5 / trials per evaluation)")
+    t.add_argument("--resume", action="store_true", help="continue the search in --out")
+    t.add_argument("--overwrite", action="store_true", help="discard the search in --out")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
+    t.set_defaults(func=cmd_tune)
+    return t

@@ -85,7 +85,7 @@ def cmd_service(a) -> int:
 
     cls = registry.load(a.name)
     svc = _build_service(cls, a.name, a)
-    bus = _open_bus(a)
+    bus = _open_bus(a, identity=a.name)
     try:
         node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
     except ValueError as e:
@@ -124,15 +124,28 @@ def _start_params(cls, name: str, a) -> dict:
         raise SystemExit(str(e)) from None
 
 
-def _open_bus(a):
-    """A Zenoh session for a command, or a one-line error (no traceback) when no router answers."""
+def _open_bus(a, identity: str | None = None):
+    """A Zenoh session for a command, or a one-line error (no traceback) when no router answers.
+    ``identity``: the TLS certificate name when --tls-name is not given (else $QNAV_TLS_NAME)."""
     from services.runtime.bus import ZenohBus
 
     try:
-        return ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config)
+        return ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config,
+                        tls_dir=getattr(a, "tls_dir", None), identity=getattr(a, "tls_name", None) or identity)
+    except ValueError as e:  # a bad setting (config file, TLS directory or identity)
+        raise SystemExit(f"qnav {a.cmd}: {e}") from None
     except Exception as e:
         raise SystemExit(f"qnav {a.cmd}: cannot open a Zenoh session ({', '.join(a.connect or ['default'])}): "
                          f"{str(e).split(' at ')[0]}") from None
+
+
+def _add_tls_args(p, default_name: str | None) -> None:
+    """--tls-dir and --tls-name: mutual TLS with a certificate of deploy/make-certs.sh."""
+    p.add_argument("--tls-dir", help="directory of deploy/make-certs.sh (ca.pem, NAME/cert.pem, NAME/key.pem): "
+                                     "connect with mutual TLS (default: $QNAV_TLS_DIR)")
+    p.add_argument("--tls-name", help="the certificate (identity) to present"
+                                      + (f" (default: {default_name})" if default_name else
+                                         " (default: $QNAV_TLS_NAME)"))
 
 
 def _build_service(cls, name: str, a):
@@ -166,7 +179,7 @@ def cmd_param(a) -> int:
         print(e, file=sys.stderr)
         return 2
     me = f"param-{os.getpid()}"
-    bus = _open_bus(a)
+    bus = _open_bus(a, identity=os.environ.get("QNAV_TLS_NAME") or "operator")
     try:
         replies: queue.Queue = queue.Queue()
         alive = threading.Event()
@@ -221,7 +234,7 @@ def cmd_teleop(a) -> int:
     from services.teleop import HELP, Teleop
 
     svc = _build_service(Teleop, "teleop", a)
-    bus = _open_bus(a)
+    bus = _open_bus(a, identity=a.instance or "teleop")
     node = Node(svc, bus, robot=a.robot, clock="realtime", instance=a.instance)
     host = Host(bus, [node])
     svc.on_quit = host.request_stop
@@ -323,7 +336,7 @@ def cmd_up(a) -> int:
 def cmd_swap(a) -> int:
     from services.swap import request_swap
 
-    bus = _open_bus(a)
+    bus = _open_bus(a, identity=os.environ.get("QNAV_TLS_NAME") or "operator")
     try:
         rep = request_swap(bus, a.name, robot=a.robot, timeout=a.timeout)
     finally:
@@ -348,12 +361,38 @@ def cmd_router(a) -> int:
     import zenoh
 
     zenoh.init_log_from_env_or("error")
-    session = zenoh.open(zenoh_config("router", connect=a.connect, listen=a.listen, config_file=a.zenoh_config))
+    try:
+        conf = zenoh_config("router", connect=a.connect, listen=a.listen, config_file=a.zenoh_config,
+                            tls_dir=a.tls_dir, identity=a.tls_name, acl=a.acl, trust=a.trust)
+    except ValueError as e:
+        raise SystemExit(f"qnav router: {e}") from None
+    if a.print_config:
+        print(json.dumps({k: json.loads(conf.get_json(k)) for k in
+                          ("mode", "listen", "connect", "scouting", "transport", "access_control")}, indent=2))
+        return 0
+    listen = json.loads(conf.get_json("listen/endpoints"))
+    listen = listen if isinstance(listen, list) else listen.get("router", [])
+    tls_on = json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+    if json.loads(conf.get_json("access_control/enabled")) is True and not tls_on:
+        raise SystemExit("qnav router: access control needs mutual TLS (--tls-dir, $QNAV_TLS_DIR or the config "
+                         "file's transport.link.tls): it knows who publishes by their certificate")
+    if tls_on:
+        plain = [e for e in listen if not str(e).startswith("tls/")]
+        if plain:
+            print(f"qnav router: warning: mutual TLS is set up but {', '.join(plain)} accepts unauthenticated, "
+                  "unencrypted links", file=sys.stderr, flush=True)
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:
+        raise SystemExit(f"qnav router: cannot start on {', '.join(map(str, listen)) or 'no endpoint'}: "
+                         f"{str(e).split(' at ')[0]}") from None
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        print(f"qnav router listening on {', '.join(a.listen)}", file=sys.stderr, flush=True)
+        acl_on = json.loads(conf.get_json("access_control/enabled")) is True
+        print(f"qnav router listening on {', '.join(map(str, listen))}"
+              f"{' (mutual TLS)' if tls_on else ''}{' (access control)' if acl_on else ''}", file=sys.stderr, flush=True)
         while not stop.wait(0.5):
             pass
     finally:
@@ -405,7 +444,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--instance", help="instance name (default: the service's name)")
     s.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     s.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    s.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    s.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
+    _add_tls_args(s, "the service's name")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, default=0.05)
@@ -425,7 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("--robot", default="r1")
     pa.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     pa.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    pa.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    pa.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
+    _add_tls_args(pa, "$QNAV_TLS_NAME, else operator")
     pa.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the service's answer")
     pa.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     pa.set_defaults(func=cmd_param)
@@ -435,7 +476,8 @@ def build_parser() -> argparse.ArgumentParser:
     te.add_argument("--instance", help="bidder name (default: teleop; it must be one of the Coordinator's caps)")
     te.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
     te.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    te.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    te.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
+    _add_tls_args(te, "the instance name, else teleop")
     te.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     te.add_argument("--set", action="append", default=None, metavar="NAME=VALUE", help="set a parameter (repeatable)")
     te.add_argument("--quiet", action="store_true", help="no prompt or echo on stderr")
@@ -468,13 +510,23 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--robot", default="r1")
     sw.add_argument("--timeout", type=float, default=30.0)
     sw.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    sw.add_argument("--zenoh-config")
+    sw.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
+    _add_tls_args(sw, "$QNAV_TLS_NAME, else operator")
     sw.set_defaults(func=cmd_swap)
 
     ro = sub.add_parser("router", help="run an embedded zenoh router")
     ro.add_argument("--listen", action="append", default=None)
     ro.add_argument("--connect", action="append", default=None, help="another router to link to")
-    ro.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file")
+    ro.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG); "
+                                          "the other options override it")
+    _add_tls_args(ro, None)
+    ro.add_argument("--acl", action="store_true",
+                    help="access control: only the Coordinator's (pilot's, vision's) certificate may publish its "
+                         "commands; needs --tls-dir (see services/security.py)")
+    ro.add_argument("--trust", action="append", default=None, metavar="NAME",
+                    help="with --acl: accept commands forwarded by this identity (the off-board router trusts "
+                         "robot-router)")
+    ro.add_argument("--print-config", action="store_true", help="print the zenoh configuration and exit")
     ro.set_defaults(func=cmd_router)
 
     b = sub.add_parser("bench", help="run benchmarks and print measured figures")

@@ -26,15 +26,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_port(port: int, timeout: float = 20.0) -> None:
+def wait_port(port: int, timeout: float = 20.0, host: str = "127.0.0.1", proc: subprocess.Popen | None = None) -> None:
+    """Wait until something listens on ``host:port`` (and ``proc``, if given, is still running)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"the zenoh router exited (status {proc.returncode}) before it listened on {host}:{port}")
         try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            with socket.create_connection((host, port), timeout=0.2):
                 return
         except OSError:
             time.sleep(0.02)
-    raise RuntimeError(f"the zenoh router did not listen on port {port} within {timeout} s")
+    raise RuntimeError(f"the zenoh router did not listen on {host}:{port} within {timeout} s")
 
 
 def qnav_cmd(*args: str) -> list[str]:
@@ -71,12 +74,31 @@ class Supervisor:
         log.info("started %s (pid %d)", name, child.proc.pid)
         return child
 
-    def start_router(self, port: int | None = None, name: str = "router") -> str:
-        """Start an embedded Zenoh router on the loopback; its endpoint once it listens."""
+    def start_router(self, port: int | None = None, name: str = "router", host: str = "127.0.0.1",
+                     connect: list[str] | tuple[str, ...] = (), tls_dir: str | None = None,
+                     tls_name: str | None = None, acl: bool = False, trust: list[str] | tuple[str, ...] = (),
+                     args: list[str] | tuple[str, ...] = ()) -> str:
+        """Start an embedded Zenoh router listening on ``host`` (the loopback); its
+        endpoint once it listens.  With ``tls_dir`` it speaks mutual TLS as
+        ``tls_name`` (``tls/`` endpoint) and ``acl`` turns on access control
+        (services/security.py)."""
         port = port or free_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
-        self.start(name, qnav_cmd("router", "--listen", endpoint))
-        wait_port(port)
+        endpoint = f"{'tls' if tls_dir else 'tcp'}/{host}:{port}"
+        cmd = ["router", "--listen", endpoint]
+        for ep in connect:
+            cmd += ["--connect", ep]
+        if tls_dir:
+            cmd += ["--tls-dir", tls_dir, "--tls-name", tls_name or name]
+        if acl:
+            cmd.append("--acl")
+        for t in trust:
+            cmd += ["--trust", t]
+        child = self.start(name, qnav_cmd(*cmd, *args))
+        try:
+            wait_port(port, host=host, proc=child.proc)
+        except RuntimeError:
+            self.stop(name, grace=1.0)
+            raise
         return endpoint
 
     def poll(self) -> dict[str, int]:

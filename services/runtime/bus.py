@@ -107,23 +107,59 @@ DEFAULT_LEASE_MS = int(os.environ.get("QNAV_ZENOH_LEASE_MS", "1000"))
 
 
 def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None,
-                 config_file: str | None = None, lease_ms: int | None = None):
-    """A Zenoh config with multicast scouting off, explicit endpoints and a
-    short lease (:data:`DEFAULT_LEASE_MS`, unless a config file is given)."""
+                 config_file: str | None = None, lease_ms: int | None = None, tls_dir: str | None = None,
+                 identity: str | None = None, acl: bool = False, trust: list[str] | None = None):
+    """A Zenoh config: a JSON5 file (``config_file``, else ``$QNAV_ZENOH_CONFIG``)
+    as the base, then multicast scouting off, the mode and explicit endpoints,
+    and a short lease (:data:`DEFAULT_LEASE_MS`, unless the file or ``lease_ms``
+    sets one).  ``tls_dir`` (else ``$QNAV_TLS_DIR``) adds mutual TLS as
+    ``identity`` (else ``$QNAV_TLS_NAME``); ``acl`` adds the access control of
+    :func:`services.security.access_control` (routers).  Bad settings raise
+    ValueError naming the setting."""
     import zenoh
 
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    from services import security
+
+    config_file = config_file or os.environ.get("QNAV_ZENOH_CONFIG") or None
+    if config_file:
+        if not os.path.isfile(config_file):
+            raise ValueError(f"zenoh config {config_file}: no such file")
+        try:
+            conf = zenoh.Config.from_file(config_file)
+        except Exception as e:
+            raise ValueError(f"zenoh config {config_file}: {_zenoh_error(e)}") from None
+    else:
+        conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if lease_ms is None and not config_file:
-        lease_ms = DEFAULT_LEASE_MS
+    if lease_ms is None and json.loads(conf.get_json("transport/link/tx/lease")) == _ZENOH_DEFAULT_LEASE_MS:
+        lease_ms = DEFAULT_LEASE_MS  # a file that leaves zenoh's default gets ours
     if lease_ms:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    tls_dir = tls_dir or os.environ.get("QNAV_TLS_DIR") or None
+    if tls_dir:
+        identity = identity or os.environ.get("QNAV_TLS_NAME") or None
+        if not identity:
+            raise ValueError(f"TLS directory {tls_dir} given but no identity: set QNAV_TLS_NAME "
+                             "(or --tls-name) to the name of a certificate in it")
+        conf.insert_json5("transport/link/tls", json.dumps(security.tls_config(tls_dir, identity, listen=mode != "client")))
+    if acl:
+        conf.insert_json5("access_control", json.dumps(security.access_control(trust or ())))
+    elif trust:
+        raise ValueError("trusted identities are given but access control is off")
     return conf
+
+
+_ZENOH_DEFAULT_LEASE_MS = 10000
+
+
+def _zenoh_error(e: Exception) -> str:
+    """A zenoh error without its Rust source location."""
+    return str(e).split(" at /")[0].strip()
 
 
 class ZenohBus:
@@ -133,12 +169,13 @@ class ZenohBus:
     safe to call twice and is called on every exit path by the host."""
 
     def __init__(self, connect: list[str] | None = None, mode: str = "client", listen: list[str] | None = None,
-                 config_file: str | None = None, lease_ms: int | None = None) -> None:
+                 config_file: str | None = None, lease_ms: int | None = None, tls_dir: str | None = None,
+                 identity: str | None = None) -> None:
         import zenoh
 
         zenoh.init_log_from_env_or("error")
         self._zenoh = zenoh
-        self.session = zenoh.open(zenoh_config(mode, connect, listen, config_file, lease_ms))
+        self.session = zenoh.open(zenoh_config(mode, connect, listen, config_file, lease_ms, tls_dir, identity))
         self._pubs: dict[str, object] = {}
         self._subs: list[object] = []
         self._tokens: list[object] = []

@@ -239,6 +239,12 @@ class MapRequest(Msg):
     kind: Literal["diverting_target", "quality"]
     target: int | None = Field(default=None, ge=0, description="for a diverting target: the landmark to reach")
     codes: tuple[int, ...] = Field(default=(), description="for a quality: the landmarks of the set")
+    avoid: tuple[tuple[int, int], ...] = Field(default=(), max_length=64,
+                                               description="for a diverting target: edges the robot failed to cross "
+                                               "lately, not to be used for this answer")
+    toward: float | None = Field(default=None, ge=-PI, le=PI,
+                                 description="for a diverting target: an egocentric heading along which the robot "
+                                 "failed to make progress; the edge of its region that way is not used")
 
 
 class DivertingTarget(BaseModel):
@@ -252,6 +258,8 @@ class DivertingTarget(BaseModel):
     heading: float | None = Field(default=None, ge=-PI, le=PI)
     code: int | None = Field(default=None, ge=0)
     reason: str = ""
+    avoided: tuple[tuple[int, int], ...] = Field(default=(), description="edges treated as blocked for this answer "
+                                                 "(the request's avoid, and its toward's edge)")
 
 
 class MapReply(Msg):

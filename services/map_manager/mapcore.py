@@ -24,7 +24,7 @@ from services.map_manager.beta import (
     loc_center_xy,
     loc_to_fuzzy,
 )
-from services.map_manager.topo import TopoGraph, diverting_target
+from services.map_manager.topo import TopoGraph, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
 DEFAULTS: dict = {
@@ -275,10 +275,29 @@ class MapCore:
             self._graph_key = key
         return self._graph
 
-    def diverting_target(self, target: Hashable) -> dict:
-        """Section 3.4: edge to cross, direction, landmark to approach or none."""
+    def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None) -> dict:
+        """Section 3.4: edge to cross, direction, landmark to approach or none.
+
+        ``avoid``: edges the robot failed to cross lately, and ``toward``: an
+        egocentric heading along which it failed to make progress (the edge
+        of its region that way): both are treated as blocked for this answer
+        only (paper 5.4: "in case the current diverting target cannot be
+        reached ... ask for a new diverting target")."""
+        blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
+        if toward is not None and self.tri.tris:
+            e = exit_edge(self.tri, toward, self.pos)
+            if e is not None:
+                blocked.add(e)
+        extra = blocked != self.blocked
+        avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
+        r = self._diverting(target, blocked, extra)
+        if avoided:
+            r["avoided"] = avoided
+        return r
+
+    def _diverting(self, target, blocked: set, extra: bool) -> dict:
         if not self.tri.tris:
-            return diverting_target(self.tri, target, self.blocked, self.sighted, self.pos)
+            return diverting_target(self.tri, target, blocked, self.sighted, self.pos)
         missing = [v for v in self.tri.vertices if v not in self.pos]
         tri = self.tri
         if missing:  # regions with unlocated corners cannot be used geometrically
@@ -287,11 +306,13 @@ class MapCore:
                 if any(v not in self.pos for v in r):
                     tri._remove(t)
             if not tri.tris:
-                return diverting_target(tri, target, self.blocked, self.sighted, self.pos)
-            g = TopoGraph(tri, self.blocked, self.p["default_cost"], self.p["virtual_cost"])
+                return diverting_target(tri, target, blocked, self.sighted, self.pos)
+            g = TopoGraph(tri, blocked, self.p["default_cost"], self.p["virtual_cost"])
+        elif extra:
+            g = TopoGraph(tri, blocked, self.p["default_cost"], self.p["virtual_cost"])
         else:
             g = self.graph()
-        return diverting_target(tri, target, self.blocked, self.sighted, self.pos,
+        return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g)
 

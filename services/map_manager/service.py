@@ -88,7 +88,7 @@ class MapManager(Service):
         if req.kind == "quality":
             return dict(request_id=req.request_id, requester=sender, kind="quality",
                         quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
-        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target)
+        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target, req.avoid, req.toward)
         return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
 
     def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
@@ -101,17 +101,18 @@ class MapManager(Service):
             return MapSnapshot, self._last_snapshot.model_dump(exclude={"stamp", "sender", "seq"})
         return None
 
-    def diverting(self, target: int) -> DivertingTarget:
-        r = self.core.diverting_target(target)
+    def diverting(self, target: int, avoid=(), toward: float | None = None) -> DivertingTarget:
+        r = self.core.diverting_target(target, avoid, toward)
+        avoided = tuple((int(a), int(b)) for a, b in r.get("avoided", ()))
         kind = r.get("kind")
         if kind == "edge":
-            return DivertingTarget(kind="edge", left=int(r["left"]), right=int(r["right"]))
+            return DivertingTarget(kind="edge", left=int(r["left"]), right=int(r["right"]), avoided=avoided)
         if kind == "direction":
             h = math.atan2(math.sin(r["heading"]), math.cos(r["heading"]))
-            return DivertingTarget(kind="direction", heading=h, reason=str(r.get("reason", "")))
+            return DivertingTarget(kind="direction", heading=h, reason=str(r.get("reason", "")), avoided=avoided)
         if kind == "landmark":
-            return DivertingTarget(kind="landmark", code=int(r["code"]))
-        return DivertingTarget(kind="none", reason=str(r.get("reason", "")))
+            return DivertingTarget(kind="landmark", code=int(r["code"]), avoided=avoided)
+        return DivertingTarget(kind="none", reason=str(r.get("reason", "")), avoided=avoided)
 
     def publish_snapshot(self, ctx: Context) -> None:
         snap = self.core.snapshot()

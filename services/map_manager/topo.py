@@ -152,6 +152,33 @@ def enlarge(tri: Triangulation, robot=(0.0, 0.0), count: int = 8, margin: float 
     return big
 
 
+def exit_edge(tri: Triangulation, heading: float, positions: dict | None = None):
+    """The edge of the robot's region that the ray from the robot (the
+    origin) along ``heading`` leaves it through, as a frozenset; None when
+    the robot is in no region."""
+    t, _ = tri.locate((0.0, 0.0))
+    if t is None:
+        return None
+    pos = tri.pos if positions is None else positions
+    ux, uy = math.cos(heading), math.sin(heading)
+    region = tri.tris[t]
+    best = None
+    for i in range(3):
+        u, v = region[i], region[(i + 1) % 3]
+        if u not in pos or v not in pos:
+            continue
+        (ax, ay), (bx, by) = pos[u], pos[v]
+        ex, ey = bx - ax, by - ay
+        den = ux * ey - uy * ex
+        if abs(den) < 1e-12:
+            continue
+        s = (ax * ey - ay * ex) / den      # distance along the ray
+        w = (ax * uy - ay * ux) / den      # fraction along the edge
+        if s > 0.0 and -1e-9 <= w <= 1.0 + 1e-9 and (best is None or s < best[0]):
+            best = (s, frozenset((u, v)))
+    return None if best is None else best[1]
+
+
 def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[frozenset] = (),
                      visible: Iterable[Hashable] = (), positions: dict | None = None,
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,

@@ -27,7 +27,7 @@ from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, Came
                               Sightings, TargetStatus)
 from services.runtime.service import Context, Service
 
-from .avoid import Capsule, Circle, avoid, linear_obstacles
+from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
 
 
 class PilotParams(BaseModel):
@@ -52,6 +52,9 @@ class PilotParams(BaseModel):
     line_tol: float = Field(default=0.3, gt=0, description="a bump this close to the line between landmarks is on it")
     line_gap: float = Field(default=0.7, gt=0, description="bumps closer than this form a linear obstacle")
     line_min_bumps: int = Field(default=3, ge=2, description="bumps needed for a linear obstacle")
+    edge_episodes: int = Field(default=2, ge=1, description="separate bumps on one map edge that block it")
+    edge_spread: float = Field(default=0.35, ge=0, description="... spread at least this far along the edge, m")
+    edge_memory_s: float = Field(default=120.0, gt=0, description="... within this long")
     side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
     backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
@@ -87,6 +90,7 @@ class Pilot(Service):
         self.avoid_count = 0
         self.backoff_until = -1.0
         self.backoff_dir = 0.0
+        self.edge_evidence = EdgeEvidence(self.p.edge_episodes, self.p.edge_spread, self.p.edge_memory_s)
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Decision) and topic == "communicator/decision":
@@ -111,6 +115,7 @@ class Pilot(Service):
             # a reflex: a square robot flush against a wall cannot turn in place, so back away first
             self.backoff_until = ctx.now + self.p.backoff_s
             self.backoff_dir = -1.0 if msg.side == "front" else 1.0
+            self.bump_on_edge(ctx, msg.x, msg.y)
             return
         if isinstance(msg, MapSnapshot):
             self.map_edges = {frozenset(e) for r in msg.regions for e in ((r[0], r[1]), (r[1], r[2]), (r[0], r[2]))} or None
@@ -177,6 +182,24 @@ class Pilot(Service):
             return self.motion.action.direction
         return None
 
+    def bump_on_edge(self, ctx: Context, x: float, y: float) -> None:
+        """A bump judged against the map's edges when it happens (no odometry
+        drift: the bump and the landmarks are both egocentric now)."""
+        if not self.map_edges:
+            return
+        lms = {c: (lx, ly) for c, (lx, ly, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
+        hit = edge_of_bump((x, y), lms, self.map_edges, self.p.line_tol)
+        if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):
+            self.report_blocked(ctx, *hit[0], how="bumps along the edge")
+
+    def report_blocked(self, ctx: Context, a: int, b: int, how: str) -> None:
+        a, b = min(a, b), max(a, b)
+        if (a, b) in self.blocked or (b, a) in self.blocked:
+            return
+        self.blocked.add((a, b))
+        ctx.log.info("linear obstacle between landmarks %d and %d (%s)", a, b, how)
+        ctx.publish("blocked_edge", BlockedEdge, a=a, b=b)
+
     def detect_linear_obstacles(self, ctx: Context) -> None:
         if not self.points_changed:
             return
@@ -184,10 +207,7 @@ class Pilot(Service):
         lms = {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
         for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
                                      edges=self.map_edges):
-            if (a, b) not in self.blocked:
-                self.blocked.add((a, b))
-                ctx.log.info("linear obstacle between landmarks %d and %d", a, b)
-                ctx.publish("blocked_edge", BlockedEdge, a=a, b=b)
+            self.report_blocked(ctx, a, b, how="remembered bumps in a row")
 
     def on_tick(self, ctx: Context) -> None:
         self.detect_linear_obstacles(ctx)

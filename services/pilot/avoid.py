@@ -167,3 +167,60 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
         used |= ks
         out.append(pair)
     return out
+
+
+def edge_of_bump(point, landmarks, edges, tol: float, end_margin: float = 0.1):
+    """The map edge a bump lies on, judged when it happens: ``(edge, s)`` with
+    ``edge`` the pair (a, b), a < b, of the landmarks whose segment passes
+    within ``tol`` of the bumped ``point`` (the nearest such segment), and
+    ``s`` the distance along it from ``a``; None when no edge is near.
+
+    Both the bumped point and the landmarks are egocentric at the moment of
+    the bump, so odometry drift does not enter; ``s`` is measured along the
+    edge, between landmarks, so bumps made at different times and places
+    compare without odometry either.  Points within ``end_margin`` (plus
+    nothing else) of either end are the landmarks' boxes, not the edge."""
+    px, py = point
+    best = None
+    for e in edges:
+        a, b = sorted(e)
+        if a not in landmarks or b not in landmarks:
+            continue
+        (ax, ay), (bx, by) = landmarks[a], landmarks[b]
+        dx, dy = bx - ax, by - ay
+        L = math.hypot(dx, dy)
+        if L < 1e-6:
+            continue
+        s = ((px - ax) * dx + (py - ay) * dy) / L
+        if not end_margin <= s <= L - end_margin:
+            continue
+        dist = abs((px - ax) * dy - (py - ay) * dx) / L
+        if dist <= tol and (best is None or dist < best[0]):
+            best = (dist, (a, b), s)
+    return None if best is None else (best[1], best[2])
+
+
+class EdgeEvidence:
+    """Bump episodes per map edge (paper 4.1: a series of bumps along the line
+    between two landmarks is a linear obstacle).  An edge is blocked when it
+    has ``min_episodes`` separate contacts spread at least ``min_spread``
+    metres along it within ``memory_s`` seconds.  One contact episode (the
+    bumper pressed for a while at one spot) counts once."""
+
+    def __init__(self, min_episodes: int = 2, min_spread: float = 0.35, memory_s: float = 120.0,
+                 episode_gap_s: float = 1.0, episode_dist: float = 0.1) -> None:
+        self.min_episodes, self.min_spread, self.memory_s = min_episodes, min_spread, memory_s
+        self.episode_gap_s, self.episode_dist = episode_gap_s, episode_dist
+        self.by_edge: dict[tuple, list[list[float]]] = {}  # edge -> [[t_last, s], ...]
+
+    def add(self, edge: tuple, s: float, now: float) -> bool:
+        """Record a bump at ``s`` along ``edge``; True when the edge is now blocked."""
+        eps = [ep for ep in self.by_edge.get(edge, []) if now - ep[0] <= self.memory_s]
+        last = eps[-1] if eps else None
+        if last is not None and now - last[0] <= self.episode_gap_s and abs(s - last[1]) <= self.episode_dist:
+            last[0] = now  # the same contact, still pressed
+        else:
+            eps.append([now, s])
+        self.by_edge[edge] = eps
+        spread = max(ep[1] for ep in eps) - min(ep[1] for ep in eps)
+        return len(eps) >= self.min_episodes and spread >= self.min_spread

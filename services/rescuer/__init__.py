@@ -55,6 +55,8 @@ class RescuerParams(BaseModel):
     blocked_window_s: float = Field(default=15.0, gt=0, description="judge 'blocked' over this long")
     blocked_fraction: float = Field(default=0.85, gt=0, le=1,
                                     description="blocked when the Pilot won this share of the window's motion")
+    failed_memory_s: float = Field(default=60.0, ge=0, description="a diverting target given up on is not taken "
+                                   "again for this long: turn around instead")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
 
@@ -87,6 +89,10 @@ class Rescuer(Service):
         self.next_announce = 0.0
         self.started = False
         self.motion_wins: list[tuple[float, bool]] = []  # (time, won by the Pilot)
+        self.failed: dict = {}  # diverting target -> when it was given up on
+        self.failed_edges: dict[frozenset, float] = {}  # edges not crossed (or avoided by the map) -> when
+        self.blocked_seen: set[frozenset] = set()  # linear obstacles the Pilot reported
+        self.continuing = False  # the pending request follows the route after a diverting target
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -102,9 +108,10 @@ class Rescuer(Service):
                 self.current = msg.target
                 self.set_state(ctx, "navigate")
         elif isinstance(msg, BlockedEdge):
+            self.blocked_seen.add(frozenset((msg.a, msg.b)))
             if self.state == "navigate" and not self.reached:
                 ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
-                self.ask(ctx)
+                self.ask(ctx, failed=False)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
             self.motion_wins.append((ctx.now, msg.winner == "pilot"))
             start = ctx.now - self.p.blocked_window_s - 1.0
@@ -120,25 +127,71 @@ class Rescuer(Service):
         ctx.publish("target", TargetAnnouncement, target=target, goal=self.goal, diverting=self.diverting)
         self.next_announce = ctx.now + 1.0
 
-    def ask(self, ctx: Context) -> None:
+    def give_up(self, ctx: Context) -> None:
+        """The current diverting target did not work (blocked, or lost after a scan)."""
+        if self.current is not None and self.current != LandmarkTarget(code=self.goal):
+            self.failed[self.current] = ctx.now
+        if isinstance(self.current, EdgeTarget):
+            self.failed_edges[frozenset((self.current.left, self.current.right))] = ctx.now
+
+    def avoid_edges(self, now: float) -> tuple[tuple[int, int], ...]:
+        self.failed_edges = {e: t for e, t in self.failed_edges.items() if now - t <= self.p.failed_memory_s}
+        return tuple(sorted(tuple(sorted(e)) for e in self.failed_edges))[:64]
+
+    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False) -> None:
+        """Ask for a diverting target; ``failed``: the current one did not work;
+        ``continuing``: one was reached and this asks for the next on the route."""
+        toward = None
+        if failed:
+            self.give_up(ctx)
+            st = self.status
+            if (isinstance(self.current, LandmarkTarget) and self.current.code != NONEXISTENT and st is not None
+                    and st.target == self.current and st.heading is not None):
+                toward = _wrap(st.heading)  # could not make progress that way: not across that edge
+        self.continuing = continuing
         self.req_id += 1
         self.pending = self.req_id
         self.pending_t = ctx.now
         self.set_state(ctx, "asking")
-        ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal)
+        ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
+                    avoid=self.avoid_edges(ctx.now), toward=toward)
 
     def on_diverting(self, ctx: Context, dt) -> None:
+        continuing, self.continuing = self.continuing, False
+        for a, b in (dt.avoided if dt is not None else ()):
+            self.failed_edges.setdefault(frozenset((a, b)), ctx.now)
+        if dt is not None and dt.kind == "landmark" and dt.code == self.goal:
+            ctx.log.info("the goal is in the robot's region: heading for %d", self.goal)
+            self.announce(ctx, LandmarkTarget(code=self.goal))
+            self.set_state(ctx, "navigate")
+            return
+        target = {"edge": lambda: EdgeTarget(left=dt.left, right=dt.right),
+                  "landmark": lambda: LandmarkTarget(code=dt.code)}.get(dt.kind, lambda: None)() if dt else None
+        if continuing and target is not None and target == self.current:
+            ctx.log.info("the next diverting target is the one just reached: heading for %d", self.goal)
+            self.announce(ctx, LandmarkTarget(code=self.goal))
+            self.set_state(ctx, "navigate")
+            return
+        if continuing and (dt is None or dt.kind == "none"):
+            ctx.log.info("no next diverting target (%s): heading for %d", dt.reason if dt else "no answer", self.goal)
+            self.announce(ctx, LandmarkTarget(code=self.goal))
+            self.set_state(ctx, "navigate")
+            return
         if dt is None or dt.kind == "none":
             ctx.log.info("no diverting target (%s): turning around", dt.reason if dt else "no answer")
             self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
             self.set_state(ctx, "turn")
             return
+        t_failed = self.failed.get(target) if target is not None else None
+        if t_failed is not None and ctx.now - t_failed <= self.p.failed_memory_s:
+            ctx.log.info("diverting target %s failed %.0f s ago: turning around instead", target, ctx.now - t_failed)
+            self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
+            self.set_state(ctx, "turn")
+            return
         self.diverting += 1
-        if dt.kind == "edge":
-            self.announce(ctx, EdgeTarget(left=dt.left, right=dt.right))
-            self.set_state(ctx, "navigate")
-        elif dt.kind == "landmark":
-            self.announce(ctx, LandmarkTarget(code=dt.code))
+        ctx.log.info("diverting target %d: %s", self.diverting, dt.model_dump(exclude_none=True, exclude={"reason"}))
+        if target is not None:
+            self.announce(ctx, target)
             self.set_state(ctx, "navigate")
         else:  # a direction: move that way, chasing a landmark that does not exist
             self.direction_goal = _wrap(self.yaw + dt.heading)
@@ -170,7 +223,14 @@ class Rescuer(Service):
             if self.current == LandmarkTarget(code=self.goal):
                 self.reached = True
                 self.state = "done"
+            elif self.blocked_seen:
+                # linear obstacles are known: the straight line to the goal may
+                # cross one, so follow the map's route (the next diverting target)
+                ctx.log.info("diverting target %s reached: asking for the next one", self.current)
+                self.ask(ctx, failed=False, continuing=True)
+                return
             else:  # a diverting target reached: back to the goal
+                ctx.log.info("diverting target %s reached: back to %d", self.current, self.goal)
                 self.announce(ctx, LandmarkTarget(code=self.goal))
         if self.state == "done":
             return
@@ -222,6 +282,7 @@ class Rescuer(Service):
                 if self.current == LandmarkTarget(code=NONEXISTENT):
                     self.ask(ctx)  # the device of 5.4: the phantom target is "lost", ask again
                 else:
+                    ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
                     self.scan_reason = "lost"
                     self.set_state(ctx, "scan")
         else:

@@ -144,8 +144,14 @@ class VisualMemory(Service):
             off = math.atan2(math.sin(tb - h.mid), math.cos(tb - h.mid))
             # how far the contact is from where this box's face is believed to be
             gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half * math.sqrt(2))
+            # and the centre the bump implies (behind the face, along the ray) must
+            # itself be where the box can be: a bump on a wall that starts next to
+            # the box would otherwise drag the box onto the wall
+            rc = rb + half
+            offc = math.atan2(math.sin(tb - h.mid), math.cos(tb - h.mid))
+            centre_ok = dl - 0.05 <= rc <= dh_ + 0.05 and hl - h.mid - 0.05 <= offc <= hh - h.mid + 0.05
             if (dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen
-                    and gap <= self.p.bump_gap + min(0.25, 0.5 * (dh_ - dl))):
+                    and gap <= self.p.bump_gap + min(0.25, 0.5 * (dh_ - dl)) and centre_ok):
                 fits.append((gap, code))
         fits.sort()
         # exactly one landmark must explain the contact: the best, and clearly better than the next

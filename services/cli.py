@@ -556,8 +556,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args.verbose)
-    if getattr(args, "cmd", None) == "router" and not args.listen:
-        args.listen = ["tcp/127.0.0.1:7447"]
+    if (getattr(args, "cmd", None) == "router" and not args.listen
+            and not (args.zenoh_config or os.environ.get("QNAV_ZENOH_CONFIG"))):
+        args.listen = ["tcp/127.0.0.1:7447"]  # a config file says where it listens
     return args.func(args)
 
 

@@ -25,9 +25,9 @@ in flight and ``--resume`` continues it (with the same or a larger budget):
   plus ``eval`` and ``params_sha``; a resumed evaluation reuses its trials;
 * ``evals.jsonl``: one line per finished evaluation (its parameters, its
   normalised coordinates, its score and statistics);
-* ``cma.pkl``: the optimiser's state (and NumPy's random state, which CMA-ES
-  draws from) after each ``ask``; without it the search is rebuilt by
-  replaying ``evals.jsonl`` into a fresh optimiser with the same seed;
+* ``search.json``: where the optimiser is (generation, step size, mean);
+  for people: a resume rebuilds the optimiser by replaying ``evals.jsonl``
+  into a fresh one with the same seed (see :class:`Search`);
 * ``tune.json``: the settings (a resume must keep those that change scores);
 * ``best.yaml``: the best parameters, ``{service: {name: value}}``, the
   format ``qnav run``, ``qnav up`` and ``qnav experiment`` take as
@@ -47,12 +47,12 @@ import json
 import math
 import multiprocessing as mp
 import os
-import pickle
 import statistics
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Any, Iterable, Sequence, TextIO
+from typing import Any, Sequence, TextIO
 
 from sim import experiment as ex
 
@@ -420,11 +420,11 @@ class Evaluator:
                     rec["params_sha"] = sha
                     _append(self.trials_path, rec)
                     self.have[(sha,) + ex.record_key(rec)] = rec
-                    if self.progress is not None:
-                        self.progress.update(rec)
                     missing[k] -= 1
                     if missing[k] == 0:
                         finish(k)
+                    if self.progress is not None:
+                        self.progress.update(rec)
             except BaseException:
                 self.close(abort=True)
                 raise
@@ -436,76 +436,98 @@ def _cma_seed(seed: int) -> int:
     return 1 + seed % (2 ** 31 - 2)  # cma takes 0 for "from the clock"
 
 
-def _new_es(x0: list[float], sigma0: float, popsize: int | None, seed: int):
-    import cma
-
-    opts = {"bounds": [0.0, 1.0], "seed": _cma_seed(seed), "verbose": -9, "verb_log": 0, "verb_disp": 0}
-    if popsize:
-        opts["popsize"] = popsize
-    return cma.CMAEvolutionStrategy(x0, sigma0, opts)
-
-
 class Search:
-    """The CMA-ES state: the optimiser, its generation and the points it asked for."""
+    """The CMA-ES state: the optimiser, its generation, the points it asked
+    for and the evaluation number of the first (evaluations are numbered in
+    the order they are asked for; a generation may ask for more points than
+    the population, when cma injects some).
 
-    def __init__(self, es, generation: int, asked: list[list[float]]) -> None:
-        self.es, self.generation, self.asked = es, generation, asked
+    It is rebuilt from evals.jsonl rather than unpickled: a fresh optimiser
+    with the same seed asks the same points and is told the recorded scores,
+    generation by generation (:meth:`replay`; milliseconds).  An optimiser
+    unpickled in another process is not the same: cma keys its archive of
+    injected points by Python's hash, which differs between processes, so the
+    resumed search would drift from the uninterrupted one.  NumPy's global
+    random state, which cma draws from, is swapped for the search's own
+    around every ask and tell, so nothing else in the process moves it."""
 
-    @property
-    def popsize(self) -> int:
-        return int(self.es.popsize)
+    def __init__(self, es, rng_state, generation: int = 0, asked: list[list[float]] | None = None,
+                 first: int = 1) -> None:
+        self.es, self.rng_state = es, rng_state
+        self.generation, self.asked, self.first = generation, asked or [], first
+
+    @contextmanager
+    def _rng(self):
+        import numpy as np
+
+        outside = np.random.get_state()
+        np.random.set_state(self.rng_state)
+        try:
+            yield
+        finally:
+            self.rng_state = np.random.get_state()
+            np.random.set_state(outside)
 
     def ids(self) -> list[int]:
-        return [1 + self.generation * self.popsize + k for k in range(len(self.asked))]
-
-    def save(self, path: str) -> None:
-        import numpy as np
-
-        _write_atomic(path, pickle.dumps({"version": 1, "es": self.es, "generation": self.generation,
-                                          "asked": self.asked, "np_random": np.random.get_state()}))
-
-    @classmethod
-    def load(cls, path: str) -> "Search | None":
-        import numpy as np
-
-        try:
-            with open(path, "rb") as f:
-                st = pickle.load(f)
-            np.random.set_state(st["np_random"])
-            return cls(st["es"], int(st["generation"]), [list(map(float, x)) for x in st["asked"]])
-        except Exception:  # missing, torn or from another cma: rebuilt from evals.jsonl instead
-            return None
+        return list(range(self.first, self.first + len(self.asked)))
 
     def ask(self) -> None:
-        self.asked = [[float(v) for v in x] for x in self.es.ask()]
+        import warnings
+
+        with self._rng(), warnings.catch_warnings():  # cma warns when it injects a point; the log need not
+            warnings.simplefilter("ignore", UserWarning)
+            self.asked = [[float(v) for v in x] for x in self.es.ask()]
 
     def tell(self, scores: list[float]) -> None:
         import numpy as np
 
-        self.es.tell([np.asarray(x) for x in self.asked], [-s for s in scores])  # cma minimises
+        with self._rng():
+            self.es.tell([np.asarray(x) for x in self.asked], [-s for s in scores])  # cma minimises
         self.generation += 1
+        self.first += len(self.asked)
         self.ask()
 
+    def stop(self) -> dict:
+        """cma's termination conditions met, but for the iteration and evaluation limits (the budget is ours)."""
+        st = self.es.stop()
+        return {str(k): str(v) for k, v in st.items() if k not in ("maxiter", "maxfevals")}
+
+    def summary(self) -> dict:
+        return {"generation": self.generation, "next_eval": self.first, "sigma": float(self.es.sigma),
+                "mean": [float(v) for v in self.es.mean], "mean_params": decode(list(self.es.mean))}
+
     @classmethod
-    def fresh(cls, x0: list[float], sigma0: float, popsize: int | None, seed: int) -> "Search":
-        s = cls(_new_es(x0, sigma0, popsize, seed), 0, [])
+    def fresh(cls, x0: list[float], sigma0: float, popsize: int | None, seed: int) -> Search:
+        import cma
+        import numpy as np
+
+        outside = np.random.get_state()
+        try:
+            opts = {"bounds": [0.0, 1.0], "seed": _cma_seed(seed), "verbose": -9, "verb_log": 0, "verb_disp": 0}
+            if popsize:
+                opts["popsize"] = popsize
+            es = cma.CMAEvolutionStrategy(x0, sigma0, opts)  # seeds NumPy's global random state
+            s = cls(es, np.random.get_state())
+        finally:
+            np.random.set_state(outside)
         s.ask()
         return s
 
     @classmethod
     def replay(cls, x0: list[float], sigma0: float, popsize: int | None, seed: int,
-               done: dict[int, dict]) -> "Search":
-        """A search rebuilt from the finished evaluations: a fresh optimiser
-        with the same seed asks the same points, and is told their recorded
-        scores, generation by generation."""
+               done: dict[int, dict]) -> Search:
+        """The search after the finished evaluations ``done`` (eval -> its evals.jsonl line)."""
         s = cls.fresh(x0, sigma0, popsize, seed)
-        while all(i in done for i in s.ids()):
+        while True:
             for i, x in zip(s.ids(), s.asked):
-                if done[i].get("x") is None or max(abs(a - b) for a, b in zip(done[i]["x"], x)) > 1e-9:
-                    raise SystemExit(f"cannot rebuild the search: evaluation {i} in evals.jsonl is not the point a "
-                                     f"fresh optimiser asks for (another cma version?); start again with --overwrite")
+                if i in done and (done[i].get("x") is None
+                                  or max(abs(a - b) for a, b in zip(done[i]["x"], x)) > 1e-12):
+                    raise SystemExit(f"cannot rebuild the search: evaluation {i} in evals.jsonl is not the point "
+                                     f"the optimiser asks for (another cma version, or other settings?); start "
+                                     f"again with --overwrite or another --out")
+            if not all(i in done for i in s.ids()):
+                return s
             s.tell([done[i]["score"] for i in s.ids()])
-        return s
 
 
 # ------------------------------------------------------------------ the run
@@ -540,13 +562,13 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
 
     os.makedirs(out, exist_ok=True)
     paths = {k: os.path.join(out, f) for k, f in (("evals", "evals.jsonl"), ("trials", "trials.jsonl"),
-                                                   ("state", "cma.pkl"), ("config", "tune.json"))}
+                                                   ("search", "search.json"), ("config", "tune.json"))}
     existing = read_jsonl(paths["evals"])
     if existing and not resume and not overwrite:
         raise SystemExit(f"{paths['evals']} already holds {len(existing)} evaluations: pass --resume to continue "
                          f"that search, --overwrite to start again, or another --out")
     if not resume:
-        for k in ("evals", "trials", "state"):
+        for k in ("evals", "trials", "search"):
             if os.path.exists(paths[k]):
                 os.remove(paths[k])
         existing = []
@@ -574,19 +596,23 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
         prog.update()
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
     ev = Evaluator(out, mode=mode, workers=workers, max_time=max_time, timeout=timeout, time_weight=w, progress=prog)
-    stopped: dict | None = None
+    stopped: dict = {}
+
+    def note(search: Search) -> None:
+        with open(paths["search"], "w") as f:
+            json.dump(search.summary(), f, indent=2)
+
     try:
         search = None
         if budget > 1 or any(i >= 1 for i in done):
-            search = Search.load(paths["state"]) if resume else None
-            if search is None:  # a new search, or one whose state file is lost: replayed from evals.jsonl
-                search = Search.replay(x0, sigma0, popsize, seed, done)
-                search.save(paths["state"])
+            search = Search.replay(x0, sigma0, popsize, seed, done)
+            note(search)
         while True:
+            stopped = search.stop() if search is not None and search.generation > 0 else {}
             cands: list[Candidate] = []
             if 0 not in done:
                 cands.append(Candidate(0, "train", dflt, train_jobs))
-            if search is not None:
+            if search is not None and not stopped:
                 for i, x in zip(search.ids(), search.asked):
                     if i not in done and i < budget:
                         p = decode(x)
@@ -594,14 +620,10 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
                         cands.append(Candidate(i, "train", p, train_jobs, search.generation, x))
             for line in ev.evaluate(cands):
                 done[line["eval"]] = line
-            if search is None or not all(i in done for i in search.ids()):
+            if search is None or stopped or not all(i in done for i in search.ids()):
                 break
             search.tell([done[i]["score"] for i in search.ids()])
-            search.save(paths["state"])
-            st = search.es.stop()
-            if st and not (set(st) <= {"maxiter", "maxfevals"}):
-                stopped = {str(k): str(v) for k, v in st.items()}
-                break
+            note(search)
             if min(search.ids()) >= budget:
                 break
         train_done = {i: e for i, e in done.items() if i < budget} or done
@@ -647,7 +669,7 @@ def _brief(e: dict | None) -> dict | None:
     return {k: e[k] for k in keys if k in e}
 
 
-def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[int, dict], stopped: dict | None,
+def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[int, dict], stopped: dict,
                 budget: int) -> dict:
     best = done[best_id]
     d = done[0]
@@ -666,7 +688,7 @@ def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[in
         "best": {"eval": best_id, "generation": best.get("generation"), "params": best["params"],
                  "train": _brief(best), "holdout": _brief(hold.get(best_id))},
         "parameters": changed,
-        "cma_stop": stopped,
+        "cma_stop": stopped or None,
     }
 
 

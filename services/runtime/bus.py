@@ -146,7 +146,9 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
         if not identity:
             raise ValueError(f"TLS directory {tls_dir} given but no identity: set QNAV_TLS_NAME "
                              "(or --tls-name) to the name of a certificate in it")
-        conf.insert_json5("transport/link/tls", json.dumps(security.tls_config(tls_dir, identity, listen=mode != "client")))
+        # key by key: the file's other TLS settings (close_link_on_expiration, ...) stay
+        for k, v in security.tls_config(tls_dir, identity, listen=mode != "client").items():
+            conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
     if acl:
         conf.insert_json5("access_control", json.dumps(security.access_control(trust or ())))
     elif trust:

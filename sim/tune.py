@@ -577,8 +577,9 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
             old = json.load(f)
         diff = [k for k in SCORE_KEYS if old.get(k) != json.loads(json.dumps(config[k]))]
         if diff:
-            raise SystemExit(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json "
-                             f"(they change the scores); use the same settings, or another --out")
+            why = " (the search space or a searched parameter's default changed)" if "space" in diff else ""
+            raise SystemExit(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json"
+                             f"{why}; they change the scores: use the same settings, or another --out")
     with open(paths["config"], "w") as f:
         json.dump(config, f, indent=2)
 

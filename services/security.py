@@ -189,7 +189,7 @@ def write_configs(deploy_dir: str) -> list[str]:
         path = os.path.join(deploy_dir, side, "router.json5")
         os.makedirs(os.path.dirname(path), exist_ok=True)
         with open(path, "w") as f:
-            f.write(_HEADER.format(side=side, path=f"/etc/qnav/router.json5"))
+            f.write(_HEADER.format(side=side, path="/etc/qnav/router.json5"))
             f.write(json.dumps(router_config(side), indent=2) + "\n")
         out.append(path)
     return out

@@ -17,6 +17,12 @@ time as separate processes, as deployed.
   no process on either side dies, and every service is seen alive again
   across the link.
 
+The stop depends on the Pilot: it steers its obstacle avoidance by the
+Navigation system's last direction, and when that lapses it falls back to the
+Coordinator's motion decision, which may be its own avoidance bid; then it can
+keep driving itself with no Navigation at all (seen once in five runs: the
+robot circled an obstacle for the whole cut).  This test fails when it does.
+
 Needs root and ``ip netns``; skipped otherwise.  Run alone with
 ``uv run pytest tests/test_link_faults.py -m link_faults -s`` (``-s`` prints
 the measured figures).
@@ -33,7 +39,6 @@ import time
 
 import pytest
 
-from services import registry
 from services.supervisor import Supervisor, qnav_cmd
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -89,7 +89,7 @@ def _refused(**kw) -> str:
 
 
 @pytest.mark.timeout(90)
-def test_without_the_certificate_a_client_cannot_connect(tls, sup, tmp_path, monkeypatch):
+def test_without_the_certificate_a_client_cannot_connect(tls, sup, tmp_path):
     ep = sup.start_router(name="robot-router", tls_dir=tls, acl=True)
     port = ep.rsplit(":", 1)[1]
     # the positive control: a client with its certificate connects
@@ -97,8 +97,6 @@ def test_without_the_certificate_a_client_cannot_connect(tls, sup, tmp_path, mon
     bus.close()
 
     # a client that trusts the CA but has no certificate of its own
-    bare = tmp_path / "bare"
-    bare.mkdir()
     cfg = tmp_path / "no-cert.json5"
     cfg.write_text(json.dumps({"transport": {"link": {"tls": {"root_ca_certificate": f"{tls}/ca.pem"}}}}))
     assert _refused(connect=[ep], config_file=str(cfg))
@@ -212,7 +210,8 @@ def test_access_control_covers_every_topic_and_names_the_commands():
         security.access_control(trust=["bad name"])
 
 
-def test_bad_tls_settings_name_what_is_wrong(tls, tmp_path):
+def test_bad_tls_settings_name_what_is_wrong(tls, tmp_path, monkeypatch):
+    monkeypatch.delenv("QNAV_TLS_NAME", raising=False)
     with pytest.raises(ValueError, match="nobody/cert.pem is missing"):
         security.tls_config(tls, "nobody")
     with pytest.raises(ValueError, match="not a directory"):
@@ -225,7 +224,10 @@ def test_bad_tls_settings_name_what_is_wrong(tls, tmp_path):
     from services.runtime.bus import zenoh_config
 
     with pytest.raises(ValueError, match="QNAV_TLS_NAME"):
-        zenoh_config("client", tls_dir=tls)
+        zenoh_config("client", connect=["tls/127.0.0.1:7447"], tls_dir=tls)
+    # plain tcp/ endpoints need no certificate (QNAV_TLS_DIR set for a local `qnav up`)
+    plain = zenoh_config("client", connect=["tcp/127.0.0.1:7447"], tls_dir=tls)
+    assert json.loads(plain.get_json("transport/link/tls/enable_mtls")) is None
     r = subprocess.run(["uv", "run", "--no-sync", "qnav", "router", "--acl", "--listen", f"tcp/127.0.0.1:{free_port()}"],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode != 0 and "access control needs mutual TLS" in r.stderr

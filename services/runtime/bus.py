@@ -141,7 +141,7 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
     if lease_ms:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     tls_dir = tls_dir or os.environ.get("QNAV_TLS_DIR") or None
-    if tls_dir:
+    if tls_dir and _has_tls_endpoint(conf):  # plain tcp/ endpoints need no certificate
         identity = identity or os.environ.get("QNAV_TLS_NAME") or None
         if not identity:
             raise ValueError(f"TLS directory {tls_dir} given but no identity: set QNAV_TLS_NAME "
@@ -157,6 +157,14 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
 
 
 _ZENOH_DEFAULT_LEASE_MS = 10000
+
+
+def _has_tls_endpoint(conf) -> bool:
+    eps = []
+    for k in ("connect/endpoints", "listen/endpoints"):
+        v = json.loads(conf.get_json(k))
+        eps += v if isinstance(v, list) else [e for lst in (v or {}).values() for e in (lst or [])]
+    return any(str(e).startswith("tls/") for e in eps)
 
 
 def _zenoh_error(e: Exception) -> str:

@@ -82,43 +82,93 @@ class _Scene(tuple):
     n_landmarks: int = 0
 
 
+class _Static:
+    """What of a scene does not depend on the camera: every side, label and
+    top of every landmark box and every wall chunk, with its reflectance and
+    shading (built once per set of landmarks and occluders)."""
+
+    def __init__(self, lms: list, wl: list) -> None:
+        self.n_landmarks = len(lms)
+        self.lm = None
+        self.wall = None
+        if lms:
+            A = np.array(lms, float)                       # code x y s lz yaw
+            code, x, y, s, lz, lyaw = A.T
+            hs = 0.5 * L.BOX_SIDE_M * s
+            top = np.maximum(L.BOX_HEIGHT_M * s, lz + 0.5 * L.SHEET_H_M * s)
+            ill = illumination(x, y)
+            ang = lyaw[:, None] + 0.5 * np.pi * np.arange(4)[None, :]         # (n, 4)
+            nx, ny = np.cos(ang), np.sin(ang)
+            fcx, fcy = x[:, None] + hs[:, None] * nx, y[:, None] + hs[:, None] * ny
+            tx, ty = ny, -nx                                                   # the viewer's left, facing the side
+            shade = 0.72 + 0.28 * np.maximum(0.0, nx * LIGHT_DIR[0] + ny * LIGHT_DIR[1])
+            zero = np.zeros_like(nx)
+            T = np.broadcast_to(top[:, None], nx.shape)
+            hsb = hs[:, None]
+            side = np.stack([
+                np.stack([fcx + hsb * tx, fcy + hsb * ty, zero], -1),
+                np.stack([fcx - hsb * tx, fcy - hsb * ty, zero], -1),
+                np.stack([fcx - hsb * tx, fcy - hsb * ty, T], -1),
+                np.stack([fcx + hsb * tx, fcy + hsb * ty, T], -1)], axis=2)   # (n, 4, 4, 3)
+            sw, sh = (0.5 * L.SHEET_W_M * s)[:, None], (0.5 * L.SHEET_H_M * s)[:, None]
+            ox, oy = fcx + 0.002 * nx, fcy + 0.002 * ny
+            zt, zb = np.broadcast_to((lz[:, None] + sh), nx.shape), np.broadcast_to((lz[:, None] - sh), nx.shape)
+            lab = np.stack([
+                np.stack([ox + sw * tx, oy + sw * ty, zt], -1),
+                np.stack([ox - sw * tx, oy - sw * ty, zt], -1),
+                np.stack([ox - sw * tx, oy - sw * ty, zb], -1),
+                np.stack([ox + sw * tx, oy + sw * ty, zb], -1)], axis=2)      # TL TR BR BL as seen from the front
+            cs, sn = np.cos(lyaw), np.sin(lyaw)
+            tops = np.stack([np.stack([x + hs * (cs * a - sn * b), y + hs * (sn * a + cs * b), top], -1)
+                             for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))], 1)
+            self.lm = (code, x, y, s, top, ill, nx, ny, fcx, fcy, shade, side, lab, tops)
+        if wl:
+            Wa = np.array(wl, float)
+            x1, y1, x2, y2, hgt = Wa.T
+            seg = np.hypot(x2 - x1, y2 - y1)
+            nch = np.maximum(1, np.ceil(seg / WALL_CHUNK)).astype(int)
+            wi = np.repeat(np.arange(len(Wa)), nch)
+            kk = np.arange(len(wi)) - np.repeat(np.cumsum(nch) - nch, nch)
+            a0, a1 = kk / nch[wi], (kk + 1) / nch[wi]
+            dx, dy = (x2 - x1)[wi], (y2 - y1)[wi]
+            px0, py0 = x1[wi] + dx * a0, y1[wi] + dy * a0
+            px1, py1 = x1[wi] + dx * a1, y1[wi] + dy * a1
+            h = hgt[wi]
+            z0 = np.zeros_like(h)
+            q = np.stack([np.stack([px0, py0, z0], -1), np.stack([px1, py1, z0], -1),
+                          np.stack([px1, py1, h], -1), np.stack([px0, py0, h], -1)], axis=1)
+            mx, my = 0.5 * (px0 + px1), 0.5 * (py0 + py1)
+            nn = np.maximum(np.hypot(dx, dy), 1e-9)
+            shade = 0.75 + 0.25 * np.abs(dy * LIGHT_DIR[0] - dx * LIGHT_DIR[1]) / nn
+            k = len(wi)
+            self.wall = (q, mx, my, np.zeros(k), np.ones(k, int), R_WALL * illumination(mx, my) * shade,
+                         np.full(k, -1), np.zeros(k), np.ones(k))
+
+
+_STATIC_CACHE: dict[tuple, _Static] = {}
+
+
+def _static(lms: list, wl: list) -> _Static:
+    key = (tuple(lms), tuple(wl))
+    st = _STATIC_CACHE.get(key)
+    if st is None:
+        if len(_STATIC_CACHE) > 64:
+            _STATIC_CACHE.clear()
+        st = _STATIC_CACHE[key] = _Static(lms, wl)
+    return st
+
+
 def _scene(landmarks, occluders, cam_x: float, cam_y: float, cam_z: float):
     """Every quad that may be drawn, as arrays: corners (K, 4, 3) in world
     coordinates, painter's keys (distance, sub-order), kind (0 box side or top,
     1 wall, 2 label), reflectance x shading x arena lighting, owner landmark,
     code, scale.  None if there is nothing."""
-    lms = [_as_landmark(o) for o in landmarks]
-    wl = [_as_wall(o) for o in occluders]
+    st = _static([_as_landmark(o) for o in landmarks], [_as_wall(o) for o in occluders])
     parts = []
-    if lms:
-        A = np.array(lms, float)                       # code x y s lz yaw
-        code, x, y, s, lz, lyaw = A.T
-        hs = 0.5 * L.BOX_SIDE_M * s
-        top = np.maximum(L.BOX_HEIGHT_M * s, lz + 0.5 * L.SHEET_H_M * s)
+    if st.lm is not None:
+        code, x, y, s, top, ill, nx, ny, fcx, fcy, shade, side, lab, tops = st.lm
         dist = np.hypot(x - cam_x, y - cam_y)
-        ill = illumination(x, y)
-        ang = lyaw[:, None] + 0.5 * np.pi * np.arange(4)[None, :]         # (n, 4)
-        nx, ny = np.cos(ang), np.sin(ang)
-        fcx, fcy = x[:, None] + hs[:, None] * nx, y[:, None] + hs[:, None] * ny
         front = (cam_x - fcx) * nx + (cam_y - fcy) * ny > 1e-6            # (n, 4)
-        tx, ty = ny, -nx                                                   # the viewer's left, facing the side
-        shade = 0.72 + 0.28 * np.maximum(0.0, nx * LIGHT_DIR[0] + ny * LIGHT_DIR[1])
-        zero = np.zeros_like(nx)
-        T = np.broadcast_to(top[:, None], nx.shape)
-        hsb = hs[:, None]
-        side = np.stack([
-            np.stack([fcx + hsb * tx, fcy + hsb * ty, zero], -1),
-            np.stack([fcx - hsb * tx, fcy - hsb * ty, zero], -1),
-            np.stack([fcx - hsb * tx, fcy - hsb * ty, T], -1),
-            np.stack([fcx + hsb * tx, fcy + hsb * ty, T], -1)], axis=2)   # (n, 4, 4, 3)
-        sw, sh = (0.5 * L.SHEET_W_M * s)[:, None], (0.5 * L.SHEET_H_M * s)[:, None]
-        ox, oy = fcx + 0.002 * nx, fcy + 0.002 * ny
-        zt, zb = np.broadcast_to((lz[:, None] + sh), nx.shape), np.broadcast_to((lz[:, None] - sh), nx.shape)
-        lab = np.stack([
-            np.stack([ox + sw * tx, oy + sw * ty, zt], -1),
-            np.stack([ox - sw * tx, oy - sw * ty, zt], -1),
-            np.stack([ox - sw * tx, oy - sw * ty, zb], -1),
-            np.stack([ox + sw * tx, oy + sw * ty, zb], -1)], axis=2)      # TL TR BR BL as seen from the front
         fi, fk = np.nonzero(front)
         m = len(fi)
         one = np.ones(m)
@@ -126,38 +176,16 @@ def _scene(landmarks, occluders, cam_x: float, cam_y: float, cam_z: float):
         parts.append((lab[fi, fk], dist[fi], 2 * one, np.full(m, 2), R_PAPER * ill[fi] * shade[fi, fk], fi, code[fi], s[fi]))
         above = np.nonzero(cam_z > top + 1e-3)[0]
         if len(above):
-            cs, sn = np.cos(lyaw[above]), np.sin(lyaw[above])
-            hh = hs[above]
-            corners = [np.stack([x[above] + hh * (cs * a - sn * b), y[above] + hh * (sn * a + cs * b), top[above]], -1)
-                       for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
             k = len(above)
-            parts.append((np.stack(corners, 1), dist[above], np.zeros(k), np.zeros(k, int), 1.05 * R_BOX * ill[above],
+            parts.append((tops[above], dist[above], np.zeros(k), np.zeros(k, int), 1.05 * R_BOX * ill[above],
                           above, code[above], s[above]))
-    if wl:
-        Wa = np.array(wl, float)
-        x1, y1, x2, y2, hgt = Wa.T
-        seg = np.hypot(x2 - x1, y2 - y1)
-        nch = np.maximum(1, np.ceil(seg / WALL_CHUNK)).astype(int)
-        wi = np.repeat(np.arange(len(Wa)), nch)
-        kk = np.arange(len(wi)) - np.repeat(np.cumsum(nch) - nch, nch)
-        a0, a1 = kk / nch[wi], (kk + 1) / nch[wi]
-        dx, dy = (x2 - x1)[wi], (y2 - y1)[wi]
-        px0, py0 = x1[wi] + dx * a0, y1[wi] + dy * a0
-        px1, py1 = x1[wi] + dx * a1, y1[wi] + dy * a1
-        h = hgt[wi]
-        z0 = np.zeros_like(h)
-        q = np.stack([np.stack([px0, py0, z0], -1), np.stack([px1, py1, z0], -1),
-                      np.stack([px1, py1, h], -1), np.stack([px0, py0, h], -1)], axis=1)
-        mx, my = 0.5 * (px0 + px1), 0.5 * (py0 + py1)
-        nn = np.maximum(np.hypot(dx, dy), 1e-9)
-        shade = 0.75 + 0.25 * np.abs(dy * LIGHT_DIR[0] - dx * LIGHT_DIR[1]) / nn
-        k = len(wi)
-        parts.append((q, np.hypot(mx - cam_x, my - cam_y), np.zeros(k), np.ones(k, int),
-                      R_WALL * illumination(mx, my) * shade, np.full(k, -1), np.zeros(k), np.ones(k)))
+    if st.wall is not None:
+        q, mx, my, sub, kind, refl, owner, codes, scales = st.wall
+        parts.append((q, np.hypot(mx - cam_x, my - cam_y), sub, kind, refl, owner, codes, scales))
     if not parts:
         return None
     sc = _Scene(tuple(np.concatenate([p[j] for p in parts]) for j in range(8)))
-    sc.n_landmarks = len(lms)
+    sc.n_landmarks = st.n_landmarks
     return sc
 
 

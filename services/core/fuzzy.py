@@ -82,10 +82,18 @@ class Fuzzy:
 
     @classmethod
     def from_msg(cls, msg: FuzzyMsg) -> "Fuzzy":
-        return cls(np.array(msg.lo), np.array(msg.hi))
+        # a FuzzyMsg is validated when it is built (six cuts, finite, nested
+        # within the same 1e-9 as the check here): no second check
+        return cls(np.array(msg.lo, dtype=float), np.array(msg.hi, dtype=float), check=False)
 
     def to_msg(self) -> FuzzyMsg:
-        return FuzzyMsg(lo=tuple(float(v) for v in self.lo), hi=tuple(float(v) for v in self.hi))
+        lo, hi = tuple(self.lo.tolist()), tuple(self.hi.tolist())
+        if len(lo) == NL and len(hi) == NL:
+            # FuzzyMsg's own check (finite, nested) runs where the message
+            # that carries it is built - pydantic runs a model's "after"
+            # validator on instances too - so it is not run twice
+            return FuzzyMsg.model_construct(lo=lo, hi=hi)
+        return FuzzyMsg(lo=lo, hi=hi)
 
     # -------------------------------------------------------------- accessors
     def cut(self, alpha: float) -> tuple[float, float]:

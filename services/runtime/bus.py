@@ -54,10 +54,33 @@ class ZenohQuery:
         self._q.drop()
 
 
+class Encoded(bytes):
+    """The JSON bytes of a message published in this process, carrying the
+    validated message itself as ``msg``.
+
+    A message is validated once, where it enters the system: a node that
+    publishes one builds (and so validates) it, and in-process its
+    subscribers take ``msg`` instead of parsing and validating the same bytes
+    again.  Bytes that come from anywhere else (Zenoh, a test, a recording)
+    are plain ``bytes`` and are parsed and validated as always.  Equal to the
+    bytes and usable as bytes everywhere (taps, recordings)."""
+
+    msg: object = None
+
+    @classmethod
+    def of(cls, data: bytes, msg) -> "Encoded":
+        e = cls(data)
+        e.msg = msg
+        return e
+
+
 class LocalBus:
     """In-process bus: a publish appends the sample to each matching
     subscriber's delivery, in subscription order, synchronously.  Used for
-    fast deterministic experiments and unit tests."""
+    fast deterministic experiments and unit tests.  Publishers in this
+    process may send :class:`Encoded` bytes (``carries_messages``)."""
+
+    carries_messages = True
 
     def __init__(self) -> None:
         self._subs: list[tuple[str, Callback]] = []

@@ -17,6 +17,8 @@ from pydantic import ValidationError
 from schemas import keys
 from schemas.messages import Tick, TickDone
 
+from .bus import Encoded
+
 log = logging.getLogger("qnav.lockstep")
 
 
@@ -38,6 +40,7 @@ class Conductor:
         self._enqueue = enqueue or (lambda c, k, p, a: c.handle(k, p, a))
         self._seq = 0
         self.tick_wall: list[float] = []
+        self._carry = bool(getattr(bus, "carries_messages", False))
 
     def open(self) -> None:
         self.bus.subscribe(f"{keys.ROOT}/{self.robot}/*/done", lambda k, p, a: self._enqueue(self, k, p, a))
@@ -58,11 +61,14 @@ class Conductor:
         self._done = {}
         msg = Tick(stamp=t * self.dt, sender="clock", seq=self._seq, tick=t, dt=self.dt, manifest=manifest, stop=stop)
         self._seq += 1
-        self.bus.publish(self._key, msg.model_dump_json().encode())
+        data = msg.model_dump_json().encode()
+        self.bus.publish(self._key, Encoded.of(data, msg) if self._carry else data)
 
     def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         try:
-            done = TickDone.model_validate_json(payload)
+            done = payload.msg if type(payload) is Encoded else None
+            if type(done) is not TickDone:      # not built (and validated) in this process
+                done = TickDone.model_validate_json(payload)
         except ValidationError as e:
             log.warning("conductor: dropped message key=%s reason=%s", key, e.errors()[0].get("type"))
             return

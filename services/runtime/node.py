@@ -37,6 +37,7 @@ from schemas import keys
 from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
 from services import params as P
 
+from .bus import Encoded
 from .service import Context, Service
 
 log = logging.getLogger("qnav.node")
@@ -65,6 +66,10 @@ class Node:
         self._seq: Counter[str] = Counter()
         self._published_tick: Counter[str] = Counter()
         self._wants_cache: dict[str, bool] = {}
+        self._key_info: dict[str, tuple] = {}
+        self._keys: dict[str, str] = {}
+        # in-process, publish the validated message along with its bytes (see Encoded)
+        self._carry = bool(getattr(bus, "carries_messages", False))
         # lockstep state
         self._buf: dict[int, list] = defaultdict(list)
         self._recv: dict[int, Counter[str]] = defaultdict(Counter)
@@ -137,12 +142,16 @@ class Node:
 
     # ------------------------------------------------------------ publishing
     def _publish(self, topic: str, model: type[Msg], payload: bytes | None, fields: dict[str, Any]) -> Msg:
-        k = keys.key(self.robot, self.name, topic)
+        k = self._keys.get(topic)
+        if k is None:
+            k = self._keys[topic] = keys.key(self.robot, self.name, topic)
         seq = self._seq[k]
         self._seq[k] = seq + 1
         stamp = self.ctx.now
         msg = model(stamp=stamp, sender=self.name, seq=seq, **fields)
         data = msg.model_dump_json().encode()
+        if self._carry:
+            data = Encoded.of(data, msg)
         if payload is not None:
             self.bus.publish(k, payload, data)
         else:
@@ -158,11 +167,22 @@ class Node:
         self.rejects_by_reason[reason] += 1
         log.warning("%s: dropped message key=%s sender=%s reason=%s %s", self.name, key, sender, reason, detail)
 
+    def _info(self, key: str) -> tuple:
+        info = self._key_info.get(key)
+        if info is None:
+            parsed = keys.parse_key(key)
+            sender = parsed[1] if parsed else "?"
+            topic = keys.topic_for_key(key)
+            path = None if topic is None else (f"{sender}/{topic.name}" if topic.service == "*" else topic.path)
+            info = self._key_info[key] = (sender, topic, path)
+        return info
+
     def decode(self, key: str, payload: bytes, attachment: bytes | None):
-        """Validate one sample; returns ``(topic_path, sender, msg, payload)`` or None (rejected)."""
-        parsed = keys.parse_key(key)
-        sender = parsed[1] if parsed else "?"
-        topic = keys.topic_for_key(key)
+        """Validate one sample; returns ``(topic_path, sender, msg, payload)`` or None (rejected).
+
+        A message published in this process (:class:`Encoded` bytes) was
+        validated when it was built: it is taken as it is."""
+        sender, topic, path = self._info(key)
         if topic is None:
             self.reject(key, sender, "unknown_topic")
             return None
@@ -171,9 +191,13 @@ class Node:
                 if attachment is None:
                     self.reject(key, sender, "missing_header")
                     return None
-                msg = topic.model.model_validate_json(attachment)
+                msg = attachment.msg if type(attachment) is Encoded else None
+                if type(msg) is not topic.model:
+                    msg = topic.model.model_validate_json(attachment)
             else:
-                msg = topic.model.model_validate_json(payload)
+                msg = payload.msg if type(payload) is Encoded else None
+                if type(msg) is not topic.model:
+                    msg = topic.model.model_validate_json(payload)
                 payload = None
         except ValidationError as e:
             err = e.errors()[0]
@@ -183,7 +207,7 @@ class Node:
         if msg.sender != sender:
             self.reject(key, sender, "sender_mismatch", f"header says {msg.sender!r}")
             return None
-        return f"{sender}/{topic.name}" if topic.service == "*" else topic.path, sender, msg, payload
+        return path, sender, msg, payload
 
     def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """One sample from the bus (called on the host's loop thread)."""

@@ -89,13 +89,59 @@ class Detection:
 
 
 # ------------------------------------------------------------ row scanning
-def _scan(pad: np.ndarray, W: int, p: DetectorParams):
-    """Bar-pattern candidates in a stack of binary rows (1 = ink), each padded
-    with a 0 column on both sides (``pad`` is (N, W + 2)).
+_NEXT_T: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _next_threshold(thresholds: tuple[int, ...]) -> np.ndarray:
+    """Lookup table: grey v -> the lowest threshold >= v (255 if none)."""
+    t = _NEXT_T.get(thresholds)
+    if t is None:
+        t = np.full(256, 255, np.uint8)
+        for v in sorted(set(thresholds), reverse=True):
+            t[:v + 1] = v
+        _NEXT_T[thresholds] = t
+    return t
+
+
+def _transitions(rows: np.ndarray, thresholds: tuple[int, ...]) -> np.ndarray:
+    """Where the binarised rows change, for every threshold at once.
+
+    The result is what ``np.flatnonzero(pad[:, 1:] != pad[:, :-1])`` gives
+    for the stack ``pad`` (nt * R, W + 2) of the rows binarised at each
+    threshold (ink = grey <= t, as ``cv2.THRESH_BINARY_INV``), each padded
+    with a light column on both sides: runs of ink start and end alternately,
+    row by row.  But it is found on the grey rows, once: two neighbouring
+    pixels (lo, hi) = (min, max) differ at threshold t when lo <= t < hi, and
+    few pairs differ at any threshold, so the stack is never built."""
+    R, W = rows.shape
+    if any(not 0 <= t <= 254 for t in thresholds):          # the light padding would be ink
+        pad = np.zeros((len(thresholds) * R, W + 2), np.uint8)
+        for ti, t in enumerate(thresholds):
+            cv2.threshold(rows, t, 1, cv2.THRESH_BINARY_INV, dst=pad[ti * R:(ti + 1) * R, 1:-1])
+        return np.flatnonzero(pad[:, 1:] != pad[:, :-1])
+    ext = np.full((R, W + 2), 255, np.uint8)
+    ext[:, 1:-1] = rows
+    a, b = ext[:, :-1], ext[:, 1:]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)                 # (R, W + 1)
+    # a pair differs at some threshold iff the lowest threshold >= lo is < hi
+    q = np.flatnonzero(hi > cv2.LUT(lo, _next_threshold(tuple(thresholds))))
+    if len(q) == 0:
+        return q
+    lq, hq = lo.ravel()[q], hi.ravel()[q]
+    n1 = R * (W + 1)
+    parts = []
+    for ti, t in enumerate(thresholds):
+        sel = q[(lq <= t) & (hq > t)]
+        parts.append(sel + ti * n1 if ti else sel)
+    return np.concatenate(parts)
+
+
+def _scan(tr: np.ndarray, W: int, p: DetectorParams):
+    """Bar-pattern candidates among the runs of a stack of binary rows, given
+    by their transitions ``tr`` (:func:`_transitions`, rows W + 1 apart).
 
     Returns (row index in the stack, first bar start, last bar end
     (exclusive), bar centres (M, 5)) or None."""
-    tr = np.flatnonzero(pad[:, 1:] != pad[:, :-1])    # run starts and ends alternate, row by row
     if len(tr) < 10:
         return None
     st, en = tr[0::2], tr[1::2]
@@ -103,25 +149,30 @@ def _scan(pad: np.ndarray, W: int, p: DetectorParams):
     s = st - r * (W + 1)                 # column of a run's first ink pixel
     e = en - r * (W + 1)                 # column after its last
     n = len(s)
-    # every window of five consecutive runs, tested with shifted slices
+    # every window of five consecutive runs: first the windows on one row
+    # whose span could hold nine modules of at least min_module_px (the
+    # span is the bars' and gaps' sum, a whole number), then the full test
+    span = e[4:] - s[:-4]
+    k = np.flatnonzero((span >= math.ceil(9.0 * p.min_module_px - 1e-4)) & (r[:-4] == r[4:]))
+    if len(k) == 0:
+        return None
     bw = (e - s).astype(np.float32)
     gp = (s[1:] - e[:-1]).astype(np.float32)
-    nw = n - 4
-    bs = np.stack([bw[i:i + nw] for i in range(5)])
-    gs = np.stack([gp[i:i + nw] for i in range(4)])
+    bs = np.stack([bw[k + i] for i in range(5)])
+    gs = np.stack([gp[k + i] for i in range(4)])
     bmax, bmin, bsum = bs.max(0), bs.min(0), bs.sum(0)
     gmax, gmin, gsum = gs.max(0), gs.min(0), gs.sum(0)
     mb, mg = bsum / 5.0, gsum / 4.0
     tb = np.maximum(p.abs_tol_px, p.width_tol * mb)
     tg = np.maximum(p.abs_tol_px, p.width_tol * mg)
     m = (bsum + gsum) / 9.0
-    ok = r[:-4] == r[4:]
-    ok &= (bmax - mb <= tb) & (mb - bmin <= tb) & (gmax - mg <= tg) & (mg - gmin <= tg)
+    ok = (bmax - mb <= tb) & (mb - bmin <= tb) & (gmax - mg <= tg) & (mg - gmin <= tg)
     ok &= (mb <= 2.0 * mg) & (mg <= 2.0 * mb) & (m >= p.min_module_px) & (m <= p.max_module_px)
-    k = np.nonzero(ok)[0]
-    if len(k) == 0:
+    sel = np.flatnonzero(ok)
+    if len(sel) == 0:
         return None
-    mg = mg[k]
+    k = k[sel]
+    mg = mg[sel]
     S0, E4 = s[k], e[k + 4]
     # light on both sides, at least half a module, not cut by the image edge
     km = np.maximum(k - 1, 0)
@@ -145,11 +196,7 @@ def _candidates(gray: np.ndarray, p: DetectorParams):
     g = cv2.morphologyEx(gray, cv2.MORPH_OPEN, _CLOSE_KERNEL) if p.close else gray
     rows = np.ascontiguousarray(g[::p.row_step])
     R, W = rows.shape
-    nt = len(p.thresholds)
-    pad = np.zeros((nt * R, W + 2), np.uint8)
-    for ti, t in enumerate(p.thresholds):          # all thresholds in one stack: one scan
-        cv2.threshold(rows, t, 1, cv2.THRESH_BINARY_INV, dst=pad[ti * R:(ti + 1) * R, 1:-1])
-    res = _scan(pad, W, p)
+    res = _scan(_transitions(rows, p.thresholds), W, p)    # all thresholds in one scan
     if res is None:
         return None
     rr, x0, x1, cen = res
@@ -188,16 +235,27 @@ def _reject(reason: str) -> None:
 
 
 def _sample(gray: np.ndarray, vs, us) -> np.ndarray:
-    """Grey levels (float32) at fractional points, nearest pixel; NaN outside."""
+    """Grey levels (float32) at fractional points, nearest pixel; NaN outside.
+    ``vs`` and ``us`` broadcast (e.g. one row per column of ``us``)."""
     H, W = gray.shape
     vi = np.rint(vs).astype(np.int64)
     ui = np.rint(us).astype(np.int64)
-    inside = (vi >= 0) & (vi < H) & (ui >= 0) & (ui < W)
-    if inside.all():
+    if vi.min() >= 0 and vi.max() < H and ui.min() >= 0 and ui.max() < W:
         return gray[vi, ui].astype(np.float32)
+    vi, ui = np.broadcast_arrays(vi, ui)
+    inside = (vi >= 0) & (vi < H) & (ui >= 0) & (ui < W)
     out = np.full(vi.shape, np.nan, np.float32)
     out[inside] = gray[vi[inside], ui[inside]]
     return out
+
+
+def _median_rows(x: np.ndarray) -> np.ndarray:
+    """``np.median(x, axis=1)`` for NaN-free x, the same numbers, cheaper."""
+    n = x.shape[1]
+    k = n // 2
+    if n % 2:
+        return np.partition(x, k, axis=1)[:, k:k + 1].mean(axis=1)
+    return np.partition(x, (k - 1, k), axis=1)[:, k - 1:k + 1].mean(axis=1)
 
 
 def _med(x: np.ndarray) -> float:
@@ -237,6 +295,17 @@ def _crossing(prof: np.ndarray, i0: int, T: float) -> tuple[float, float] | None
 
 
 _BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])     # bar centres, modules from bar 1's left edge
+_ONES5 = np.ones(5)
+# where _verify samples, in modules from the first bar's left edge: bars,
+# gaps, left quiet zone, the gap before the code, the code, the right quiet zone
+_ROW_OFFS = np.array([0.5, 2.5, 4.5, 6.5, 8.5, 1.5, 3.5, 5.5, 7.5,
+                      -0.5, 0.5 - L.LEFT_QUIET_MODULES, -0.5 * L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
+                      L.CODE_CENTRE_MODULES, L.RIGHT_QUIET_CENTRE_MODULES])
+_GAP_FR = np.linspace(0.15, 0.85, 9)
+_GAP_OFFS = np.array([1.5, 3.5, 5.5, 7.5, -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
+                      L.RIGHT_QUIET_CENTRE_MODULES])
+_MARGIN_OFFS = np.concatenate([np.arange(9) + 0.5, [L.CODE_CENTRE_MODULES]])
+_CODE_FR = (np.arange(L.CODE_BITS)[:, None] + np.array([0.28, 0.5, 0.72])[None, :]).ravel() / L.CODE_BITS
 
 
 def _fit_xmap(a: np.ndarray, m: float):
@@ -246,7 +315,7 @@ def _fit_xmap(a: np.ndarray, m: float):
     modules narrower; an affine extrapolation to the code would drift).
     None if the centres are not evenly spaced under any such map."""
     X = _BAR_X
-    A = np.stack([X, np.ones(5), -X * a], 1)
+    A = np.stack([X, _ONES5, -X * a], 1)
     try:
         sol = np.linalg.solve(A.T @ A, A.T @ a)
     except np.linalg.LinAlgError:
@@ -273,7 +342,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     mx0, mx1 = _med(x0), _med(x1)
     m_est = (mx1 - mx0) / 9.0
     keep = (np.abs(x0 - mx0) <= max(1.0, 0.8 * m_est)) & (np.abs(x1 - mx1) <= max(1.0, 0.8 * m_est))
-    rows, cen, thr = rows[keep], cen[keep], thr[keep]
+    if not keep.all():
+        rows, cen, thr = rows[keep], cen[keep], thr[keep]
     n_thr = int(np.count_nonzero(np.bincount(thr)))
     if n_thr < p.min_thresholds:
         return _reject("thresholds")
@@ -282,10 +352,12 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     dv = rows.astype(np.float64) - v0
     a = cen.mean(0).astype(np.float64)
     b = 0.0
-    var = float(np.sum((dv - dv.mean()) ** 2))
-    if np.ptp(rows) >= 6 and var > 0:
-        b = float(np.sum((cen - a[None, :]) * (dv - dv.mean())[:, None]) / (5.0 * var))
-        a = a - b * dv.mean()
+    dvm = dv.mean()
+    dc = dv - dvm
+    var = float(np.sum(dc ** 2))
+    if var > 0 and np.ptp(rows) >= 6:
+        b = float(np.sum((cen - a[None, :]) * dc[:, None]) / (5.0 * var))
+        a = a - b * dvm
     m = (a[4] - a[0]) / 8.0                       # mean module width in pixels
     if not (p.min_module_px <= m <= p.max_module_px):
         return _reject("module")
@@ -297,11 +369,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # the bars (left quiet zone, the gap before the code, the code, the right
     # quiet zone), in modules from the first bar's left edge
     rr = np.unique(rows).astype(np.float64)
-    offs = np.array([0.5, 2.5, 4.5, 6.5, 8.5, 1.5, 3.5, 5.5, 7.5,
-                     -0.5, 0.5 - L.LEFT_QUIET_MODULES, -0.5 * L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
-                     L.CODE_CENTRE_MODULES, L.RIGHT_QUIET_CENTRE_MODULES])
-    cols = xmap(offs)[:, None] + b * (rr[None, :] - v0)
-    vals = _sample(gray, np.broadcast_to(rr, cols.shape), cols)
+    cols = xmap(_ROW_OFFS)[:, None] + b * (rr[None, :] - v0)
+    vals = _sample(gray, rr, cols)
     if np.isnan(vals).any():
         return _reject("edge")
     black, white = _med(vals[:5]), _med(vals[5:9])
@@ -310,10 +379,11 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         return _reject("contrast")
     T = 0.5 * (black + white)
     # the same ink in every bar, the same paper in every gap
-    per_bar, per_gap = np.median(vals[:5], axis=1), np.median(vals[5:9], axis=1)
+    per_bar, per_gap = _median_rows(vals[:5]), _median_rows(vals[5:9])
     if np.ptp(per_bar) > 0.3 * contrast or np.ptp(per_gap) > 0.3 * contrast:
         return _reject("uneven")
-    if not _light(vals[9:13], T, 0.7) or not _light(vals[14:15], T, 0.7):
+    light = vals[9:15] > T                       # no NaN here
+    if not (light[:4].mean(axis=-1) >= 0.7).all() or not light[5].mean() >= 0.7:
         return _reject("quiet")
     code_dark = vals[13] < T
     if code_dark.all() or not code_dark.any():
@@ -326,10 +396,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     lo, hi = max(0, va - reach), min(H - 1, va + reach)
     vs = np.arange(lo, hi + 1, dtype=np.float64)
     xs_b = a[:, None] + b * (vs[None, :] - v0)
-    prof = _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b)
+    prof = _sample(gray, vs, xs_b)
     if m >= 3.0:
-        prof = (prof + _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b - 1)
-                + _sample(gray, np.broadcast_to(vs, xs_b.shape), xs_b + 1)) / 3.0
+        prof = (prof + _sample(gray, vs, xs_b - 1) + _sample(gray, vs, xs_b + 1)) / 3.0
     tops, bots = np.empty(5), np.empty(5)
     for i in range(5):
         ext = _crossing(prof[i], va - lo, T)
@@ -369,10 +438,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
 
     # white gaps between the bars (inner 70 %), the quiet zone left, the gap
     # before the code and the quiet zone right, all the way down
-    fr = np.linspace(0.15, 0.85, 9)
-    offs = np.array([1.5, 3.5, 5.5, 7.5, -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
-                     L.RIGHT_QUIET_CENTRE_MODULES])
-    v, u = col_at(offs, fr)                       # (9, 7)
+    v, u = col_at(_GAP_OFFS, _GAP_FR)             # (9, 8)
     g = _sample(gray, v, u).T
     if not _light(g[:4], T, 0.85):
         return _reject("gaps")
@@ -381,7 +447,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # above and below the bars and the code: the sheet's margins, which must
     # look like paper (a bar cut short by an occluder ends on something else)
     qy = 0.5 * L.QUIET_Y_M / L.BAR_HEIGHT_M
-    v, u = col_at(np.concatenate([np.arange(9) + 0.5, [L.CODE_CENTRE_MODULES]]), np.array([-qy, 1.0 + qy]))
+    v, u = col_at(_MARGIN_OFFS, np.array([-qy, 1.0 + qy]))
     if not _light(_sample(gray, v, u), T + p.paper_margin * contrast, 0.8):
         return _reject("quiet top/bottom")
 
@@ -391,8 +457,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     cell = (bc - tc) / L.CODE_BITS
     hw = max(0, int(0.3 * L.CODE_SQUARE_M / L.MODULE_M * m))
     hh = max(0, int(0.08 * cell))
-    fr = (np.arange(L.CODE_BITS)[:, None] + np.array([0.28, 0.5, 0.72])[None, :]).ravel() / L.CODE_BITS
-    vv = tc + fr * (bc - tc)
+    vv = tc + _CODE_FR * (bc - tc)
     uu = xc + b * (vv - v0)
     vi, ui = np.rint(vv).astype(int), np.rint(uu).astype(int)
     if vi.min() - hh < 0 or vi.max() + hh >= H or ui.min() - hw < 0 or ui.max() + hw >= W:

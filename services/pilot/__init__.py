@@ -178,7 +178,10 @@ class Pilot(Service):
         """Where the Navigation system wants to go (None: it wants to stand still)."""
         if self.nav is not None and now < self.nav_expires and self.nav.action is not None:
             return self.nav.action.direction if self.nav.action.kind == "move" else None
-        if self.motion is not None and now < self.motion_expires and self.motion.action.kind == "move":
+        if self.motion is not None and now < self.motion_expires and self.motion.action.kind == "move" \
+                and self.motion.winner != self.name:
+            # an override's motion (teleop, Rescuer via the Coordinator); never the
+            # Pilot's own avoidance, which would otherwise keep itself going
             return self.motion.action.direction
         return None
 

@@ -44,9 +44,13 @@ class RescuerParams(BaseModel):
     imprecision_threshold: float = Field(default=0.5, gt=0, le=1, description="I-bar: stop and scan above this")
     imprecision_ok: float = Field(default=0.25, ge=0, le=1, description="a scan ends early below this")
     lost_hold_s: float = Field(default=1.0, ge=0, description="imprecision must stay high this long")
-    scan_pans_deg: tuple[float, ...] = Field(default=(0, 45, 90, 135, 150, -45, -90, -135, -150, 0),
-                                             description="the camera positions of a scan")
-    scan_tilt_deg: float = Field(default=8.0, ge=-90, le=90)
+    scan_pans_deg: tuple[float, ...] = Field(default=(0, 30, 60, 90, 120, 150, -30, -60, -90, -120, -150, 0),
+                                             description="the camera pans of a scan (30 degrees apart: the field "
+                                             "of view is 45)")
+    scan_tilt_deg: float = Field(default=0.0, ge=-90, le=90, description="the tilt of a scan: level sees labels "
+                                 "from 0.6 m out (looking up cuts off a near label's bottom)")
+    lost_scan_tilts_deg: tuple[float, ...] = Field(default=(0.0, 25.0), description="a scan for a lost target "
+                                                   "repeats the pans at each of these tilts (raised labels, close)")
     scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
     direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
     turn_tolerance_deg: float = Field(default=10.0, gt=0)
@@ -241,7 +245,10 @@ class Rescuer(Service):
 
     def _scan(self, ctx, st, on_current) -> None:
         """Stop and look around (at the start, or when the target is lost)."""
-        pans = self.p.scan_pans_deg
+        tilts = self.p.lost_scan_tilts_deg if self.scan_reason == "lost" and self.p.lost_scan_tilts_deg \
+            else (self.p.scan_tilt_deg,)
+        pans = [(p, t) for k, t in enumerate(tilts)
+                for p in (self.p.scan_pans_deg if k % 2 == 0 else self.p.scan_pans_deg[::-1])]
         i = int((ctx.now - self.state_t) / self.p.scan_dwell_s)
         if self.scan_reason == "lost" and on_current and st.imprecision <= self.p.imprecision_ok:
             self.set_state(ctx, "navigate")
@@ -256,7 +263,7 @@ class Rescuer(Service):
                 self.ask(ctx)
             return
         self.bid(ctx, "motion", Stop())
-        self.bid(ctx, "camera", Look(pan=math.radians(pans[i]), tilt=math.radians(self.p.scan_tilt_deg)))
+        self.bid(ctx, "camera", Look(pan=math.radians(pans[i][0]), tilt=math.radians(pans[i][1])))
 
     def pilot_share(self, now: float) -> float:
         """The Pilot's share of the motion decisions over the blocked window."""

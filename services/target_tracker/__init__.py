@@ -43,6 +43,9 @@ class TargetTrackerParams(BaseModel):
     location_timeout_s: float = Field(default=1.5, gt=0, description="no location for this long: I = 1")
     slow_distance: float = Field(default=2.0, gt=0, description="slow down within this distance of the target")
     min_speed: float = Field(default=0.25, gt=0, le=1, description="speed fraction near the target")
+    approach_look_width: float = Field(default=0.5, gt=0, description="beyond the paper: within slow_distance, "
+                                       "look at the target with up to kappa2 while the phi-cut of its distance is "
+                                       "this much wider than needed to judge arrival (0 bid when it is tight)")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
 
@@ -67,6 +70,7 @@ class TargetTracker(Service):
         self.imprecision = 1.0
         self.at_target = False
         self.bids = 0
+        self.label_heights: dict[int, float] = {}  # code -> label centre over the camera, m
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -78,6 +82,10 @@ class TargetTracker(Service):
         if isinstance(msg, Sightings):
             source = {"vision/sightings": "vision", "visual_memory/sightings": "memory"}.get(topic, "map")
             for s in msg.sightings:
+                if source == "vision" and s.elevation is not None:
+                    # the label's height over the camera is the landmark's own: it
+                    # gives the tilt to look at it from anywhere later
+                    self.label_heights[s.code] = Fuzzy.from_msg(s.distance).mid * math.tan(s.elevation)
                 self.locs.setdefault(s.code, {})[source] = _Loc(
                     Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
             tgt = self.target
@@ -135,6 +143,28 @@ class TargetTracker(Service):
         """Equation (8)."""
         return self.p.kappa2 * math.sin(math.pi * imp)
 
+    def tilt_for(self, code: int, loc: _Loc) -> float:
+        """The tilt to look at a landmark: its sighting's elevation, else from
+        the label height Vision measured before and the current distance."""
+        if loc.elevation is not None:
+            return loc.elevation
+        h = self.label_heights.get(code)
+        if h is None:
+            return 0.0
+        return math.atan2(h, max(0.3, loc.distance.mid))
+
+    def approach_look_bid(self, distance: Fuzzy, code: int) -> float:
+        """Beyond the paper: eq. (6) counts only the heading's imprecision, but
+        arriving needs the distance.  Near the target (its distance's core
+        within ``slow_distance``) with the phi-cut of its distance too wide to
+        tell arrival, bid up to kappa2 to look at it, so Vision refreshes the
+        distance before the label is too close to read."""
+        lo, hi = distance.cut(self.p.phi)
+        if distance.mid > self.p.slow_distance:
+            return 0.0
+        excess = hi - lo
+        return self.p.kappa2 * min(1.0, max(0.0, excess / self.p.approach_look_width))
+
     def on_tick(self, ctx: Context) -> None:
         tgt = self.target
         heading = None
@@ -150,7 +180,7 @@ class TargetTracker(Service):
                 heading = wrap_angle(loc.heading.mid)
                 distance = loc.distance
                 look_at = heading
-                tilt = loc.elevation or 0.0
+                tilt = self.tilt_for(tgt.code, loc)
                 self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
         else:  # edge target: cross between left and right
             (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
@@ -182,7 +212,10 @@ class TargetTracker(Service):
             self._bid(ctx, "motion", Move(direction=heading, speed=speed), self.move_bid(imp))
         if look_at is not None:
             pan = max(-math.radians(150), min(math.radians(150), look_at))
-            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), self.look_bid(imp))
+            value = self.look_bid(imp)
+            if tgt.kind == "landmark" and distance is not None and not self.at_target:
+                value = max(value, self.approach_look_bid(distance, tgt.code))
+            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), value)
 
     def _bid(self, ctx: Context, resource: str, action, value: float) -> None:
         value = min(1.0, max(0.0, value))

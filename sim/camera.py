@@ -232,6 +232,7 @@ def label_texture(code: int, level: int) -> np.ndarray:
 
 # --------------------------------------------------------------- the room
 _PANO_CACHE: dict[tuple, tuple[np.ndarray, int]] = {}
+_GREYS = np.arange(256, dtype=np.uint8).reshape(1, 256)
 
 
 def _make_panorama(width: int, height: int, fx: float, seed: int) -> tuple[np.ndarray, int]:
@@ -348,7 +349,10 @@ class Camera:
         vh = max(-H, min(2 * H, vh))
         r = int(round(self._r0 - vh))
         sl = self._pano[r:r + H, p0:p0 + W]
-        return cv2.convertScaleAbs(sl, alpha=gain)
+        # the gain as a lookup table: the same numbers as convertScaleAbs
+        # on the frame (the table is made by it), one gather instead
+        lut = cv2.convertScaleAbs(_GREYS, alpha=gain)
+        return cv2.LUT(sl, lut)
 
     def _clip_near(self, c: np.ndarray) -> np.ndarray:
         """Clip a polygon (camera coordinates, (n, 3)) to depth >= NEAR."""

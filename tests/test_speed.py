@@ -112,3 +112,21 @@ def test_cached_scene_geometry_renders_the_same_frame():
     c = cam.render(0.0, 0.0, 0.3, 0.05, 0.1, lms, walls, rng=np.random.default_rng(1))   # from the cache
     assert np.array_equal(a, b) and np.array_equal(b, c)
     assert D.detect(c)            # and the labels are there
+
+
+def test_background_gain_lookup_table_is_convert_scale_abs():
+    g = np.random.default_rng(0)
+    sl = g.integers(0, 256, (48, 700)).astype(np.uint8)[:, 13:653]
+    for gain in g.uniform(0.2, 2.0, 200):
+        lut = cv2.convertScaleAbs(C._GREYS, alpha=gain)
+        assert np.array_equal(cv2.LUT(sl, lut), cv2.convertScaleAbs(sl, alpha=gain))
+
+
+def test_cut_at_a_fixed_level_is_the_interpolated_cut():
+    g = np.random.default_rng(4)
+    from services.core.fuzzy import LEVELS
+    for _ in range(200):
+        lo = np.sort(g.normal(0, 5, 6))
+        f = Fuzzy(lo, lo[::-1] + 20.0)
+        for a in LEVELS:
+            assert f.cut(float(a)) == (float(np.interp(a, LEVELS, f.lo)), float(np.interp(a, LEVELS, f.hi)))

@@ -22,6 +22,7 @@ from schemas.fuzzy import ALPHA_LEVELS, FuzzyMsg
 
 LEVELS = np.asarray(ALPHA_LEVELS, dtype=float)
 NL = len(LEVELS)
+_LEVEL_INDEX = {float(a): i for i, a in enumerate(ALPHA_LEVELS)}
 TWO_PI = 2.0 * math.pi
 
 Number = Union[float, int, "Fuzzy"]
@@ -98,6 +99,9 @@ class Fuzzy:
     # -------------------------------------------------------------- accessors
     def cut(self, alpha: float) -> tuple[float, float]:
         """The alpha-cut, interpolating linearly between the fixed levels."""
+        i = _LEVEL_INDEX.get(alpha)
+        if i is not None:            # a fixed level: np.interp gives exactly the stored cut
+            return float(self.lo[i]), float(self.hi[i])
         if not 0.0 <= alpha <= 1.0:
             raise FuzzyError(f"alpha must be in [0, 1], got {alpha}")
         return float(np.interp(alpha, LEVELS, self.lo)), float(np.interp(alpha, LEVELS, self.hi))

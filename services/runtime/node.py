@@ -290,8 +290,18 @@ class Node:
     # ------------------------------------------------------------- lockstep
     def missing(self, t: int) -> dict[str, int]:
         tick = self._ticks[t]
-        got = self._recv.get(t - 1, Counter())
-        return {k: n - got[k] for k, n in tick.manifest.items() if self._wants(k) and got[k] < n}
+        got = self._recv.get(t - 1) or {}
+        wants = self._wants_cache
+        out = {}
+        for k, n in tick.manifest.items():
+            w = wants.get(k)
+            if w is None:
+                w = self._wants(k)
+            if w:
+                g = got.get(k, 0)
+                if g < n:
+                    out[k] = n - g
+        return out
 
     def try_advance(self) -> bool:
         """Run every tick whose inputs are complete; True if one ran."""

@@ -127,6 +127,6 @@ def test_cut_at_a_fixed_level_is_the_interpolated_cut():
     from services.core.fuzzy import LEVELS
     for _ in range(200):
         lo = np.sort(g.normal(0, 5, 6))
-        f = Fuzzy(lo, lo[::-1] + 20.0)
+        f = Fuzzy(lo, lo[-1] + np.sort(g.uniform(0, 3, 6))[::-1])
         for a in LEVELS:
             assert f.cut(float(a)) == (float(np.interp(a, LEVELS, f.lo)), float(np.interp(a, LEVELS, f.hi)))

@@ -629,7 +629,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, help="experiment seed; every trial's seed derives from it")
     e.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
     e.add_argument("--out", default="experiment", help="output directory (default ./experiment)")
-    e.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before a trial fails")
+    e.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
     e.add_argument("--trial-timeout", type=float, default=None,
                    help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
     e.add_argument("--resume", action="store_true", help="finish the experiment in --out, skipping recorded trials")

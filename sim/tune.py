@@ -771,7 +771,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     t.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
     t.add_argument("--seed", type=int, default=0, help="seeds the trials and the optimiser")
     t.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    t.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before a trial fails")
+    t.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
     t.add_argument("--trial-timeout", type=float, default=None,
                    help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
     t.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 11 here)")

@@ -16,6 +16,9 @@ from services.runtime.bus import LocalBus
 from services.runtime.node import Node
 from services.target_tracker import TargetTracker
 from services.visual_memory import VisualMemory
+from services.map_manager.topo import diverting_target
+from services.map_manager.triangulation import Triangulation
+from tests.test_diverting import FIG11, FIG11_REGIONS
 
 
 class Ctx:
@@ -324,3 +327,96 @@ def test_map_manager_answers_requests_as_topics_and_as_queries():
     # a malformed query is refused and counted, not answered
     assert bus.query(keys.query_key("r1", "map_manager", "map_request"), b"{}") == []
     assert node.rejects == 1
+
+
+def _reply(req, dt):
+    return MapReply(stamp=0, sender="map_manager", request_id=req.request_id, requester="rescuer",
+                    kind="diverting_target", diverting=dt)
+
+
+def test_bump_on_a_map_edge_is_judged_when_it_happens():
+    from services.pilot.avoid import EdgeEvidence, edge_of_bump
+
+    lms = {3: (1.0, -1.0), 4: (1.0, 1.0), 5: (3.0, 0.0)}
+    edges = {frozenset((3, 4)), frozenset((4, 5)), frozenset((3, 5))}
+    edge, s = edge_of_bump((1.05, 0.2), lms, edges, tol=0.3)
+    assert edge == (3, 4) and s == pytest.approx(1.2)
+    assert edge_of_bump((0.2, 0.0), lms, edges, tol=0.3) is None          # near no edge
+    assert edge_of_bump((1.0, -0.95), lms, edges, tol=0.3) is None        # the landmark's own box
+    ev = EdgeEvidence(min_episodes=2, min_spread=0.35)
+    assert not ev.add((3, 4), 1.2, now=0.0)
+    assert not ev.add((3, 4), 1.25, now=0.1)      # the same contact, still pressed
+    assert not ev.add((3, 4), 1.3, now=5.0)       # a second contact, but at the same spot
+    assert ev.add((3, 4), 1.6, now=9.0)           # spread along the edge: a wall
+    ev2 = EdgeEvidence(min_episodes=2, min_spread=0.35, memory_s=10.0)
+    ev2.add((3, 4), 1.0, now=0.0)
+    assert not ev2.add((3, 4), 1.6, now=20.0)     # the first is forgotten
+
+
+def test_pilot_reports_a_wall_from_two_bumps_along_an_edge():
+    ctx = Ctx("pilot")
+    p = Pilot()
+    from schemas.messages import MapSnapshot
+
+    p.on_message(ctx, "map_manager/snapshot", "map_manager", MapSnapshot(
+        stamp=0, sender="map_manager", regions=((3, 4, 5),), arcs=(), beta_units=(), blocked=(), located=(3, 4, 5),
+        refused=0), None)
+    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(
+        sighting(3, math.hypot(0.3, 1.0), math.atan2(-1.0, 0.3)), sighting(4, math.hypot(0.3, 1.0), math.atan2(1.0, 0.3)),
+        sighting(5, 2.0, 0.0))), None)
+    p.on_message(ctx, "base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.25, y=-0.25), None)
+    assert ctx.take("blocked_edge") == []
+    ctx.now = 3.0
+    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=3, sender="vision", sightings=(
+        sighting(3, math.hypot(0.3, 1.0), math.atan2(-1.0, 0.3)), sighting(4, math.hypot(0.3, 1.0), math.atan2(1.0, 0.3)),
+        sighting(5, 2.0, 0.0))), None)
+    p.on_message(ctx, "base/bumper", "base", BumperContact(stamp=3, sender="base", side="front", x=0.25, y=0.25), None)
+    got = ctx.take("blocked_edge")
+    assert [(b.a, b.b) for b in got] == [(3, 4)]
+
+
+def test_rescuer_follows_the_route_and_avoids_what_failed():
+    from schemas.messages import BlockedEdge, EdgeTarget
+
+    ctx = Ctx("rescuer")
+    r = Rescuer({"target": 7})
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    r.on_message(ctx, "pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2), None)
+    req = ctx.take("map_request")[-1]
+    assert req.avoid == () and req.toward is None   # a reported wall is the map's to know
+    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)), None)
+    assert r.current == EdgeTarget(left=3, right=4)
+    # crossed: linear obstacles are known, so the next diverting target is asked for
+    r.on_message(ctx, "target_tracker/tracking", "target_tracker",
+                 _status(EdgeTarget(left=3, right=4), 0.1).model_copy(update={"at_target": True}), None)
+    r.on_tick(ctx)
+    req = ctx.take("map_request")[-1]
+    # the same edge again (the map has not changed): not taken twice, the goal instead
+    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)), None)
+    assert r.current == LandmarkTarget(code=7) and r.state == "navigate"
+    # heading for the goal, the Pilot keeps avoiding: the way towards it is avoided
+    r.on_message(ctx, "target_tracker/tracking", "target_tracker",
+                 _status(LandmarkTarget(code=7), 0.1).model_copy(update={"heading": 0.4}), None)
+    r.ask(ctx)
+    req = ctx.take("map_request")[-1]
+    assert req.toward == pytest.approx(0.4)
+    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(
+        kind="edge", left=5, right=6, avoided=((3, 9),))), None)
+    assert r.current == EdgeTarget(left=5, right=6)
+    # that edge cannot be crossed either: the next request avoids both
+    r.ask(ctx)
+    req = ctx.take("map_request")[-1]
+    assert set(req.avoid) == {(3, 9), (5, 6)}
+
+
+def test_map_avoids_failed_edges_and_the_edge_towards_a_failed_heading():
+    from services.map_manager.topo import exit_edge
+
+    t = Triangulation.from_triangles(FIG11, FIG11_REGIONS)
+    heading_ab = math.atan2(*reversed([(FIG11["A"][i] + FIG11["B"][i]) / 2 for i in range(2)]))
+    assert exit_edge(t, heading_ab) == frozenset("AB")
+    first = diverting_target(t, "G")
+    assert first["kind"] == "edge" and {first["left"], first["right"]} == set("AB")
+    got = diverting_target(t, "G", blocked=[frozenset("AB")])
+    # the only way on is blocked: out of the map and round, through virtual regions
+    assert got["kind"] in ("edge", "direction") and (got["kind"] == "direction" or {got["left"], got["right"]} != set("AB"))

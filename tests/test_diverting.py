@@ -108,9 +108,18 @@ def test_fig12_robot_outside_the_map():
     cost, path = g.shortest_path(start, g.regions_with("G"))
     assert 100.0 <= cost < INF
     e = g.shared_edge(path[0], path[1])
-    if any(is_virtual(v) for v in e):
+    if all(is_virtual(v) for v in e):  # two virtual landmarks: the edge's midpoint
         (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
         assert got == {"kind": "direction", "heading": pytest.approx(math.atan2(ay + by, ax + bx))}
+        assert diverting_target(t, "G", virtual_pass=None) == got
+    elif any(is_virtual(v) for v in e):  # one real: pass it 1 m out towards the virtual one
+        (rx, ry), (vx, vy) = (big.pos[e[1]], big.pos[e[0]]) if is_virtual(e[0]) else (big.pos[e[0]], big.pos[e[1]])
+        L = math.hypot(vx - rx, vy - ry)
+        px, py = rx + min(1.0, L / 2) * (vx - rx) / L, ry + min(1.0, L / 2) * (vy - ry) / L
+        assert got == {"kind": "direction", "heading": pytest.approx(math.atan2(py, px))}
+        (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
+        assert diverting_target(t, "G", virtual_pass=None) == {
+            "kind": "direction", "heading": pytest.approx(math.atan2(ay + by, ax + bx))}
     else:
         assert got["kind"] == "edge" and {got["left"], got["right"]} == set(e)
 

@@ -47,6 +47,7 @@ DEFAULTS: dict = {
     "virtual_cost": 100.0,
     "virtual_count": 8,
     "virtual_margin": 1.0,
+    "virtual_pass": 1.0,  # a direction target passes the real landmark of a virtual edge this close, m
 }
 
 
@@ -314,7 +315,7 @@ class MapCore:
             g = self.graph()
         return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
-                                self.p["virtual_margin"], graph=g)
+                                self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"])
 
     def quality(self, codes: list) -> float:
         """q_s = max over triples of 1 - Col (section 5.1), over the located

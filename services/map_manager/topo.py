@@ -182,7 +182,8 @@ def exit_edge(tri: Triangulation, heading: float, positions: dict | None = None)
 def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[frozenset] = (),
                      visible: Iterable[Hashable] = (), positions: dict | None = None,
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
-                     virtual_margin: float = 1.0, graph: TopoGraph | None = None) -> dict:
+                     virtual_margin: float = 1.0, graph: TopoGraph | None = None,
+                     virtual_pass: float | None = 1.0) -> dict:
     """Section 3.4.  Returns one of
     ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
     ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
@@ -219,7 +220,17 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     e = gb.shared_edge(path[0], path[1])
     if is_virtual(e[0]) or is_virtual(e[1]):
         (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
-        return {"kind": "direction", "heading": math.atan2(0.5 * (ay + by), 0.5 * (ax + bx))}
+        if virtual_pass is not None and is_virtual(e[0]) != is_virtual(e[1]):
+            # one real landmark: pass it at ``virtual_pass`` on the way to the
+            # virtual one, rather than head for the far midpoint (the virtual
+            # circle lies beyond the walls of a bounded room)
+            (rx, ry), (vx, vy) = ((bx, by), (ax, ay)) if is_virtual(e[0]) else ((ax, ay), (bx, by))
+            L = math.hypot(vx - rx, vy - ry)
+            k = min(virtual_pass, 0.5 * L) / max(L, 1e-9)
+            px, py = rx + k * (vx - rx), ry + k * (vy - ry)
+        else:
+            px, py = 0.5 * (ax + bx), 0.5 * (ay + by)
+        return {"kind": "direction", "heading": math.atan2(py, px)}
     left, right = left_right(gb.regions[path[0]], e, big.pos)
     return {"kind": "edge", "left": left, "right": right}
 

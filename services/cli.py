@@ -432,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start", type=int, default=0)
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    r.add_argument("--max-time", type=float, default=120.0, help="simulated seconds before the trial fails")
+    r.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before the trial fails")
     r.add_argument("--out", help="directory for the trial record and service logs")
     r.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     r.add_argument("--json", action="store_true", help="print the trial record as JSON on the last line")

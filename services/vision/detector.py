@@ -136,6 +136,20 @@ def _transitions(rows: np.ndarray, thresholds: tuple[int, ...]) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _near(a: np.ndarray, b: np.ndarray, p: DetectorParams) -> np.ndarray:
+    """A necessary condition for two bars (or two gaps) of widths a, b to be in
+    one window that passes the width test of :func:`_scan`.
+
+    There each width w is within t = max(abs_tol, width_tol * mean) of the
+    mean, so |a - b| <= 2 t; and mean <= min(a, b) + t bounds the mean, so
+    t <= max(abs_tol, width_tol * max(x + abs_tol, x / (1 - width_tol)))
+    with x = min(a, b).  A little slack covers float32 rounding."""
+    x = np.minimum(a, b)
+    m = np.maximum(x + p.abs_tol_px, x * (1.0 / (1.0 - p.width_tol)))
+    t = np.maximum(p.abs_tol_px, p.width_tol * m)
+    return np.abs(a - b) <= 2.002 * t + 1e-3
+
+
 def _scan(tr: np.ndarray, W: int, p: DetectorParams):
     """Bar-pattern candidates among the runs of a stack of binary rows, given
     by their transitions ``tr`` (:func:`_transitions`, rows W + 1 apart).
@@ -153,11 +167,19 @@ def _scan(tr: np.ndarray, W: int, p: DetectorParams):
     # whose span could hold nine modules of at least min_module_px (the
     # span is the bars' and gaps' sum, a whole number), then the full test
     span = e[4:] - s[:-4]
-    k = np.flatnonzero((span >= math.ceil(9.0 * p.min_module_px - 1e-4)) & (r[:-4] == r[4:]))
-    if len(k) == 0:
-        return None
+    ok = (span >= math.ceil(9.0 * p.min_module_px - 1e-4)) & (r[:-4] == r[4:])
     bw = (e - s).astype(np.float32)
     gp = (s[1:] - e[:-1]).astype(np.float32)
+    if p.width_tol < 0.9:
+        # and whose neighbouring bars (gaps) are close enough in width: in a
+        # window that passes, any two differ by at most twice the tolerance,
+        # which is at most _pair_tol of the narrower one
+        pb = _near(bw[1:], bw[:-1], p)
+        pg = _near(gp[1:], gp[:-1], p)
+        ok &= pb[:-3] & pb[1:-2] & pb[2:-1] & pb[3:] & pg[:-2] & pg[1:-1] & pg[2:]
+    k = np.flatnonzero(ok)
+    if len(k) == 0:
+        return None
     bs = np.stack([bw[k + i] for i in range(5)])
     gs = np.stack([gp[k + i] for i in range(4)])
     bmax, bmin, bsum = bs.max(0), bs.min(0), bs.sum(0)

@@ -446,10 +446,11 @@ class Camera:
         ids = np.zeros((H, W), np.uint16) if visibility is not None else None
         label_area: dict[int, list[tuple[int, float]]] = {}
         lid = 0
-        for i in order:
-            kd = kind[i]
+        kind_l, front_l, grey_l = kind.tolist(), all_front.tolist(), grey.tolist()
+        for i in order.tolist():
+            kd = kind_l[i]
             if kd == 2:
-                white = grey[i]
+                white = grey_l[i]
                 black = min(255.0, white * (R_INK / R_PAPER))
                 self._draw_label(img, int(codes[i]), uv[i], white, black)
                 if ids is not None:
@@ -459,13 +460,13 @@ class Camera:
                     label_area.setdefault(int(owner[i]), []).append((lid, area))
                     cv2.fillConvexPoly(ids, pts[i], lid, cv2.LINE_8, 4)
                 continue
-            if all_front[i]:
+            if front_l[i]:
                 p = pts[i]
             else:
                 p = self._poly(C[i])
                 if p is None:
                     continue
-            cv2.fillConvexPoly(img, p, float(grey[i]), cv2.LINE_8, 4)
+            cv2.fillConvexPoly(img, p, grey_l[i], cv2.LINE_8, 4)
             if ids is not None:
                 cv2.fillConvexPoly(ids, p, 65535, cv2.LINE_8, 4)
         if visibility is not None:
@@ -499,7 +500,7 @@ class Camera:
         src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32)
         dst = (quv - np.array([x0, y0])).astype(np.float32)
         M = cv2.getPerspectiveTransform(src, dst)
-        lit = cv2.convertScaleAbs(tex, alpha=(white - black) / 255.0, beta=black)
+        lit = cv2.LUT(tex, cv2.convertScaleAbs(_GREYS, alpha=(white - black) / 255.0, beta=black))
         roi = img[y0:y1, x0:x1].copy()
         cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         img[y0:y1, x0:x1] = roi

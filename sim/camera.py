@@ -232,7 +232,6 @@ def label_texture(code: int, level: int) -> np.ndarray:
 
 # --------------------------------------------------------------- the room
 _PANO_CACHE: dict[tuple, tuple[np.ndarray, int]] = {}
-_GREYS = np.arange(256, dtype=np.uint8).reshape(1, 256)
 
 
 def _make_panorama(width: int, height: int, fx: float, seed: int) -> tuple[np.ndarray, int]:
@@ -349,10 +348,7 @@ class Camera:
         vh = max(-H, min(2 * H, vh))
         r = int(round(self._r0 - vh))
         sl = self._pano[r:r + H, p0:p0 + W]
-        # the gain as a lookup table: the same numbers as convertScaleAbs
-        # on the frame (the table is made by it), one gather instead
-        lut = cv2.convertScaleAbs(_GREYS, alpha=gain)
-        return cv2.LUT(sl, lut)
+        return cv2.convertScaleAbs(sl, alpha=gain)
 
     def _clip_near(self, c: np.ndarray) -> np.ndarray:
         """Clip a polygon (camera coordinates, (n, 3)) to depth >= NEAR."""
@@ -500,7 +496,7 @@ class Camera:
         src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32)
         dst = (quv - np.array([x0, y0])).astype(np.float32)
         M = cv2.getPerspectiveTransform(src, dst)
-        lit = cv2.LUT(tex, cv2.convertScaleAbs(_GREYS, alpha=(white - black) / 255.0, beta=black))
+        lit = cv2.convertScaleAbs(tex, alpha=(white - black) / 255.0, beta=black)
         roi = img[y0:y1, x0:x1].copy()
         cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         img[y0:y1, x0:x1] = roi

@@ -114,14 +114,6 @@ def test_cached_scene_geometry_renders_the_same_frame():
     assert D.detect(c)            # and the labels are there
 
 
-def test_background_gain_lookup_table_is_convert_scale_abs():
-    g = np.random.default_rng(0)
-    sl = g.integers(0, 256, (48, 700)).astype(np.uint8)[:, 13:653]
-    for gain in g.uniform(0.2, 2.0, 200):
-        lut = cv2.convertScaleAbs(C._GREYS, alpha=gain)
-        assert np.array_equal(cv2.LUT(sl, lut), cv2.convertScaleAbs(sl, alpha=gain))
-
-
 def test_cut_at_a_fixed_level_is_the_interpolated_cut():
     g = np.random.default_rng(4)
     from services.core.fuzzy import LEVELS

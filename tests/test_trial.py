@@ -173,6 +173,37 @@ def test_classes_2_and_3_reach_the_target_inproc(name, start):
     assert rec["reached"], rec
 
 
+CLASS4 = [(name, s) for name in ("class4_walls", "class4_walls_b")
+          for s in range(len(load_scenario(os.path.join(SCENARIO_DIR, name + ".yaml")).starts))]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name,start", CLASS4, ids=[f"{n}-{s}" for n, s in CLASS4])
+def test_class4_walls_are_found_mapped_and_gone_round(name, start):
+    """Paper 7.1.4: the walls block the way; the Pilot finds them from bumps,
+    the map gives them infinite cost, diverting targets lead round them."""
+    from schemas.messages import MapSnapshot
+
+    snaps = []
+    rec = run_trial(os.path.join(SCENARIO_DIR, name + ".yaml"), start=start, seed=0, mode="inproc", max_time=300,
+                    timeout=280, taps=[("qnav/*/map_manager/snapshot",
+                                        lambda k, p, a: snaps.append(MapSnapshot.model_validate_json(p)))])
+    assert rec["reached"], rec
+    assert rec["diverting_targets"] >= 1
+    last = snaps[-1]
+    assert last.blocked, "no blocked edge in the map"
+    inf_arcs = {frozenset(a.edge) for a in last.arcs if a.cost is None}
+    assert {frozenset(e) for e in last.blocked} & inf_arcs, "a blocked edge without an infinite-cost arc"
+
+
+@pytest.mark.timeout(300)
+def test_class4_over_zenoh_is_the_same_trial_as_inproc():
+    path = os.path.join(SCENARIO_DIR, "class4_walls_b.yaml")
+    a = run_trial(path, start=2, seed=0, mode="inproc", max_time=150)
+    b = run_trial(path, start=2, seed=0, mode="zenoh", max_time=150, timeout=280)
+    assert b["reached"] and b["diverting_targets"] >= 1 and a["trajectory_sha256"] == b["trajectory_sha256"]
+
+
 @pytest.mark.timeout(300)
 def test_class3_over_zenoh_is_the_same_trial_as_inproc():
     path = os.path.join(SCENARIO_DIR, "class3_landmarks.yaml")

@@ -232,13 +232,13 @@ def _candidates(gray: np.ndarray, p: DetectorParams):
     rows_i = rr[:, None]
     bars_v = gray[rows_i, np.rint(cen).astype(np.int64)].astype(np.float32)
     gaps_v = gray[rows_i, np.rint(gap).astype(np.int64)].astype(np.float32)
-    black, white = bars_v.mean(1), gaps_v.mean(1)
+    black, white = np.add.reduce(bars_v, axis=1) / 5, np.add.reduce(gaps_v, axis=1) / 4    # the means
     T = 0.5 * (black + white)
     side = np.stack([x0 - 0.5 - 1.5 * m, x0 - 0.5 - m, x0 - 0.5 - 0.5 * m, x1 - 0.5 + 0.5 * m], 1)
     side_i = np.clip(np.rint(side).astype(np.int64), 0, W - 1)
     side_v = gray[rows_i, side_i].astype(np.float32)
     ok = (white - black >= p.min_contrast) & (side_v.min(1) > T) & (side[:, 0] >= 0)
-    ok &= (np.ptp(bars_v, axis=1) <= 0.45 * (white - black))
+    ok &= (bars_v.max(axis=1) - bars_v.min(axis=1) <= 0.45 * (white - black))
     if not ok.any():
         return None
     return rr[ok], x0[ok], x1[ok], cen[ok], ti[ok]
@@ -276,13 +276,13 @@ def _median_rows(x: np.ndarray) -> np.ndarray:
     n = x.shape[1]
     k = n // 2
     if n % 2:
-        return np.partition(x, k, axis=1)[:, k:k + 1].mean(axis=1)
-    return np.partition(x, (k - 1, k), axis=1)[:, k - 1:k + 1].mean(axis=1)
+        return np.partition(x, k, axis=1)[:, k]
+    return np.add.reduce(np.partition(x, (k - 1, k), axis=1)[:, k - 1:k + 1], axis=1) / 2
 
 
 def _med(x: np.ndarray) -> float:
     """Median (upper for even sizes), cheaper than np.median on small arrays."""
-    x = np.ravel(x)
+    x = x.ravel()
     k = len(x) // 2
     return float(np.partition(x, k)[k])
 
@@ -291,7 +291,13 @@ def _light(vals: np.ndarray, T: float, frac: float) -> bool:
     """All samples in the image and at least ``frac`` of them light, per row of ``vals``."""
     if np.isnan(vals).any():
         return False
-    return bool((np.mean(vals > T, axis=-1) >= frac).all())
+    return _light_rows(vals > T, frac)
+
+
+def _light_rows(light: np.ndarray, frac: float) -> bool:
+    """At least ``frac`` of every row True (``np.mean(light, axis=-1) >= frac``,
+    the same numbers: the count of Trues over the row's length)."""
+    return bool((np.count_nonzero(light, axis=-1) / light.shape[-1] >= frac).all())
 
 
 def _crossing(prof: np.ndarray, i0: int, T: float) -> tuple[float, float] | None:
@@ -358,7 +364,11 @@ def _fit_xmap(a: np.ndarray, m: float):
 
 def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, cen: np.ndarray,
             thr: np.ndarray, p: DetectorParams) -> Detection | None:
-    """Verify one group of row candidates on the grey image; see the module docstring."""
+    """Verify one group of row candidates (``rows`` ascending, as :func:`detect`
+    gives them) on the grey image; see the module docstring.
+
+    Means and sums are numpy's own reductions (``np.add.reduce``, what
+    ``mean`` and ``sum`` call), without the wrappers' overhead."""
     H, W = gray.shape
     # keep the candidates that agree with the group's median position
     mx0, mx1 = _med(x0), _med(x1)
@@ -371,14 +381,15 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         return _reject("thresholds")
     v0 = _med(rows)
     # bar centre lines: x_i(v) = a_i + b (v - v0), one slope for all bars
+    nr = len(rows)
     dv = rows.astype(np.float64) - v0
-    a = cen.mean(0).astype(np.float64)
+    a = (np.add.reduce(cen, axis=0) / nr).astype(np.float64)
     b = 0.0
-    dvm = dv.mean()
+    dvm = np.add.reduce(dv) / nr
     dc = dv - dvm
-    var = float(np.sum(dc ** 2))
-    if var > 0 and np.ptp(rows) >= 6:
-        b = float(np.sum((cen - a[None, :]) * dc[:, None]) / (5.0 * var))
+    var = float(np.add.reduce(dc ** 2))
+    if var > 0 and rows[-1] - rows[0] >= 6:
+        b = float(np.add.reduce((cen - a[None, :]) * dc[:, None], axis=None) / (5.0 * var))
         a = a - b * dvm
     m = (a[4] - a[0]) / 8.0                       # mean module width in pixels
     if not (p.min_module_px <= m <= p.max_module_px):
@@ -390,7 +401,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # grey levels at the group's rows: bars, gaps, then the columns beside
     # the bars (left quiet zone, the gap before the code, the code, the right
     # quiet zone), in modules from the first bar's left edge
-    rr = np.unique(rows).astype(np.float64)
+    rr = rows[np.concatenate(([True], rows[1:] != rows[:-1]))].astype(np.float64)    # np.unique: sorted
     cols = xmap(_ROW_OFFS)[:, None] + b * (rr[None, :] - v0)
     vals = _sample(gray, rr, cols)
     if np.isnan(vals).any():
@@ -402,10 +413,10 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     T = 0.5 * (black + white)
     # the same ink in every bar, the same paper in every gap
     per_bar, per_gap = _median_rows(vals[:5]), _median_rows(vals[5:9])
-    if np.ptp(per_bar) > 0.3 * contrast or np.ptp(per_gap) > 0.3 * contrast:
+    if per_bar.max() - per_bar.min() > 0.3 * contrast or per_gap.max() - per_gap.min() > 0.3 * contrast:
         return _reject("uneven")
     light = vals[9:15] > T                       # no NaN here
-    if not (light[:4].mean(axis=-1) >= 0.7).all() or not light[5].mean() >= 0.7:
+    if not _light_rows(light[:4], 0.7) or not _light_rows(light[5], 0.7):
         return _reject("quiet")
     code_dark = vals[13] < T
     if code_dark.all() or not code_dark.any():
@@ -436,11 +447,11 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         return _reject("aspect")
     # straight top and bottom lines (perspective keeps them straight)
     xs = a + b * (0.5 * (tops + bots) - v0)
-    xm = xs.mean()
+    xm = np.add.reduce(xs) / 5
     dx = xs - xm
-    sxx = float(np.sum(dx * dx))
-    st, sb = float(np.sum(dx * tops) / sxx), float(np.sum(dx * bots) / sxx)
-    ct, cb = float(tops.mean()), float(bots.mean())
+    sxx = float(np.add.reduce(dx * dx))
+    st, sb = float(np.add.reduce(dx * tops) / sxx), float(np.add.reduce(dx * bots) / sxx)
+    ct, cb = float(np.add.reduce(tops) / 5), float(np.add.reduce(bots) / 5)
     tol = 0.06 * h_med + 1.2
     if np.abs(ct + st * dx - tops).max() > tol or np.abs(cb + sb * dx - bots).max() > tol:
         return _reject("bar lines")

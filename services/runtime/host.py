@@ -32,7 +32,7 @@ class Host:
         self.conductor = conductor
         self.local = local
         self._dq: deque = deque()
-        self._q: queue.Queue = queue.Queue()
+        self._q: queue.SimpleQueue = queue.SimpleQueue()   # unbounded; put never blocks a zenoh thread
         self._stop = threading.Event()
         self._lost: set[str] = set()  # lockstep participants whose liveliness dropped
         enqueue = self._dq.append if local else self._q.put

@@ -209,7 +209,7 @@ class Pilot(Service):
         self.points_changed = False
         lms = {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
         for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
-                                     edges=self.map_edges):
+                                     edges=self.map_edges, min_extent=self.p.edge_spread):
             self.report_blocked(ctx, a, b, how="remembered bumps in a row")
 
     def on_tick(self, ctx: Context) -> None:

@@ -116,7 +116,7 @@ def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, ste
 
 
 def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0,
-                     edges: set | None = None):
+                     edges: set | None = None, min_extent: float = 0.0):
     """Pairs of landmarks (a, b) with a series of bumped points along the
     segment between them, consecutive points closer than ``max_gap``
     (paper 4.1).  ``points``: [(x, y)]; ``landmarks``: {code: (x, y)}.
@@ -127,7 +127,8 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
     both pass near the same bumps would otherwise both be reported).
     ``edges`` (frozensets of two codes), when given, are the only pairs
     considered: the edges of the topological map, where a blocked arc is
-    what the Navigation system can use."""
+    what the Navigation system can use.  ``min_extent``: the run of bumps
+    must span at least this far along the segment."""
     codes = sorted(landmarks)
     cands = []
     for i, a in enumerate(codes):
@@ -157,7 +158,9 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
                 run = run + [cur] if cur[0] - prev[0] <= max_gap else [cur]
                 if len(run) > len(best):
                     best = run
-            if len(best) >= min_points:
+            # the run must extend along the edge: a wall that only crosses the
+            # edge leaves bumps near one point of it
+            if len(best) >= min_points and best[-1][0] - best[0][0] >= min_extent:
                 cands.append((-len(best), sum(d for _, d, _ in best) / len(best), (a, b), {k for _, _, k in best}))
     cands.sort()
     out, used = [], set()

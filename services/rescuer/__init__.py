@@ -94,6 +94,8 @@ class Rescuer(Service):
         self.started = False
         self.motion_wins: list[tuple[float, bool]] = []  # (time, won by the Pilot)
         self.failed: dict = {}  # diverting target -> when it was given up on
+        self.goal_fails: list[float] = []  # when heading straight for the goal failed
+        self.scanned_for_block = False
         self.failed_edges: dict[frozenset, float] = {}  # edges not crossed (or avoided by the map) -> when
         self.blocked_seen: set[frozenset] = set()  # linear obstacles the Pilot reported
         self.continuing = False  # the pending request follows the route after a diverting target
@@ -135,6 +137,8 @@ class Rescuer(Service):
         """The current diverting target did not work (blocked, or lost after a scan)."""
         if self.current is not None and self.current != LandmarkTarget(code=self.goal):
             self.failed[self.current] = ctx.now
+        elif self.current is not None:
+            self.goal_fails.append(ctx.now)
         if isinstance(self.current, EdgeTarget):
             self.failed_edges[frozenset((self.current.left, self.current.right))] = ctx.now
 
@@ -165,6 +169,26 @@ class Rescuer(Service):
         for a, b in (dt.avoided if dt is not None else ()):
             self.failed_edges.setdefault(frozenset((a, b)), ctx.now)
         if dt is not None and dt.kind == "landmark" and dt.code == self.goal:
+            self.goal_fails = [t for t in self.goal_fails if ctx.now - t <= self.p.failed_memory_s]
+            if not continuing and len(self.goal_fails) >= 2:
+                # the map says "go straight" but that failed again: the map is
+                # missing what blocks the way.  Scan for the landmarks at the
+                # obstacle's ends; if the map still says "straight", look at
+                # the world from elsewhere (turn around, 5.4)
+                if not self.scanned_for_block:
+                    ctx.log.info("the goal is in the robot's region but the way there failed %d times: scanning",
+                                 len(self.goal_fails))
+                    self.scanned_for_block = True
+                    self.scan_reason = "blocked"
+                    self.set_state(ctx, "scan")
+                    return
+                ctx.log.info("the goal is in the robot's region but the way there failed %d times: turning around",
+                             len(self.goal_fails))
+                self.goal_fails.clear()
+                self.scanned_for_block = False
+                self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
+                self.set_state(ctx, "turn")
+                return
             ctx.log.info("the goal is in the robot's region: heading for %d", self.goal)
             self.announce(ctx, LandmarkTarget(code=self.goal))
             self.set_state(ctx, "navigate")
@@ -257,6 +281,8 @@ class Rescuer(Service):
             if self.scan_reason == "initial":
                 self.announce(ctx, LandmarkTarget(code=self.goal))
                 self.set_state(ctx, "navigate")
+            elif self.scan_reason == "blocked":
+                self.ask(ctx, failed=False)  # with what the scan added to the map
             elif on_current and st.imprecision <= self.p.imprecision_threshold:
                 self.set_state(ctx, "navigate")
             else:

@@ -18,10 +18,11 @@ time as separate processes, as deployed.
   across the link.
 
 The stop depends on the Pilot: it steers its obstacle avoidance by the
-Navigation system's last direction, and when that lapses it falls back to the
-Coordinator's motion decision, which may be its own avoidance bid; then it can
-keep driving itself with no Navigation at all (seen once in five runs: the
-robot circled an obstacle for the whole cut).  This test fails when it does.
+Navigation system's last direction, and when that lapses it may fall back to
+an override's motion decision, never to its own avoidance bid (before that
+fix it could keep driving itself with no Navigation at all, seen once in five
+runs: the robot circled an obstacle for the whole cut).  This test fails if
+the robot keeps moving through the cut.
 
 Needs root and ``ip netns``; skipped otherwise.  Run alone with
 ``uv run pytest tests/test_link_faults.py -m link_faults -s`` (``-s`` prints

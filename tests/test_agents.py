@@ -420,3 +420,19 @@ def test_map_avoids_failed_edges_and_the_edge_towards_a_failed_heading():
     got = diverting_target(t, "G", blocked=[frozenset("AB")])
     # the only way on is blocked: out of the map and round, through virtual regions
     assert got["kind"] in ("edge", "direction") and (got["kind"] == "direction" or {got["left"], got["right"]} != set("AB"))
+
+
+def test_pilot_never_steers_by_its_own_avoidance_decision():
+    """With the Navigation system's direction lapsed, the Pilot's own winning
+    avoidance bid must not become the direction it keeps avoiding along (it
+    would drive the robot on its own through a link cut)."""
+    ctx = Ctx("pilot")
+    p = Pilot()
+    own = Decision(stamp=0, sender="coordinator", resource="motion", winner="pilot",
+                   action=Move(direction=0.5, speed=0.6), value=0.95)
+    p.on_message(ctx, "coordinator/decision", "coordinator", own, None)
+    assert p.desired_direction(0.1) is None
+    override = Decision(stamp=0, sender="coordinator", resource="motion", winner="teleop",
+                        action=Move(direction=0.3, speed=1.0), value=1.0)
+    p.on_message(ctx, "coordinator/decision", "coordinator", override, None)
+    assert p.desired_direction(0.1) == pytest.approx(0.3)

@@ -289,14 +289,13 @@ class MapCore:
             e = exit_edge(self.tri, toward, self.pos)
             if e is not None:
                 blocked.add(e)
-        extra = blocked != self.blocked
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
-        r = self._diverting(target, blocked, extra)
+        r = self._diverting(target, blocked, cached_graph=not avoided)
         if avoided:
             r["avoided"] = avoided
         return r
 
-    def _diverting(self, target, blocked: set, extra: bool) -> dict:
+    def _diverting(self, target, blocked: set, cached_graph: bool) -> dict:
         if not self.tri.tris:
             return diverting_target(self.tri, target, blocked, self.sighted, self.pos)
         missing = [v for v in self.tri.vertices if v not in self.pos]
@@ -308,11 +307,10 @@ class MapCore:
                     tri._remove(t)
             if not tri.tris:
                 return diverting_target(tri, target, blocked, self.sighted, self.pos)
-            g = TopoGraph(tri, blocked, self.p["default_cost"], self.p["virtual_cost"])
-        elif extra:
-            g = TopoGraph(tri, blocked, self.p["default_cost"], self.p["virtual_cost"])
-        else:
+        if tri is self.tri and cached_graph:
             g = self.graph()
+        else:
+            g = TopoGraph(tri, blocked, self.p["default_cost"], self.p["virtual_cost"])
         return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"])

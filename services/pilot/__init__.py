@@ -185,19 +185,22 @@ class Pilot(Service):
             return self.motion.action.direction
         return None
 
+    def fresh_landmarks(self, now: float) -> dict[int, tuple[float, float]]:
+        """Egocentric positions of the landmarks located within landmark_fresh_s."""
+        return {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if now - t <= self.p.landmark_fresh_s}
+
     def bump_on_edge(self, ctx: Context, x: float, y: float) -> None:
         """A bump judged against the map's edges when it happens (no odometry
         drift: the bump and the landmarks are both egocentric now)."""
         if not self.map_edges:
             return
-        lms = {c: (lx, ly) for c, (lx, ly, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
-        hit = edge_of_bump((x, y), lms, self.map_edges, self.p.line_tol)
+        hit = edge_of_bump((x, y), self.fresh_landmarks(ctx.now), self.map_edges, self.p.line_tol)
         if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):
             self.report_blocked(ctx, *hit[0], how="bumps along the edge")
 
     def report_blocked(self, ctx: Context, a: int, b: int, how: str) -> None:
         a, b = min(a, b), max(a, b)
-        if (a, b) in self.blocked or (b, a) in self.blocked:
+        if (a, b) in self.blocked:
             return
         self.blocked.add((a, b))
         ctx.log.info("linear obstacle between landmarks %d and %d (%s)", a, b, how)
@@ -207,7 +210,7 @@ class Pilot(Service):
         if not self.points_changed:
             return
         self.points_changed = False
-        lms = {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if ctx.now - t <= self.p.landmark_fresh_s}
+        lms = self.fresh_landmarks(ctx.now)
         for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
                                      edges=self.map_edges, min_extent=self.p.edge_spread):
             self.report_blocked(ctx, a, b, how="remembered bumps in a row")

@@ -181,8 +181,8 @@ def edge_of_bump(point, landmarks, edges, tol: float, end_margin: float = 0.1):
     Both the bumped point and the landmarks are egocentric at the moment of
     the bump, so odometry drift does not enter; ``s`` is measured along the
     edge, between landmarks, so bumps made at different times and places
-    compare without odometry either.  Points within ``end_margin`` (plus
-    nothing else) of either end are the landmarks' boxes, not the edge."""
+    compare without odometry either.  Points within ``end_margin`` of
+    either end are the landmarks' boxes, not the edge."""
     px, py = point
     best = None
     for e in edges:

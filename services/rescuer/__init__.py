@@ -37,6 +37,15 @@ def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
+def _as_target(dt):
+    """The target a diverting target announces (None: a direction, none, no answer)."""
+    if dt is not None and dt.kind == "edge":
+        return EdgeTarget(left=dt.left, right=dt.right)
+    if dt is not None and dt.kind == "landmark":
+        return LandmarkTarget(code=dt.code)
+    return None
+
+
 class RescuerParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
     target: int | None = Field(default=None, ge=1, description="the target to reach (the user's)")
@@ -135,6 +144,7 @@ class Rescuer(Service):
 
     def give_up(self, ctx: Context) -> None:
         """The current diverting target did not work (blocked, or lost after a scan)."""
+        self.failed = {t: when for t, when in self.failed.items() if ctx.now - when <= self.p.failed_memory_s}
         if self.current is not None and self.current != LandmarkTarget(code=self.goal):
             self.failed[self.current] = ctx.now
         elif self.current is not None:
@@ -186,35 +196,28 @@ class Rescuer(Service):
                              len(self.goal_fails))
                 self.goal_fails.clear()
                 self.scanned_for_block = False
-                self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
-                self.set_state(ctx, "turn")
+                self.turn_around(ctx)
                 return
             ctx.log.info("the goal is in the robot's region: heading for %d", self.goal)
-            self.announce(ctx, LandmarkTarget(code=self.goal))
-            self.set_state(ctx, "navigate")
+            self.head_for_goal(ctx)
             return
-        target = {"edge": lambda: EdgeTarget(left=dt.left, right=dt.right),
-                  "landmark": lambda: LandmarkTarget(code=dt.code)}.get(dt.kind, lambda: None)() if dt else None
+        target = _as_target(dt)
         if continuing and target is not None and target == self.current:
             ctx.log.info("the next diverting target is the one just reached: heading for %d", self.goal)
-            self.announce(ctx, LandmarkTarget(code=self.goal))
-            self.set_state(ctx, "navigate")
+            self.head_for_goal(ctx)
             return
         if continuing and (dt is None or dt.kind == "none"):
             ctx.log.info("no next diverting target (%s): heading for %d", dt.reason if dt else "no answer", self.goal)
-            self.announce(ctx, LandmarkTarget(code=self.goal))
-            self.set_state(ctx, "navigate")
+            self.head_for_goal(ctx)
             return
         if dt is None or dt.kind == "none":
             ctx.log.info("no diverting target (%s): turning around", dt.reason if dt else "no answer")
-            self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
-            self.set_state(ctx, "turn")
+            self.turn_around(ctx)
             return
         t_failed = self.failed.get(target) if target is not None else None
         if t_failed is not None and ctx.now - t_failed <= self.p.failed_memory_s:
             ctx.log.info("diverting target %s failed %.0f s ago: turning around instead", target, ctx.now - t_failed)
-            self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
-            self.set_state(ctx, "turn")
+            self.turn_around(ctx)
             return
         self.diverting += 1
         ctx.log.info("diverting target %d: %s", self.diverting, dt.model_dump(exclude_none=True, exclude={"reason"}))
@@ -225,6 +228,15 @@ class Rescuer(Service):
             self.direction_goal = _wrap(self.yaw + dt.heading)
             self.announce(ctx, LandmarkTarget(code=NONEXISTENT))
             self.set_state(ctx, "direction")
+
+    def turn_around(self, ctx: Context) -> None:
+        """Section 5.4: turn by a random angle in pi +- pi/6 (then move that way)."""
+        self.turn_goal = _wrap(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
+        self.set_state(ctx, "turn")
+
+    def head_for_goal(self, ctx: Context) -> None:
+        self.announce(ctx, LandmarkTarget(code=self.goal))
+        self.set_state(ctx, "navigate")
 
     def set_state(self, ctx: Context, state: str) -> None:
         self.state, self.state_t = state, ctx.now

@@ -44,8 +44,8 @@ class TargetTrackerParams(BaseModel):
     slow_distance: float = Field(default=2.0, gt=0, description="slow down within this distance of the target")
     min_speed: float = Field(default=0.25, gt=0, le=1, description="speed fraction near the target")
     approach_look_width: float = Field(default=0.5, gt=0, description="beyond the paper: within slow_distance, "
-                                       "look at the target with up to kappa2 while the phi-cut of its distance is "
-                                       "this much wider than needed to judge arrival (0 bid when it is tight)")
+                                       "bid to look at the target in proportion to the width of the phi-cut of "
+                                       "its distance, kappa2 from this width up")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
 
 
@@ -153,17 +153,17 @@ class TargetTracker(Service):
             return 0.0
         return math.atan2(h, max(0.3, loc.distance.mid))
 
-    def approach_look_bid(self, distance: Fuzzy, code: int) -> float:
+    def approach_look_bid(self, distance: Fuzzy) -> float:
         """Beyond the paper: eq. (6) counts only the heading's imprecision, but
         arriving needs the distance.  Near the target (its distance's core
-        within ``slow_distance``) with the phi-cut of its distance too wide to
-        tell arrival, bid up to kappa2 to look at it, so Vision refreshes the
-        distance before the label is too close to read."""
-        lo, hi = distance.cut(self.p.phi)
+        within ``slow_distance``), bid to look at it in proportion to the
+        width of the phi-cut of its distance (kappa2 from
+        ``approach_look_width`` up), so Vision refreshes the distance before
+        the label is too close to read."""
         if distance.mid > self.p.slow_distance:
             return 0.0
-        excess = hi - lo
-        return self.p.kappa2 * min(1.0, max(0.0, excess / self.p.approach_look_width))
+        lo, hi = distance.cut(self.p.phi)
+        return self.p.kappa2 * min(1.0, max(0.0, (hi - lo) / self.p.approach_look_width))
 
     def on_tick(self, ctx: Context) -> None:
         tgt = self.target
@@ -214,7 +214,7 @@ class TargetTracker(Service):
             pan = max(-math.radians(150), min(math.radians(150), look_at))
             value = self.look_bid(imp)
             if tgt.kind == "landmark" and distance is not None and not self.at_target:
-                value = max(value, self.approach_look_bid(distance, tgt.code))
+                value = max(value, self.approach_look_bid(distance))
             self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), value)
 
     def _bid(self, ctx: Context, resource: str, action, value: float) -> None:

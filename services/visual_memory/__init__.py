@@ -148,8 +148,7 @@ class VisualMemory(Service):
             # itself be where the box can be: a bump on a wall that starts next to
             # the box would otherwise drag the box onto the wall
             rc = rb + half
-            offc = math.atan2(math.sin(tb - h.mid), math.cos(tb - h.mid))
-            centre_ok = dl - 0.05 <= rc <= dh_ + 0.05 and hl - h.mid - 0.05 <= offc <= hh - h.mid + 0.05
+            centre_ok = dl - 0.05 <= rc <= dh_ + 0.05 and hl - h.mid - 0.05 <= off <= hh - h.mid + 0.05
             if (dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen
                     and gap <= self.p.bump_gap + min(0.25, 0.5 * (dh_ - dl)) and centre_ok):
                 fits.append((gap, code))

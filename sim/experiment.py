@@ -427,6 +427,11 @@ def render_table(summary: dict, config: dict | None = None, plots: list[str] | N
         lines += [f"Scenarios: {', '.join(config.get('scenario_names', []))}; {config.get('trials')} trials per start, "
                   f"experiment seed {config.get('seed')}, mode {config.get('mode')}, "
                   f"at most {config.get('max_time')} simulated seconds per trial.", ""]
+        over = config.get("params") or {}
+        lines += ["Parameters: " + ("the shipped defaults (sim/tuned/report.md says where they come from)." if not over
+                                    else "the shipped defaults but " + "; ".join(
+                                        f"{s} " + ", ".join(f"{k}={v}" for k, v in sorted(vals.items()))
+                                        for s, vals in sorted(over.items())) + "."), ""]
     lines += ["Each class has the measured row and the paper's (Busquets et al., Table 1). Success is the share "
               "of trials in which the Target Tracker declared arrival within 0.6 m of the target. #d.t. gives the "
               "share of trials (%) per number of diverting targets computed; \"0\" means none in any trial. "
@@ -556,15 +561,17 @@ BENCH_SCENARIO = "class4_walls.yaml"
 
 
 def bench_sim(quick: bool = False) -> dict:
-    """``qnav bench sim``: simulated seconds per wall second of one class-4
-    trial (class4_walls, start 0, seed 1), in-process and over Zenoh in
-    lockstep.  The Zenoh figure's wall time includes starting the router and
-    the service processes."""
+    """``qnav bench sim``: simulated seconds per wall second of one whole
+    class-4 trial (class4_walls, start 0, seed 1, to its end: arrival or
+    300 simulated seconds; 20 with ``quick``), in-process and over Zenoh in
+    lockstep.  Wall time counts everything a single ``qnav run`` pays: the
+    in-process figure includes importing the services and building the
+    scene, the Zenoh one starting the router and the service processes."""
     from sim.scenario import SCENARIO_DIR
     from sim.trial import run_trial
 
     path = os.path.join(SCENARIO_DIR, BENCH_SCENARIO)
-    max_time = 20.0 if quick else 60.0
+    max_time = 20.0 if quick else 300.0
     out: dict[str, Any] = {"scenario": "class4_walls", "start": 0, "seed": 1, "max_time_s": max_time}
     for mode in ("inproc", "zenoh"):
         t0 = time.monotonic()

@@ -538,14 +538,26 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
              workers: int | None = None, seed: int = 0, mode: str = "inproc", max_time: float = 120.0,
              popsize: int | None = None, sigma0: float = 0.25, time_weight: float | None = None,
              trial_timeout: float | None = None, resume: bool = False, overwrite: bool = False,
-             quiet: bool = False, progress_stream: TextIO | None = None) -> dict:
-    """Run (or continue) a search and write its files; returns the report."""
+             quiet: bool = False, progress_stream: TextIO | None = None, recheck: int = 0,
+             recheck_trials: int = 2) -> dict:
+    """Run (or continue) a search and write its files; returns the report.
+
+    ``recheck`` > 0: after the search, the ``recheck`` best training
+    evaluations and the defaults run ``recheck_trials`` more trials from
+    every training start, with trial seeds the search never used, and the
+    best is the one whose score over all its training trials (the search's
+    and the recheck's) is highest.  With one or two trials per start a
+    search's best is often its luckiest candidate, not its best one."""
     check_space()
     if budget < 1:
         raise SystemExit("--budget must be at least 1 (evaluation 0 is the defaults)")
     if trials < 1:
         raise SystemExit("--trials must be at least 1")
+    if recheck < 0 or (recheck and recheck_trials < 1):
+        raise SystemExit("--recheck must be at least 0 and --recheck-trials at least 1")
     train_jobs = ex.plan(train, trials, seed)
+    # the recheck's trials: the next trial indices of the same plan (seeds the search never used)
+    recheck_jobs = [j for j in ex.plan(train, trials + recheck_trials, seed) if j.trial >= trials] if recheck else []
     hold_jobs = ex.plan(holdout, trials, seed) if holdout else []
     train_names = sorted({j.scenario for j in train_jobs})
     hold_names = sorted({j.scenario for j in hold_jobs})
@@ -558,7 +570,8 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
               "holdout": hold_names, "holdout_paths": [os.path.abspath(p) for p in holdout],
               "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "popsize": popsize,
               "sigma0": sigma0, "time_weight": w, "space": space_table(), "budget": budget,
-              "trials_per_evaluation": n, "workers": workers or os.cpu_count()}
+              "trials_per_evaluation": n, "workers": workers or os.cpu_count(), "recheck": recheck,
+              "recheck_trials": recheck_trials if recheck else 0}
 
     os.makedirs(out, exist_ok=True)
     paths = {k: os.path.join(out, f) for k, f in (("evals", "evals.jsonl"), ("trials", "trials.jsonl"),
@@ -585,11 +598,12 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
 
     done: dict[int, dict] = {e["eval"]: e for e in existing if e.get("phase") == "train"}
     held: dict[str, dict] = {e["params_sha"]: e for e in existing if e.get("phase") == "holdout"}
+    rechecked: dict[str, dict] = {e["params_sha"]: e for e in existing if e.get("phase") == "recheck"}
     dflt = defaults()
     validate(dflt)
     x0 = [min(0.95, max(0.05, u)) for u in encode(dflt)]  # CMA-ES starts inside the box, near the defaults
 
-    total = budget * n + (2 * len(hold_jobs) if budget > 1 else len(hold_jobs))
+    total = budget * n + (2 * len(hold_jobs) if budget > 1 else len(hold_jobs)) + (recheck + 1) * len(recheck_jobs)
     prog = None
     if not quiet:
         prog = TuneProgress(total, done=min(total, sum(e["trials"] for e in existing)), stream=progress_stream)
@@ -629,6 +643,10 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
                 break
         train_done = {i: e for i, e in done.items() if i < budget} or done
         best_id = max(sorted(train_done), key=lambda i: train_done[i]["score"])  # ties: the earlier one
+        recheck_rows: list[dict] = []
+        if recheck_jobs:
+            best_id, recheck_rows = _recheck(ev, train_done, recheck, train_jobs, recheck_jobs, rechecked,
+                                             time_weight, prog)
         best = train_done[best_id]
         hold: dict[int, dict] = {}
         if hold_jobs:
@@ -649,9 +667,11 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
         if prog is not None:
             prog.close()
 
-    report = make_report(config, done, best_id, hold, stopped, budget)
+    report = make_report(config, done, best_id, hold, stopped, budget, recheck_rows)
+    rc = "" if not recheck_rows else (f", chosen among the {len(recheck_rows) - 1} best rechecked with "
+                                      f"{recheck_trials} more trial(s) per start")
     header = (f"qnav tune: the best of {report['evaluations']} evaluations (eval {best_id}, score "
-              f"{best['score']:.4f}; the defaults scored {done[0]['score']:.4f})\n"
+              f"{best['score']:.4f}; the defaults scored {done[0]['score']:.4f}){rc}\n"
               f"trained on {', '.join(train_names)}, {trials} trial(s) per start, max time {max_time:g} s\n"
               f"use with: qnav experiment SCENARIO... --params best.yaml")
     write_params(os.path.join(out, "best.yaml"), best["params"], header)
@@ -660,6 +680,38 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
     with open(os.path.join(out, "report.md"), "w") as f:
         f.write(render_report(report))
     return report
+
+
+def _recheck(ev: Evaluator, train_done: dict[int, dict], k: int, train_jobs: list, recheck_jobs: list,
+             rechecked: dict[str, dict], time_weight: float | None, prog) -> tuple[int, list[dict]]:
+    """Run the ``k`` best training evaluations (distinct parameters) and the
+    defaults on ``recheck_jobs``; return the eval with the best score over
+    all its training trials, and one row per candidate for the report."""
+    order = sorted(sorted(train_done), key=lambda i: -train_done[i]["score"])  # ties: the earlier one
+    top: list[int] = []
+    seen: set[str] = set()
+    for i in order:
+        sha = train_done[i]["params_sha"]
+        if sha not in seen and len(top) < k:
+            top.append(i)
+            seen.add(sha)
+    if 0 not in top:
+        top.append(0)
+    need = [Candidate(f"recheck:{i}", "recheck", train_done[i]["params"], recheck_jobs) for i in top
+            if train_done[i]["params_sha"] not in rechecked]
+    if prog is not None:
+        prog.total = prog.done + len(need) * len(recheck_jobs)
+    for line in ev.evaluate(need):
+        rechecked[line["params_sha"]] = line
+    rows = []
+    for i in top:
+        sha = train_done[i]["params_sha"]
+        recs = [ev.have[(sha,) + j.key] for j in train_jobs + recheck_jobs]
+        w = time_weight if time_weight is not None else 0.5 / len(recs)
+        rows.append({"eval": i, "search": _brief(train_done[i]), "recheck": _brief(rechecked[sha]),
+                     "all": evaluate_records(recs, ev.max_time, w)})
+    best = max(rows, key=lambda r: (r["all"]["score"], -top.index(r["eval"])))
+    return best["eval"], rows
 
 
 def _brief(e: dict | None) -> dict | None:
@@ -671,7 +723,7 @@ def _brief(e: dict | None) -> dict | None:
 
 
 def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[int, dict], stopped: dict,
-                budget: int) -> dict:
+                budget: int, recheck_rows: list[dict] | None = None) -> dict:
     best = done[best_id]
     d = done[0]
     changed = {}
@@ -690,6 +742,8 @@ def make_report(config: dict, done: dict[int, dict], best_id: int, hold: dict[in
                  "train": _brief(best), "holdout": _brief(hold.get(best_id))},
         "parameters": changed,
         "cma_stop": stopped or None,
+        "recheck": {"trials_per_start": config.get("recheck_trials"), "candidates": recheck_rows}
+        if recheck_rows else None,
     }
 
 
@@ -719,6 +773,18 @@ def render_report(r: dict) -> str:
             fails = ", ".join(f"{k} {v}" for k, v in (s.get("failures") or {}).items()) or "-"
             lines.append(f"| {label} | {phase} | {_cell(s, 'score')} | {_cell(s, 'success_rate', True)} | "
                          f"{_cell(s, 'median_sim_time_s')} | {fails} |")
+    rc = r.get("recheck")
+    if rc:
+        lines += ["", f"Recheck: the best of the search and the defaults ran {rc['trials_per_start']} more "
+                  "trial(s) from every training start, with new seeds; the best is the highest score over all "
+                  "its training trials.", "",
+                  "| eval | search score | recheck score | recheck success (%) | all: score | all: success (%) | "
+                  "all: median sim time (s) |", "|---|---|---|---|---|---|---|"]
+        for row in rc["candidates"]:
+            mark = " (chosen)" if row["eval"] == r["best"]["eval"] else (" (defaults)" if row["eval"] == 0 else "")
+            lines.append(f"| {row['eval']}{mark} | {_cell(row['search'], 'score')} | {_cell(row['recheck'], 'score')} | "
+                         f"{_cell(row['recheck'], 'success_rate', True)} | {_cell(row['all'], 'score')} | "
+                         f"{_cell(row['all'], 'success_rate', True)} | {_cell(row['all'], 'median_sim_time_s')} |")
     lines += ["", "The training figures of the best are the search's own (chosen for them, so optimistic); "
               "the hold-out figures are an unbiased check.", "",
               "| parameter | default | best | range |", "|---|---|---|---|"]
@@ -737,7 +803,7 @@ def cmd_tune(a) -> int:
         r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
                      workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
                      sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
-                     overwrite=a.overwrite, quiet=a.quiet)
+                     overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials)
     except ScenarioError as e:
         print(e, file=sys.stderr)
         return 2
@@ -778,6 +844,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     t.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in normalised units (default 0.25)")
     t.add_argument("--time-weight", type=float, default=None,
                    help="score = success_rate - W x mean normalised time (default 0.5 / trials per evaluation)")
+    t.add_argument("--recheck", type=int, default=0, metavar="K",
+                   help="after the search, run the K best and the defaults again with new trial seeds and choose "
+                        "the best over all their trials (default 0: the search's best)")
+    t.add_argument("--recheck-trials", type=int, default=2, metavar="T",
+                   help="trials from every training start per rechecked candidate (default 2)")
     t.add_argument("--resume", action="store_true", help="continue the search in --out")
     t.add_argument("--overwrite", action="store_true", help="discard the search in --out")
     t.add_argument("--quiet", action="store_true", help="no progress bar")

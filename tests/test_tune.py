@@ -169,6 +169,23 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     assert {i: e["x"] for i, e in f.items() if e["phase"] == "train"} == {i: e["x"] for i, e in again.items()}
     assert (fresh / "best.yaml").read_text() == (out / "best.yaml").read_text()
 
+    # a recheck runs the best and the defaults on new seeds, and chooses by all their trials
+    assert main(args + ["--budget", "4", "--resume", "--recheck", "1", "--recheck-trials", "1"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = rep["recheck"]["candidates"]
+    top = max((e for e in again.values()), key=lambda e: e["score"])
+    assert {r["eval"] for r in rows} == {top["eval"], 0}
+    seeds_search = {t["seed"] for t in _lines(out / "trials.jsonl") if isinstance(t["eval"], int)}
+    re_trials = [t for t in _lines(out / "trials.jsonl") if str(t["eval"]).startswith("recheck:")]
+    assert len(re_trials) == len(rows) and not {t["seed"] for t in re_trials} & seeds_search
+    for r in rows:
+        assert r["all"]["trials"] == 2 and r["recheck"]["trials"] == 1
+    chosen = max(rows, key=lambda r: r["all"]["score"])
+    assert rep["best"]["eval"] == chosen["eval"]
+    assert "Recheck:" in (out / "report.md").read_text()
+    assert _load_params(str(out / "best.yaml")) == again[chosen["eval"]]["params"]
+
     # settings that change scores cannot change on resume
     with pytest.raises(SystemExit, match="max_time"):
         main([a if a != "25" else "20" for a in args] + ["--budget", "4", "--resume"])
+

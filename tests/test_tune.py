@@ -189,3 +189,18 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     with pytest.raises(SystemExit, match="max_time"):
         main([a if a != "25" else "20" for a in args] + ["--budget", "4", "--resume"])
 
+
+# ------------------------------------------------------- shipped defaults
+TUNED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sim", "tuned")
+
+
+def test_shipped_defaults_are_the_tuned_parameters():
+    """The defaults the services ship are the best of the recorded tuning run
+    (sim/tuned/best.yaml, with its report): a default changed by hand, or a
+    new tuning result not carried into the Params classes, fails here."""
+    with open(os.path.join(TUNED, "best.yaml")) as f:
+        best = yaml.safe_load(f)
+    assert best and set(best) <= {d.service for d in tune.SPACE}
+    assert tune.defaults() == best
+    report = json.loads(open(os.path.join(TUNED, "report.json")).read())
+    assert report["best"]["params"] == best

@@ -36,8 +36,8 @@ class PilotParams(BaseModel):
     max_turn: float = Field(default=1.0, gt=0, le=6.0, description="top turn rate, rad/s")
     k_turn: float = Field(default=1.8, gt=0, description="turn rate per radian of heading error")
     turn_in_place_deg: float = Field(default=35.0, ge=0, le=180, description="turn in place beyond this error")
-    max_dist_not_looking: float = Field(default=1.0, gt=0, description="eq. (5), metres")
-    exp: float = Field(default=2.0, gt=0, description="eq. (5) exponent")
+    max_dist_not_looking: float = Field(default=1.093, gt=0, description="eq. (5), metres")
+    exp: float = Field(default=2.357, gt=0, description="eq. (5) exponent")
     look_ahead_tol_deg: float = Field(default=10.0, ge=0, description="a pan within this counts as looking ahead")
     look_ahead_max_tilt_deg: float = Field(default=20.0, ge=0, le=90,
                                            description="looking ahead keeps the head's tilt up to this")

@@ -49,8 +49,8 @@ def _as_target(dt):
 class RescuerParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
     target: int | None = Field(default=None, ge=1, description="the target to reach (the user's)")
-    omega: float = Field(default=0.9, gt=0, le=1, description="constant bid, above kappa1, kappa2 and gamma_r")
-    imprecision_threshold: float = Field(default=0.5, gt=0, le=1, description="I-bar: stop and scan above this")
+    omega: float = Field(default=0.8365, gt=0, le=1, description="constant bid, above kappa1, kappa2 and gamma_r")
+    imprecision_threshold: float = Field(default=0.5905, gt=0, le=1, description="I-bar: stop and scan above this")
     imprecision_ok: float = Field(default=0.25, ge=0, le=1, description="a scan ends early below this")
     lost_hold_s: float = Field(default=1.0, ge=0, description="imprecision must stay high this long")
     scan_pans_deg: tuple[float, ...] = Field(default=(0, 30, 60, 90, 120, 150, -30, -60, -90, -120, -150, 0),

@@ -37,9 +37,9 @@ def risk(n_ahead: int, n_around: int, q_ahead: float, q_around: float, gamma_a: 
 
 class RiskManagerParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-    gamma_a: float = Field(default=1.0, gt=0, description="eq. (9): weight shape of landmarks ahead")
-    gamma_b: float = Field(default=1.0, gt=0, description="eq. (9): weight shape of landmarks around")
-    gamma_r: float = Field(default=0.75, gt=0, le=1, description="eqs. (10)-(11): highest look bid")
+    gamma_a: float = Field(default=0.4258, gt=0, description="eq. (9): weight shape of landmarks ahead")
+    gamma_b: float = Field(default=0.9889, gt=0, description="eq. (9): weight shape of landmarks around")
+    gamma_r: float = Field(default=0.5725, gt=0, le=1, description="eqs. (10)-(11): highest look bid")
     ahead_half_angle_deg: float = Field(default=45.0, gt=0, le=180, description="set A: within this of the motion")
     dwell_s: float = Field(default=0.8, gt=0, description="hold a random look direction this long")
     tilt_deg: float = Field(default=8.0, ge=-90, le=90)

@@ -30,12 +30,12 @@ from services.runtime.service import Context, Service
 class TargetTrackerParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
     target: int | None = Field(default=None, ge=0, description="initial target; else wait for the Rescuer's")
-    kappa1: float = Field(default=0.7, ge=0, le=1, description="eq. (7): highest move bid")
-    kappa2: float = Field(default=0.6, ge=0, le=1, description="eq. (8): highest look bid")
-    alpha: float = Field(default=2.0, gt=0, description="eq. (7): how fast move bids fall with imprecision")
-    beta: float = Field(default=1.0, gt=0, description="eq. (6): shape of the imprecision function")
-    phi: float = Field(default=0.5, ge=0, le=1, description="alpha-cut level of the at-target test")
-    delta: float = Field(default=1.2, gt=0, description="at target when the phi-cut of the distance is below "
+    kappa1: float = Field(default=0.7714, ge=0, le=1, description="eq. (7): highest move bid")
+    kappa2: float = Field(default=0.2365, ge=0, le=1, description="eq. (8): highest look bid")
+    alpha: float = Field(default=4.644, gt=0, description="eq. (7): how fast move bids fall with imprecision")
+    beta: float = Field(default=0.5511, gt=0, description="eq. (6): shape of the imprecision function")
+    phi: float = Field(default=0.6321, ge=0, le=1, description="alpha-cut level of the at-target test")
+    delta: float = Field(default=1.065, gt=0, description="at target when the phi-cut of the distance is below "
                          "delta * robot_size (plus half the target box's side: distances are to box centres)")
     label_scales: dict[str, float] = Field(default_factory=dict, description="code -> printed scale of larger landmarks")
     robot_size: float = Field(default=0.5, gt=0, description="body size of the robot, m")

@@ -71,7 +71,8 @@ def test_target_tracker_bids_follow_equations_6_to_8():
 
 def test_target_tracker_in_view_then_remembered_then_lost():
     ctx = Ctx("target_tracker")
-    tt = TargetTracker({"location_timeout_s": 1.0})
+    tt = TargetTracker({"location_timeout_s": 1.0, "beta": 1.0})  # eq. (6) with beta 1: eps itself
+    kappa1 = tt.p.kappa1
     tt.on_message(ctx, "rescuer/target", "rescuer",
                   TargetAnnouncement(stamp=0, sender="rescuer", target=LandmarkTarget(code=7), goal=7), None)
     tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(7, 3.0, 0.4),)), None)
@@ -80,7 +81,7 @@ def test_target_tracker_in_view_then_remembered_then_lost():
     assert st.imprecision == 0.0 and st.heading == pytest.approx(0.4)
     bids = ctx.take("nav_bid")
     move = [b for b in bids if b.resource == "motion"][0]
-    assert move.value == pytest.approx(0.7) and move.action.direction == pytest.approx(0.4)
+    assert move.value == pytest.approx(kappa1) and move.action.direction == pytest.approx(0.4)
     # later, only the memory knows it: eps is its heading's 70% cut
     ctx.now = 0.5
     tt.on_message(ctx, "visual_memory/sightings", "visual_memory",
@@ -88,7 +89,7 @@ def test_target_tracker_in_view_then_remembered_then_lost():
     tt.on_tick(ctx)
     st = ctx.take("tracking")[-1]
     assert st.imprecision == pytest.approx(2 * 0.5 * 0.3 / (2 * math.pi), rel=1e-3)
-    assert [b for b in ctx.take("nav_bid") if b.resource == "motion"][0].value < 0.7
+    assert [b for b in ctx.take("nav_bid") if b.resource == "motion"][0].value < kappa1
     ctx.now = 2.0  # nothing for longer than the time limit
     tt.on_tick(ctx)
     assert ctx.take("tracking")[-1].imprecision == 1.0
@@ -238,13 +239,14 @@ def _status(target, imp, at=False):
 def test_rescuer_scans_first_then_announces_the_target():
     ctx = Ctx("rescuer")
     r = Rescuer({"target": 7, "scan_dwell_s": 0.5, "scan_pans_deg": (0, 90, -90)})
+    omega = r.p.omega
     pans = []
     while ctx.now < 2.0:
         r.on_tick(ctx)
         bids = ctx.take("nav_bid")
         assert not ctx.take("target") or ctx.now >= 1.5
         pans += [b.action.pan for b in bids if b.resource == "camera"]
-        assert all(b.value == pytest.approx(0.9) for b in bids)
+        assert all(b.value == pytest.approx(omega) for b in bids)
         assert all(b.action.kind == "stop" for b in bids if b.resource == "motion")
         ctx.now += 0.1
     assert sorted(set(round(p, 3) for p in pans)) == sorted({0.0, round(math.pi / 2, 3), round(-math.pi / 2, 3)})

@@ -154,7 +154,7 @@ def test_start_precedence_defaults_file_env_flags():
                                environ=env, flags=["alpha=4.5", "label_scales.21=2"])
     assert got == {"kappa1": 0.5, "phi": 0.4, "alpha": 4.5, "label_scales": {"21": 2}}
     tt = P.build(TargetTracker, "target_tracker", got)
-    assert (tt.p.kappa1, tt.p.phi, tt.p.alpha, tt.p.beta) == (0.5, 0.4, 4.5, 1.0)  # beta: the default
+    assert (tt.p.kappa1, tt.p.phi, tt.p.alpha, tt.p.beta) == (0.5, 0.4, 4.5, TargetTrackerParams().beta)  # beta: the default
     caps = P.merge_start_params("coordinator", CoordinatorParams, environ={}, flags=["caps.teleop=0.9"])
     assert caps == {"caps": {"pilot": 0.95, "communicator": 0.9, "teleop": 0.9}}
 

@@ -598,7 +598,6 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
 
     done: dict[int, dict] = {e["eval"]: e for e in existing if e.get("phase") == "train"}
     held: dict[str, dict] = {e["params_sha"]: e for e in existing if e.get("phase") == "holdout"}
-    rechecked: dict[str, dict] = {e["params_sha"]: e for e in existing if e.get("phase") == "recheck"}
     dflt = defaults()
     validate(dflt)
     x0 = [min(0.95, max(0.05, u)) for u in encode(dflt)]  # CMA-ES starts inside the box, near the defaults
@@ -645,8 +644,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
         best_id = max(sorted(train_done), key=lambda i: train_done[i]["score"])  # ties: the earlier one
         recheck_rows: list[dict] = []
         if recheck_jobs:
-            best_id, recheck_rows = _recheck(ev, train_done, recheck, train_jobs, recheck_jobs, rechecked,
-                                             time_weight, prog)
+            best_id, recheck_rows = _recheck(ev, train_done, recheck, train_jobs, recheck_jobs, time_weight, prog)
         best = train_done[best_id]
         hold: dict[int, dict] = {}
         if hold_jobs:
@@ -668,7 +666,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
             prog.close()
 
     report = make_report(config, done, best_id, hold, stopped, budget, recheck_rows)
-    rc = "" if not recheck_rows else (f", chosen among the {len(recheck_rows) - 1} best rechecked with "
+    rc = "" if not recheck_rows else (f", chosen among the {recheck} best and the defaults rechecked with "
                                       f"{recheck_trials} more trial(s) per start")
     header = (f"qnav tune: the best of {report['evaluations']} evaluations (eval {best_id}, score "
               f"{best['score']:.4f}; the defaults scored {done[0]['score']:.4f}){rc}\n"
@@ -683,7 +681,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
 
 
 def _recheck(ev: Evaluator, train_done: dict[int, dict], k: int, train_jobs: list, recheck_jobs: list,
-             rechecked: dict[str, dict], time_weight: float | None, prog) -> tuple[int, list[dict]]:
+             time_weight: float | None, prog) -> tuple[int, list[dict]]:
     """Run the ``k`` best training evaluations (distinct parameters) and the
     defaults on ``recheck_jobs``; return the eval with the best score over
     all its training trials, and one row per candidate for the report."""
@@ -697,18 +695,20 @@ def _recheck(ev: Evaluator, train_done: dict[int, dict], k: int, train_jobs: lis
             seen.add(sha)
     if 0 not in top:
         top.append(0)
+    # a candidate whose recheck trials are all recorded (a resumed run) is not run again
     need = [Candidate(f"recheck:{i}", "recheck", train_done[i]["params"], recheck_jobs) for i in top
-            if train_done[i]["params_sha"] not in rechecked]
+            if any((train_done[i]["params_sha"],) + j.key not in ev.have for j in recheck_jobs)]
     if prog is not None:
         prog.total = prog.done + len(need) * len(recheck_jobs)
-    for line in ev.evaluate(need):
-        rechecked[line["params_sha"]] = line
+    ev.evaluate(need)
     rows = []
     for i in top:
         sha = train_done[i]["params_sha"]
-        recs = [ev.have[(sha,) + j.key] for j in train_jobs + recheck_jobs]
+        again = [ev.have[(sha,) + j.key] for j in recheck_jobs]
+        recs = [ev.have[(sha,) + j.key] for j in train_jobs] + again
         w = time_weight if time_weight is not None else 0.5 / len(recs)
-        rows.append({"eval": i, "search": _brief(train_done[i]), "recheck": _brief(rechecked[sha]),
+        rows.append({"eval": i, "search": _brief(train_done[i]),
+                     "recheck": _brief(evaluate_records(again, ev.max_time, ev.time_weight)),
                      "all": evaluate_records(recs, ev.max_time, w)})
     best = max(rows, key=lambda r: (r["all"]["score"], -top.index(r["eval"])))
     return best["eval"], rows

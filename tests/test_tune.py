@@ -185,6 +185,14 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     assert rep["best"]["eval"] == chosen["eval"]
     assert "Recheck:" in (out / "report.md").read_text()
     assert _load_params(str(out / "best.yaml")) == again[chosen["eval"]]["params"]
+    # resumed with more recheck trials: only the new ones run
+    def n_recheck() -> int:
+        return sum(1 for t in _lines(out / "trials.jsonl") if str(t["eval"]).startswith("recheck:"))
+    n_before = n_recheck()
+    assert main(args + ["--budget", "4", "--resume", "--recheck", "1", "--recheck-trials", "2"]) == 0
+    rep2 = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert n_recheck() == n_before + len(rows)
+    assert all(r["all"]["trials"] == 3 and r["recheck"]["trials"] == 2 for r in rep2["recheck"]["candidates"])
 
     # settings that change scores cannot change on resume
     with pytest.raises(SystemExit, match="max_time"):

@@ -689,8 +689,10 @@ def _recheck(ev: Evaluator, train_done: dict[int, dict], k: int, train_jobs: lis
     top: list[int] = []
     seen: set[str] = set()
     for i in order:
+        if len(top) == k:
+            break
         sha = train_done[i]["params_sha"]
-        if sha not in seen and len(top) < k:
+        if sha not in seen:
             top.append(i)
             seen.add(sha)
     if 0 not in top:

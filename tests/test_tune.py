@@ -36,8 +36,8 @@ def test_a_renamed_or_uncapped_parameter_fails_loudly():
         tune.check_space(tune.SPACE + (tune.Dim("target_tracker", "kappa_one", 0.1, 0.5),))
     with pytest.raises(ValueError, match="cap"):
         tune.check_space((tune.Dim("target_tracker", "kappa1", 0.3, 0.85, bid=True),))
+    a = tune.defaults()["target_tracker"]["alpha"]
     with pytest.raises(ValueError, match="outside"):  # the default is not in [low, high]
-        a = tune.defaults()["target_tracker"]["alpha"]
         tune.check_space((tune.Dim("target_tracker", "alpha", 1.5 * a, 2.0 * a),))
     with pytest.raises(ValueError, match="own"):  # phi is at most 1
         tune.check_space((tune.Dim("target_tracker", "phi", 0.2, 1.5),))
@@ -211,5 +211,6 @@ def test_shipped_defaults_are_the_tuned_parameters():
         best = yaml.safe_load(f)
     assert best and set(best) <= {d.service for d in tune.SPACE}
     assert tune.defaults() == best
-    report = json.loads(open(os.path.join(TUNED, "report.json")).read())
+    with open(os.path.join(TUNED, "report.json")) as f:
+        report = json.load(f)
     assert report["best"]["params"] == best

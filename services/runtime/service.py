@@ -1,7 +1,11 @@
 """The base class of every service's logic, with no transport in it.
 
 A service declares the topics it consumes (``inputs``: key expressions below
-``qnav/<robot>/``, e.g. ``"vision/sightings"`` or ``"*/nav_bid"``), handles
+``qnav/<robot>/``, e.g. ``"vision/sightings"`` or ``"*/nav_bid"``) and the
+topics it publishes (``outputs``: topic names under its own name, e.g.
+``"sightings"`` or ``"nav_bid"``); the runtime checks both against
+:data:`schemas.keys.TOPICS` when it starts the service, refuses to publish
+an undeclared topic, and ``qnav graph`` draws the graph from them.  It handles
 each message in :meth:`Service.on_message`, and does its periodic work in
 :meth:`Service.on_tick`.  It publishes through the :class:`Context` it is
 given, which fills each message's header.  Its parameters are one typed
@@ -43,7 +47,7 @@ class Context:
     """What a service sees of the world: the clock, its generator, a logger,
     and ``publish``.  Filled by the node that hosts the service."""
 
-    def __init__(self, name: str, robot: str, seed: int, publisher) -> None:
+    def __init__(self, name: str, robot: str, seed: int, publisher, rejecter=None) -> None:
         self.name = name
         self.robot = robot
         self.seed = seed
@@ -52,6 +56,7 @@ class Context:
         self.tick: int | None = None
         self.log = logging.getLogger(f"qnav.{name}")
         self._publisher = publisher
+        self._rejecter = rejecter
 
     @property
     def rng(self) -> "np.random.Generator":
@@ -64,12 +69,24 @@ class Context:
         """Publish ``model(**fields)`` on ``qnav/<robot>/<this service>/<topic>``."""
         return self._publisher(topic, model, payload, fields)
 
+    def reject(self, key: str, sender: str, reason: str, detail: str = "") -> None:
+        """Drop a message the service finds invalid in its own terms (an
+        unknown bidder, a frame of the wrong size): it is logged once and
+        counted in the service's status like a message that failed validation."""
+        if self._rejecter is not None:
+            self._rejecter(key, sender, reason, detail)
+        else:
+            self.log.warning("dropped message key=%s sender=%s reason=%s %s", key, sender, reason, detail)
+
 
 class Service:
     """Subclass this; override what you need."""
 
     name: ClassVar[str] = "service"
     inputs: ClassVar[tuple[str, ...]] = ()
+    # topics this service publishes, under its own name (``status``, ``done``
+    # and ``param_reply`` are the runtime's and need not be listed)
+    outputs: ClassVar[tuple[str, ...]] = ()
     period: ClassVar[float | None] = None  # seconds between on_tick; None = every step
     Params: ClassVar[type[BaseModel]] = NoParams
     # questions answered at once in real time (see schemas.keys.QUERIES):
@@ -99,9 +116,14 @@ class Service:
         """Answer a query: the reply's model and fields (None: no answer)."""
         return None
 
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        """Called after a run-time parameter set (``qnav param set``) changed
+        ``name`` in ``self.p``; rebuild whatever state derives from it."""
+
     def stop(self, ctx: Context) -> None:
         pass
 
     def status_extra(self) -> dict[str, int]:
-        """Counters a service adds to its status (e.g. bids)."""
+        """Counters a service adds to its status (e.g. ``bids``, ``answered``);
+        every one of them travels in :class:`~schemas.messages.ServiceStatus`."""
         return {}

@@ -1,4 +1,13 @@
-"""The ``qnav`` command line."""
+"""The ``qnav`` command line.
+
+It only parses and calls: every command is a function of the launcher
+(``services/launch``), the lab (``services/lab``), the tools
+(``services/tools``) or the world (``sim``).  Library code raises
+:class:`~services.runtime.errors.QnavError` (and its kin: parameter,
+scenario, security and bus errors) with one line naming what was wrong;
+:func:`main` prints that line and exits with the error's status (2: bad
+input, 3: nothing answered, 1: refused).  Nothing imports this module.
+"""
 from __future__ import annotations
 
 import argparse
@@ -13,56 +22,43 @@ def _setup_logging(verbose: int) -> None:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
-def _load_params(path: str | None) -> dict:
-    if not path:
-        return {}
-    import yaml
-
-    try:
-        with open(path) as f:
-            data = yaml.safe_load(f) or {}
-    except OSError as e:
-        raise SystemExit(f"{path}: cannot read parameters: {e.strerror}") from None
-    except yaml.YAMLError as e:
-        raise SystemExit(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
-        raise SystemExit(f"{path}: parameters must be a mapping of service name to a mapping of values")
-    return data
+# ------------------------------------------------------------------ the bus
+def _add_bus_args(p: argparse.ArgumentParser, identity: str | None) -> None:
+    """The one set of bus options every command that talks to the bus takes."""
+    p.add_argument("--connect", action="append", default=None,
+                   help="zenoh endpoint, e.g. tcp/HOST:7447 (repeatable; default tcp/127.0.0.1:7447 unless a "
+                        "config file says where)")
+    p.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
+    p.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
+    p.add_argument("--tls-dir", help="directory of deploy/make-certs.sh (ca.pem, NAME/cert.pem, NAME/key.pem): "
+                                     "connect with mutual TLS (default: $QNAV_TLS_DIR)")
+    p.add_argument("--tls-name", help="the certificate (identity) to present"
+                                      + (f" (default: {identity})" if identity else " (default: $QNAV_TLS_NAME)"))
 
 
-def _file_and_env_params(path: str | None) -> dict:
-    """Parameters of every trial service from a file, overridden by QNAV_<SERVICE>_<PARAM> variables."""
-    from services import registry
-    from services.params import ParamError, env_params
+def _bus(a, identity: str | None = None):
+    """The :class:`BusOptions` of a command's flags; ``identity``: the certificate
+    when neither --tls-name nor $QNAV_TLS_NAME names one."""
+    from services.runtime.bus import BusOptions
 
-    params = _load_params(path)
-    for s in registry.DEFAULT_SERVICES:
-        if any(k.startswith(f"QNAV_{s.upper()}_") for k in os.environ):
-            try:
-                params.setdefault(s, {}).update(env_params(s, registry.load(s).Params))
-            except ParamError as e:
-                raise SystemExit(str(e)) from None
-    return params
+    return BusOptions(connect=tuple(a.connect or ()), mode=a.zenoh_mode, config_file=a.zenoh_config,
+                      tls_dir=a.tls_dir, identity=a.tls_name or os.environ.get("QNAV_TLS_NAME") or identity)
 
 
-def _scenario(path: str):
-    """The scenario file, or its error (file, key path, reason) and exit status 2."""
-    from sim.scenario import ScenarioError, load_scenario
-
-    try:
-        return load_scenario(path)
-    except ScenarioError as e:
-        print(e, file=sys.stderr)
-        raise SystemExit(2) from None
+def _operator(a):
+    return _bus(a, identity="operator")
 
 
+# ------------------------------------------------------------------ commands
 def cmd_run(a) -> int:
-    from sim.trial import run_trial
+    from services.launch.config import file_and_env_params
+    from services.launch.trial import run_trial
+    from sim.scenario import load_scenario
 
-    scenario = _scenario(a.scenario)
+    scenario = load_scenario(a.scenario)
     log_dir = os.path.join(a.out, "logs") if a.out else None
     rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
-                    params=_file_and_env_params(a.params), log_dir=log_dir)
+                    params=file_and_env_params(a.params), log_dir=log_dir)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "trial.json"), "w") as f:
@@ -79,92 +75,17 @@ def cmd_run(a) -> int:
 
 
 def cmd_service(a) -> int:
-    from services import registry
-    from services.runtime.host import Host
-    from services.runtime.node import Node
+    from services.launch.process import run_service
 
-    cls = registry.load(a.name)
-    svc = _build_service(cls, a.name, a)
-    bus = _open_bus(a, identity=a.name)
-    try:
-        node = Node(svc, bus, robot=a.robot, seed=a.seed, clock=a.clock, dt=a.dt, instance=a.instance)
-    except ValueError as e:
-        bus.close()
-        raise SystemExit(f"qnav service {a.name}: {e}") from None
-    ok = Host(bus, [node]).run()  # closes the bus on every path
+    ok = run_service(a.name, _bus(a, identity=a.instance or a.name), robot=a.robot, instance=a.instance,
+                     seed=a.seed, clock=a.clock, dt=a.dt, scenario_path=a.scenario, params_path=a.params,
+                     params_json=a.params_json, flags=a.set)
     # a real-time service ends when it is stopped; a lockstep one when the run ends
     return 0 if ok or a.clock == "realtime" else 1
 
 
-def _start_params(cls, name: str, a) -> dict:
-    """A service's start parameters: defaults < file (--params, --params-json) < QNAV_<SERVICE>_<PARAM> < --set."""
-    from services.params import ParamError, merge_start_params
-
-    params = {}
-    if getattr(a, "scenario", None):  # what a user tells the robot of a scenario: its target, large labels
-        from sim.scenario import ScenarioError, load_scenario
-        from sim.trial import scenario_params
-
-        try:
-            params.update(scenario_params(load_scenario(a.scenario)).get(name, {}))
-        except ScenarioError as e:
-            raise SystemExit(str(e)) from None
-    params.update(_load_params(a.params).get(name, {}))
-    if getattr(a, "params_json", None):
-        try:
-            extra = json.loads(a.params_json)
-        except json.JSONDecodeError as e:
-            raise SystemExit(f"{name}: --params-json is not valid JSON: {e}") from None
-        if not isinstance(extra, dict):
-            raise SystemExit(f"{name}: --params-json must be a JSON object")
-        params.update(extra)
-    try:
-        return merge_start_params(name, cls.Params, file=params, flags=a.set)
-    except ParamError as e:
-        raise SystemExit(str(e)) from None
-
-
-def _open_bus(a, identity: str | None = None):
-    """A Zenoh session for a command, or a one-line error (no traceback) when no router answers.
-    ``identity``: the TLS certificate name when --tls-name is not given (else $QNAV_TLS_NAME)."""
-    from services.runtime.bus import ZenohBus
-
-    try:
-        return ZenohBus(connect=a.connect, mode=a.zenoh_mode, config_file=a.zenoh_config,
-                        tls_dir=getattr(a, "tls_dir", None), identity=getattr(a, "tls_name", None) or identity)
-    except ValueError as e:  # a bad setting (config file, TLS directory or identity)
-        raise SystemExit(f"qnav {a.cmd}: {e}") from None
-    except Exception as e:
-        raise SystemExit(f"qnav {a.cmd}: cannot open a Zenoh session ({', '.join(a.connect or ['default'])}): "
-                         f"{str(e).split(' at ')[0]}") from None
-
-
-def _add_tls_args(p, default_name: str | None) -> None:
-    """--tls-dir and --tls-name: mutual TLS with a certificate of deploy/make-certs.sh."""
-    p.add_argument("--tls-dir", help="directory of deploy/make-certs.sh (ca.pem, NAME/cert.pem, NAME/key.pem): "
-                                     "connect with mutual TLS (default: $QNAV_TLS_DIR)")
-    p.add_argument("--tls-name", help="the certificate (identity) to present"
-                                      + (f" (default: {default_name})" if default_name else
-                                         " (default: $QNAV_TLS_NAME)"))
-
-
-def _build_service(cls, name: str, a):
-    from services.params import ParamError, build
-
-    try:
-        return build(cls, name, _start_params(cls, name, a))
-    except ParamError as e:
-        raise SystemExit(str(e)) from None
-
-
 def cmd_param(a) -> int:
-    """Get or set a parameter of a running service over the bus (exit 1: refused, 3: no answer)."""
-    import queue
-    import threading
-    import time
-
-    from schemas import keys
-    from schemas.messages import ParamReply, ParamRequest
+    from services.tools.param import param_request
 
     if a.op == "set" and a.value is None:
         print("qnav param set SERVICE NAME VALUE: a value is needed", file=sys.stderr)
@@ -172,171 +93,59 @@ def cmd_param(a) -> int:
     if a.op == "get" and a.value is not None:
         print("qnav param get SERVICE NAME takes no value", file=sys.stderr)
         return 2
+    bus = _operator(a).open("qnav param")
     try:
-        keys.check_chunk(a.service, "service name")
-        keys.check_chunk(a.robot, "robot name")
-    except ValueError as e:
-        print(e, file=sys.stderr)
-        return 2
-    me = f"param-{os.getpid()}"
-    bus = _open_bus(a, identity=os.environ.get("QNAV_TLS_NAME") or "operator")
-    try:
-        replies: queue.Queue = queue.Queue()
-        alive = threading.Event()
-        bus.subscribe(keys.key(a.robot, a.service, "param_reply"), lambda k, p, at: replies.put(p))
-        bus.watch_alive(keys.alive_key(a.robot, a.service), lambda k, up: alive.set() if up else alive.clear())
-        deadline = time.monotonic() + a.timeout
-        if not alive.wait(max(0.0, deadline - time.monotonic())):
-            print(f"qnav param: no service {a.service!r} is alive on robot {a.robot!r} "
-                  f"(waited {a.timeout:g} s)", file=sys.stderr)
-            return 3
-        seq = 0
-        while time.monotonic() < deadline:
-            req = ParamRequest(stamp=time.time(), sender=me, seq=seq, op=a.op, service=a.service, name=a.name,
-                               value=a.value)
-            bus.publish(keys.key(a.robot, me, "param"), req.model_dump_json().encode())
-            resend = min(deadline, time.monotonic() + 1.0)
-            while time.monotonic() < resend:
-                try:
-                    raw = replies.get(timeout=max(0.01, resend - time.monotonic()))
-                except queue.Empty:
-                    continue
-                try:
-                    rep = ParamReply.model_validate_json(raw)
-                except ValueError:
-                    continue
-                if rep.requester != me or rep.name != a.name:
-                    continue
-                if a.json:
-                    print(rep.model_dump_json())
-                elif not rep.ok:
-                    print(f"qnav param: refused: {rep.error}", file=sys.stderr)
-                elif a.name == "*" and isinstance(rep.value, str):
-                    print(json.dumps(json.loads(rep.value), indent=2, sort_keys=True))
-                elif a.op == "set":
-                    print(f"{a.service}.{a.name} = {json.dumps(rep.value) if not isinstance(rep.value, str) else rep.value}")
-                else:
-                    print(rep.value if isinstance(rep.value, str) else json.dumps(rep.value))
-                return 0 if rep.ok else 1
-            seq += 1
-        print(f"qnav param: {a.service!r} on robot {a.robot!r} did not answer within {a.timeout:g} s", file=sys.stderr)
-        return 3
+        rep = param_request(bus, a.robot, a.service, a.op, a.name, a.value, timeout=a.timeout)
     finally:
         bus.close()
+    if a.json:
+        print(rep.model_dump_json())
+    elif not rep.ok:
+        print(f"qnav param: refused: {rep.error}", file=sys.stderr)
+    elif a.name == "*" and isinstance(rep.value, str):
+        print(json.dumps(json.loads(rep.value), indent=2, sort_keys=True))
+    elif a.op == "set":
+        print(f"{a.service}.{a.name} = {json.dumps(rep.value) if not isinstance(rep.value, str) else rep.value}")
+    else:
+        print(rep.value if isinstance(rep.value, str) else json.dumps(rep.value))
+    return 0 if rep.ok else 1
 
 
 def cmd_teleop(a) -> int:
-    """Teleoperation from stdin: one command a line (see services/teleop)."""
-    import threading
+    from services.launch.process import run_teleop
 
-    from services.runtime.host import Host
-    from services.runtime.node import Node
-    from services.teleop import HELP, Teleop
-
-    svc = _build_service(Teleop, "teleop", a)
-    bus = _open_bus(a, identity=a.instance or "teleop")
-    node = Node(svc, bus, robot=a.robot, clock="realtime", instance=a.instance)
-    host = Host(bus, [node])
-    svc.on_quit = host.request_stop
     quiet = a.quiet or not sys.stdin.isatty()
-
-    def read_stdin() -> None:
-        if not quiet:
-            print(f"qnav teleop on robot {a.robot}: {HELP}", file=sys.stderr, flush=True)
-        for line in sys.stdin:
-            try:
-                cmd = svc.submit(line)
-            except ValueError as e:
-                print(f"teleop: {e}", file=sys.stderr, flush=True)
-                continue
-            if cmd is not None and not quiet:
-                print(f"teleop: {cmd[0]}{f' {cmd[1]:g} deg' if cmd[0] == 'move' else ''}", file=sys.stderr, flush=True)
-            if cmd is not None and cmd[0] == "quit":
-                return
-        svc.submit("quit")  # end of input: release and end
-
-    threading.Thread(target=read_stdin, name="teleop-stdin", daemon=True).start()
-    host.run()
+    run_teleop(_bus(a, identity=a.instance or "teleop"), robot=a.robot, instance=a.instance, params_path=a.params,
+               flags=a.set, say=None if quiet else (lambda line: print(line, file=sys.stderr, flush=True)))
     return 0
 
 
 def cmd_sim(a) -> int:
-    from sim.trial import run_sim_process
+    from services.launch.config import load_params_file
+    from services.launch.trial import run_sim_process
+    from sim.scenario import load_scenario
 
-    scenario = _scenario(a.scenario)
-    rec = run_sim_process(scenario, a.start, a.seed, a.connect, clock=a.clock, max_time=a.max_time,
-                          params=_load_params(a.params), record_path=a.record)
+    rec = run_sim_process(load_scenario(a.scenario), a.start, a.seed, _bus(a, identity="base"), clock=a.clock,
+                          max_time=a.max_time, params=load_params_file(a.params), record_path=a.record)
     print(json.dumps(rec), flush=True)
     return 0 if rec["reached"] else 1
 
 
 def cmd_up(a) -> int:
-    from services import registry
-    from services.supervisor import free_port
-    from sim.trial import scenario_params, merge_params
-    from services.supervisor import Supervisor, qnav_cmd
-    import time
+    from services.launch.up import up
 
-    scenario = _scenario(a.scenario)
-    port = a.port or free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    params = merge_params(scenario_params(scenario), _load_params(a.params))
-    log_dir = os.path.join(a.out, "logs") if a.out else None
-    sup = Supervisor(log_dir=log_dir)
-    record = os.path.join(a.out, "trial.json") if a.out else None
-    if a.out:
-        os.makedirs(a.out, exist_ok=True)
-    rc = 1
-    bus = None
-    try:
-        sup.start_router(port)
-        for s in registry.DEFAULT_SERVICES:
-            sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime", "--seed", str(a.seed),
-                                  "--params-json", json.dumps(params.get(s, {}))))
-        sim_cmd = qnav_cmd("sim", a.scenario, "--start", str(a.start), "--seed", str(a.seed), "--connect", ep,
-                           "--clock", "realtime", "--max-time", str(a.max_time))
-        if a.params:
-            sim_cmd += ["--params", a.params]
-        if record:
-            sim_cmd += ["--record", record]
-        sup.start("sim", sim_cmd)
-        from services.runtime.bus import ZenohBus
-        from services.swap import SwapHandler
-
-        bus = ZenohBus(connect=[ep])
-        swapper = SwapHandler(bus, sup)
-        print(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
-              f"{' (logs in ' + log_dir + ')' if log_dir else ''}; `qnav swap NAME --connect {ep}` replaces one;"
-              f" Ctrl-C stops everything", file=sys.stderr)
-        while True:
-            swapper.poll()
-            exited = sup.poll()
-            if "sim" in exited:
-                rc = exited["sim"]
-                break
-            crashed = {n: c for n, c in exited.items() if n != "sim"}
-            if crashed:
-                print(f"qnav up: {crashed} exited", file=sys.stderr)
-                break
-            time.sleep(0.1)
-    except KeyboardInterrupt:
-        rc = 130
-    finally:
-        if bus is not None:
-            bus.close()
-        sup.stop_all()
-    if record and os.path.exists(record):
-        with open(record) as f:
-            rec = json.load(f)
+    rc, rec = up(a.scenario, start=a.start, seed=a.seed, port=a.port, max_time=a.max_time, params_path=a.params,
+                 out=a.out)
+    if rec is not None:
         outcome = "reached the target" if rec["reached"] else f"failed ({rec['failure']})"
         print(f"{rec['scenario']} start {rec['start']}: {outcome} in {rec['sim_time_s']:.1f} s")
     return rc
 
 
 def cmd_swap(a) -> int:
-    from services.swap import request_swap
+    from services.launch.swap import request_swap
 
-    bus = _open_bus(a, identity=os.environ.get("QNAV_TLS_NAME") or "operator")
+    bus = _operator(a).open("qnav swap")
     try:
         rep = request_swap(bus, a.name, robot=a.robot, timeout=a.timeout)
     finally:
@@ -353,50 +162,17 @@ def cmd_swap(a) -> int:
 
 
 def cmd_router(a) -> int:
-    import signal
-    import threading
+    from services.launch.router import printable_config, router_config, run_router
 
-    from services.runtime.bus import zenoh_config
-
-    import zenoh
-
-    zenoh.init_log_from_env_or("error")
-    try:
-        conf = zenoh_config("router", connect=a.connect, listen=a.listen, config_file=a.zenoh_config,
-                            tls_dir=a.tls_dir, identity=a.tls_name, acl=a.acl, trust=a.trust)
-    except ValueError as e:
-        raise SystemExit(f"qnav router: {e}") from None
+    listen = a.listen
+    if not listen and not (a.zenoh_config or os.environ.get("QNAV_ZENOH_CONFIG")):
+        listen = ["tcp/127.0.0.1:7447"]  # a config file says where it listens
+    conf = router_config(listen=listen, connect=a.connect, config_file=a.zenoh_config, tls_dir=a.tls_dir,
+                         identity=a.tls_name, acl=a.acl, trust=a.trust)
     if a.print_config:
-        print(json.dumps({k: json.loads(conf.get_json(k)) for k in
-                          ("mode", "listen", "connect", "scouting", "transport", "access_control")}, indent=2))
+        print(json.dumps(printable_config(conf), indent=2))
         return 0
-    listen = json.loads(conf.get_json("listen/endpoints"))
-    listen = listen if isinstance(listen, list) else listen.get("router", [])
-    tls_on = json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
-    if json.loads(conf.get_json("access_control/enabled")) is True and not tls_on:
-        raise SystemExit("qnav router: access control needs mutual TLS (--tls-dir, $QNAV_TLS_DIR or the config "
-                         "file's transport.link.tls): it knows who publishes by their certificate")
-    if tls_on:
-        plain = [e for e in listen if not str(e).startswith("tls/")]
-        if plain:
-            print(f"qnav router: warning: mutual TLS is set up but {', '.join(plain)} accepts unauthenticated, "
-                  "unencrypted links", file=sys.stderr, flush=True)
-    try:
-        session = zenoh.open(conf)
-    except Exception as e:
-        raise SystemExit(f"qnav router: cannot start on {', '.join(map(str, listen)) or 'no endpoint'}: "
-                         f"{str(e).split(' at ')[0]}") from None
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    try:
-        acl_on = json.loads(conf.get_json("access_control/enabled")) is True
-        print(f"qnav router listening on {', '.join(map(str, listen))}"
-              f"{' (mutual TLS)' if tls_on else ''}{' (access control)' if acl_on else ''}", file=sys.stderr, flush=True)
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
+    run_router(conf)
     return 0
 
 
@@ -408,8 +184,27 @@ def cmd_schemas(a) -> int:
     return 0
 
 
+def cmd_graph(a) -> int:
+    from services.launch.graph import service_graph, to_dot, to_mermaid, to_text
+
+    g = service_graph(a.services or None)
+    text = {"text": to_text, "dot": to_dot, "mermaid": to_mermaid}[a.format](g)
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(text)
+        print(f"wrote {a.out}")
+    else:
+        print(text, end="" if text.endswith("\n") else "\n")
+    if a.check:
+        problems = g.problems()
+        for p in problems:
+            print(f"qnav graph: {p}", file=sys.stderr)
+        return 1 if problems else 0
+    return 0
+
+
 def cmd_bench(a) -> int:
-    from services.bench import run_benches
+    from services.lab.bench import run_benches
 
     results = run_benches(a.names or None, quick=a.quick)
     if a.json:
@@ -422,6 +217,70 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def cmd_experiment(a) -> int:
+    from services.lab.experiment import read_records, run_experiment, table_rows
+    from services.launch.config import file_and_env_params
+    from services.runtime.errors import QnavError
+
+    if a.trials < 1:
+        raise QnavError("qnav experiment: --trials must be at least 1")
+    params = file_and_env_params(a.params)
+    try:
+        summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
+                                 out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
+                                 plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet)
+    except KeyboardInterrupt:
+        done = len(read_records(os.path.join(a.out, "trials.jsonl")))
+        print(f"\ninterrupted: {done} trials are kept in {os.path.join(a.out, 'trials.jsonl')}; "
+              f"the same command with --resume finishes the experiment", file=sys.stderr)
+        return 130
+    if a.json:
+        print(json.dumps(summary))
+    else:
+        print("\n".join(table_rows(summary)))
+        print(f"\nwrote {os.path.join(a.out, 'trials.jsonl')}, summary.json, table.md"
+              + (" and plots/" if a.plots else ""))
+    return 0
+
+
+def cmd_tune(a) -> int:
+    from services.lab.tune import read_jsonl, run_tune
+
+    try:
+        r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
+                     workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
+                     sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
+                     overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials)
+    except KeyboardInterrupt:
+        done = len(read_jsonl(os.path.join(a.out, "evals.jsonl")))
+        print(f"\ninterrupted: {done} evaluations are kept in {os.path.join(a.out, 'evals.jsonl')}; the same "
+              f"command with --resume continues the search", file=sys.stderr)
+        return 130
+    if a.json:
+        print(json.dumps(r))
+    else:
+        for who in ("default", "best"):
+            e = r[who]
+            for phase in ("train", "holdout"):
+                if e[phase]:
+                    print(f"{who:8s} {phase:8s} success {100 * e[phase]['success_rate']:5.1f}%  median sim time "
+                          f"{e[phase]['median_sim_time_s']} s  score {e[phase]['score']:.4f}")
+        print(f"wrote {os.path.join(a.out, 'best.yaml')}, report.md, report.json, evals.jsonl")
+    return 0
+
+
+def _tool(module: str, name: str):
+    """A live-traffic tool's command, imported only when it runs; it gets its bus options as ``a.bus``."""
+    def run(a) -> int:
+        import importlib
+
+        a.bus = _bus(a)
+        return getattr(importlib.import_module(module), name)(a)
+
+    return run
+
+
+# ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="qnav", description="qualitative landmark-based robot navigation")
     p.add_argument("-v", "--verbose", action="count", default=0)
@@ -442,10 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name")
     s.add_argument("--robot", default="r1")
     s.add_argument("--instance", help="instance name (default: the service's name)")
-    s.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
-    s.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    s.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
-    _add_tls_args(s, "the service's name")
+    _add_bus_args(s, "the instance's name")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--dt", type=float, default=0.05)
@@ -463,10 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("name", help="parameter name, NAME.KEY for one entry of a mapping, '*' for all (get)")
     pa.add_argument("value", nargs="?", help="for set: the new value (JSON when it parses, else a string)")
     pa.add_argument("--robot", default="r1")
-    pa.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
-    pa.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    pa.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
-    _add_tls_args(pa, "$QNAV_TLS_NAME, else operator")
+    _add_bus_args(pa, "$QNAV_TLS_NAME, else operator")
     pa.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the service's answer")
     pa.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     pa.set_defaults(func=cmd_param)
@@ -474,10 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     te = sub.add_parser("teleop", help="teleoperation: bid 1.0 for motion from commands on stdin")
     te.add_argument("--robot", default="r1")
     te.add_argument("--instance", help="bidder name (default: teleop; it must be one of the Coordinator's caps)")
-    te.add_argument("--connect", action="append", default=None, help="zenoh endpoint, e.g. tcp/127.0.0.1:7447")
-    te.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    te.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
-    _add_tls_args(te, "the instance name, else teleop")
+    _add_bus_args(te, "the instance name, else teleop")
     te.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     te.add_argument("--set", action="append", default=None, metavar="NAME=VALUE", help="set a parameter (repeatable)")
     te.add_argument("--quiet", action="store_true", help="no prompt or echo on stderr")
@@ -487,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("scenario")
     sm.add_argument("--start", type=int, default=0)
     sm.add_argument("--seed", type=int, default=0)
-    sm.add_argument("--connect", action="append", default=None)
+    _add_bus_args(sm, "base")
     sm.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     sm.add_argument("--max-time", type=float, default=300.0)
     sm.add_argument("--params")
@@ -506,12 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("swap", help="replace a service's process in a running `qnav up` (new one first)")
     sw.add_argument("name")
-    sw.add_argument("--connect", action="append", default=None)
     sw.add_argument("--robot", default="r1")
     sw.add_argument("--timeout", type=float, default=30.0)
-    sw.add_argument("--zenoh-mode", default="client", choices=("client", "peer"))
-    sw.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG)")
-    _add_tls_args(sw, "$QNAV_TLS_NAME, else operator")
+    _add_bus_args(sw, "$QNAV_TLS_NAME, else operator")
     sw.set_defaults(func=cmd_swap)
 
     ro = sub.add_parser("router", help="run an embedded zenoh router")
@@ -519,15 +366,23 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--connect", action="append", default=None, help="another router to link to")
     ro.add_argument("--zenoh-config", help="a zenoh JSON5 configuration file (default: $QNAV_ZENOH_CONFIG); "
                                           "the other options override it")
-    _add_tls_args(ro, None)
+    ro.add_argument("--tls-dir", help="directory of deploy/make-certs.sh: mutual TLS (default: $QNAV_TLS_DIR)")
+    ro.add_argument("--tls-name", help="the certificate (identity) to present (default: $QNAV_TLS_NAME)")
     ro.add_argument("--acl", action="store_true",
                     help="access control: only the Coordinator's (pilot's, vision's) certificate may publish its "
-                         "commands; needs --tls-dir (see services/security.py)")
+                         "commands; needs --tls-dir (see services/runtime/security.py)")
     ro.add_argument("--trust", action="append", default=None, metavar="NAME",
                     help="with --acl: accept commands forwarded by this identity (the off-board router trusts "
                          "robot-router)")
     ro.add_argument("--print-config", action="store_true", help="print the zenoh configuration and exit")
     ro.set_defaults(func=cmd_router)
+
+    g = sub.add_parser("graph", help="the service graph: who publishes what to whom (from the services' declarations)")
+    g.add_argument("services", nargs="*", help="only these services (default: the simulator and every trial service)")
+    g.add_argument("--format", choices=("text", "dot", "mermaid"), default="text")
+    g.add_argument("--out", help="write to this file instead of stdout")
+    g.add_argument("--check", action="store_true", help="exit 1 if an input has no producer or an output no topic")
+    g.set_defaults(func=cmd_graph)
 
     b = sub.add_parser("bench", help="run benchmarks and print measured figures")
     b.add_argument("names", nargs="*")
@@ -535,11 +390,51 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 
-    from sim.experiment import register as register_experiment  # qnav experiment
+    e = sub.add_parser("experiment", help="run many trials and write the paper's Table 1, a summary and plots")
+    e.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files")
+    e.add_argument("--trials", type=int, default=20, help="trials from every start of every scenario (default 20)")
+    e.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    e.add_argument("--seed", type=int, default=0, help="experiment seed; every trial's seed derives from it")
+    e.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
+    e.add_argument("--out", default="experiment", help="output directory (default ./experiment)")
+    e.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
+    e.add_argument("--trial-timeout", type=float, default=None,
+                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
+    e.add_argument("--resume", action="store_true", help="finish the experiment in --out, skipping recorded trials")
+    e.add_argument("--overwrite", action="store_true", help="discard the trials already in --out")
+    e.add_argument("--plots", type=int, default=4, metavar="K", help="plot K sampled trials (default 4; 0: none)")
+    e.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
+    e.set_defaults(func=cmd_experiment)
 
-    register_experiment(sub)
-    from sim.tune import register as register_tune  # qnav tune
-    register_tune(sub)
+    t = sub.add_parser("tune", help="CMA-ES search over the agents' bidding parameters; writes best.yaml")
+    t.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="training scenario files")
+    t.add_argument("--budget", type=int, required=True, metavar="N",
+                   help="evaluations in all, the defaults' included (a resume may raise it)")
+    t.add_argument("--out", default="tune", metavar="DIR", help="output and state directory (default ./tune)")
+    t.add_argument("--holdout", nargs="+", metavar="SCENARIO", help="scenarios to report the best on, never trained on")
+    t.add_argument("--trials", type=int, default=1, metavar="K", help="trials from every start per evaluation (default 1)")
+    t.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
+    t.add_argument("--seed", type=int, default=0, help="seeds the trials and the optimiser")
+    t.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
+    t.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
+    t.add_argument("--trial-timeout", type=float, default=None,
+                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
+    t.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 11 here)")
+    t.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in normalised units (default 0.25)")
+    t.add_argument("--time-weight", type=float, default=None,
+                   help="score = success_rate - W x mean normalised time (default 0.5 / trials per evaluation)")
+    t.add_argument("--recheck", type=int, default=0, metavar="K",
+                   help="after the search, run the K best and the defaults again with new trial seeds and choose "
+                        "the best over all their trials (default 0: the search's best)")
+    t.add_argument("--recheck-trials", type=int, default=2, metavar="T",
+                   help="trials from every training start per rechecked candidate (default 2)")
+    t.add_argument("--resume", action="store_true", help="continue the search in --out")
+    t.add_argument("--overwrite", action="store_true", help="discard the search in --out")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
+    t.set_defaults(func=cmd_tune)
 
     sc = sub.add_parser("schemas", help="wire contract tools")
     scs = sc.add_subparsers(dest="sub", required=True)
@@ -547,19 +442,78 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("dir")
     ex.set_defaults(func=cmd_schemas)
 
-    from services.tools import register as register_tools  # ls, tap, hz, record, replay
-
-    register_tools(sub)
+    _add_tool_parsers(sub)
     return p
 
 
+def _add_tool_parsers(sub) -> None:
+    """``ls``, ``tap``, ``hz``, ``record``, ``replay`` and ``rerun`` (services/tools)."""
+    ls = sub.add_parser("ls", help="the live services of each robot, with their latest status")
+    _add_bus_args(ls, None)
+    ls.add_argument("--robot", help="only this robot (default: every robot)")
+    ls.add_argument("--wait", type=float, default=2.0,
+                    help="seconds to gather liveliness tokens and status (ends earlier once every service reported)")
+    ls.add_argument("--json", action="store_true", help="one JSON object: {robot: {service: {...}}}")
+    ls.set_defaults(func=_tool("services.tools.live", "cmd_ls"))
+
+    tap = sub.add_parser("tap", help="print live messages, decoded and validated (like ros2 topic echo)")
+    tap.add_argument("keyexpr", nargs="?", default="qnav/**", help="key expression to tap (default qnav/**)")
+    _add_bus_args(tap, None)
+    tap.add_argument("--json", action="store_true", help="one JSON object a line")
+    tap.add_argument("--count", type=int, help="stop after this many messages")
+    tap.add_argument("--duration", type=float, help="stop after this many seconds")
+    tap.add_argument("--no-frames", action="store_true", help="leave out camera frames")
+    tap.add_argument("--rejected-only", action="store_true", help="show only messages that fail validation")
+    tap.set_defaults(func=_tool("services.tools.live", "cmd_tap"))
+
+    hz = sub.add_parser("hz", help="message rates and bandwidth per key")
+    hz.add_argument("keyexpr", nargs="?", default="qnav/**")
+    _add_bus_args(hz, None)
+    hz.add_argument("--window", type=float, default=5.0, help="seconds of history each rate is computed over")
+    hz.add_argument("--every", type=float, default=1.0, help="seconds between reports")
+    hz.add_argument("--duration", type=float, help="stop after this many seconds")
+    hz.add_argument("--json", action="store_true", help="one JSON report a line")
+    hz.set_defaults(func=_tool("services.tools.live", "cmd_hz"))
+
+    rec = sub.add_parser("record", help="record live messages to an MCAP file")
+    rec.add_argument("file")
+    rec.add_argument("keyexpr", nargs="?", default="qnav/**")
+    _add_bus_args(rec, None)
+    rec.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    rec.add_argument("--no-frames", action="store_true", help="leave out camera frames")
+    rec.set_defaults(func=_tool("services.tools.recorder", "cmd_record"))
+
+    rp = sub.add_parser("replay", help="publish a recorded MCAP file back onto the bus")
+    rp.add_argument("file")
+    rp.add_argument("keyexpr", nargs="?", default="qnav/**", help="replay only the keys that match")
+    _add_bus_args(rp, None)
+    rp.add_argument("--speed", type=float, default=1.0, help="time scale (2: twice as fast; 0: as fast as possible)")
+    rp.add_argument("--settle", type=float, default=0.5,
+                    help="seconds to wait after connecting, so that subscribers are known before the first message")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=_tool("services.tools.recorder", "cmd_replay"))
+
+    rr = sub.add_parser("rerun", help="live traffic to the Rerun viewer or an .rrd file (map, camera, bids)")
+    rr.add_argument("keyexpr", nargs="?", default="qnav/**")
+    _add_bus_args(rr, None)
+    rr.add_argument("--save", metavar="FILE.rrd", help="write the recording to this file")
+    rr.add_argument("--serve", action="store_true", help="serve the recording over gRPC for a viewer to connect")
+    rr.add_argument("--grpc-port", type=int, default=None, help="port for --serve (default rerun's 9876)")
+    rr.add_argument("--spawn", action="store_true", help="start a local Rerun viewer")
+    rr.add_argument("--duration", type=float, help="stop after this many seconds")
+    rr.set_defaults(func=_tool("services.tools.rerun_bridge", "cmd_rerun"))
+
+
 def main(argv: list[str] | None = None) -> int:
+    from services.runtime.errors import QnavError
+
     args = build_parser().parse_args(argv)
     _setup_logging(args.verbose)
-    if (getattr(args, "cmd", None) == "router" and not args.listen
-            and not (args.zenoh_config or os.environ.get("QNAV_ZENOH_CONFIG"))):
-        args.listen = ["tcp/127.0.0.1:7447"]  # a config file says where it listens
-    return args.func(args)
+    try:
+        return args.func(args)
+    except QnavError as e:
+        print(e, file=sys.stderr)
+        return e.exit_code
 
 
 if __name__ == "__main__":

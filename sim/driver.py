@@ -36,6 +36,7 @@ class DriverParams(BaseModel):
 class BaseDriver(Service):
     name = "base"
     inputs = ("pilot/cmd_vel", "vision/camera_cmd")
+    outputs = ("odom", "bumper", "camera_state", "frame")
     period = None  # every tick
     Params = DriverParams
 

@@ -29,6 +29,7 @@ def trajectory_sha256(traj) -> str:
 class Referee(Service):
     name = "referee"
     inputs = ("target_tracker/tracking", "coordinator/decision", "rescuer/target")
+    outputs = ("trial",)
     period = None
 
     def __init__(self, driver, scenario, *, start: int, seed: int, max_time: float,

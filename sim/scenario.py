@@ -24,6 +24,8 @@ Only the simulator may read a scenario: it is the ground truth.
 """
 from __future__ import annotations
 
+from services.runtime.errors import QnavError
+
 import math
 import re
 from dataclasses import dataclass
@@ -56,7 +58,7 @@ BETWEEN_CLEARANCE = 0.02    # m
 Point = tuple[float, float]
 
 
-class ScenarioError(ValueError):
+class ScenarioError(QnavError, ValueError):
     """A scenario file is unreadable or invalid.
 
     ``problems`` lists ``(key_path, reason, line)`` tuples (line is 1-based or

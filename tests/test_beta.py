@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from services.core.fuzzy import Fuzzy, FuzzyError, imprecision
-from services.map_manager.bench import _sample_box, egocentric, naive_estimate, noisy_sighting, rhombus
+from services.lab.bench_map import _sample_box, egocentric, naive_estimate, noisy_sighting, rhombus
 from services.map_manager.beta import (
     LEVEL_07,
     BetaNetwork,

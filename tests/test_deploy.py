@@ -17,9 +17,9 @@ import time
 import pytest
 
 from schemas import keys
-from services import registry, security
+from services.launch import registry, security
 from services.runtime.bus import ZenohBus, zenoh_config
-from services.supervisor import Supervisor, free_port
+from services.launch.supervisor import Supervisor, free_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DEPLOY = os.path.join(ROOT, "deploy")
@@ -75,7 +75,7 @@ def test_shipped_router_config_is_the_generated_one_and_zenoh_accepts_it(side):
 
     path = os.path.join(DEPLOY, side, "router.json5")
     assert security.read_config(path) == security.router_config(side), (
-        f"{path} is stale: run `uv run python -m services.security write-configs deploy`")
+        f"{path} is stale: run `uv run python -m services.runtime.security write-configs deploy`")
     conf = zenoh.Config.from_file(path)
     assert json.loads(conf.get_json("access_control/enabled")) is True
     assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True

@@ -7,7 +7,7 @@ import os
 import pytest
 import yaml
 
-from sim import experiment as ex
+from services.lab import experiment as ex
 from sim.scenario import SCENARIO_DIR
 
 
@@ -76,7 +76,7 @@ def test_read_records_skips_a_torn_last_line(tmp_path):
 def test_sim_bench_is_registered():
     import importlib
 
-    from services.bench import BENCHES
+    from services.lab.bench import BENCHES
 
     mod, _, fn = BENCHES["sim"].partition(":")
     assert callable(getattr(importlib.import_module(mod), fn))

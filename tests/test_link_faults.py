@@ -40,7 +40,7 @@ import time
 
 import pytest
 
-from services.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, qnav_cmd
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENARIO = os.path.join(ROOT, "sim", "scenarios", "class3_landmarks.yaml")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 
-from services.map_manager.bench import SIZES, speed, tightness
+from services.lab.bench_map import SIZES, speed, tightness
 
 
 def test_tightness_goals_small_sample():

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from services.core.fuzzy import Fuzzy
-from services.map_manager.bench import grid_world, sightings_of
+from services.lab.bench_map import grid_world, sightings_of
 from services.map_manager.mapcore import MapCore
 
 

@@ -11,16 +11,16 @@ import pytest
 
 from schemas import keys
 from schemas.messages import Bid, Move, ParamReply, ParamRequest, ServiceStatus
-from services import params as P
+from services.runtime import params as P
 from services.coordinator import Coordinator, CoordinatorParams
 from services.runtime.bus import LocalBus, ZenohBus
 from services.runtime.host import Host
 from services.runtime.lockstep import Conductor
 from services.runtime.node import Node
 from services.runtime.service import Service
-from services.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, qnav_cmd
 from services.target_tracker import TargetTracker, TargetTrackerParams
-from sim.trial import free_port, wait_port
+from services.launch.supervisor import free_port, wait_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

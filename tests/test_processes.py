@@ -11,8 +11,8 @@ import pytest
 from schemas import keys
 from schemas.messages import ServiceStatus
 from services.runtime.bus import ZenohBus
-from services.supervisor import Supervisor, qnav_cmd
-from sim.trial import free_port, wait_port
+from services.launch.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import free_port, wait_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLASS1 = os.path.join(ROOT, "sim", "scenarios", "class1_single.yaml")

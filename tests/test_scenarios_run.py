@@ -5,7 +5,7 @@ import pytest
 
 from schemas.messages import MapSnapshot, Sightings
 from sim.scenario import load_scenario, shipped_scenarios
-from sim.trial import run_trial
+from services.launch.trial import run_trial
 
 SCENARIOS = shipped_scenarios()
 

@@ -18,9 +18,9 @@ import pytest
 
 from schemas import keys
 from schemas.messages import Decision, MotionCommand
-from services import security
+from services.runtime import security
 from services.runtime.bus import ZenohBus
-from services.supervisor import Supervisor, free_port
+from services.launch.supervisor import Supervisor, free_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAKE_CERTS = os.path.join(ROOT, "deploy", "make-certs.sh")

@@ -20,12 +20,12 @@ import pytest
 
 from schemas import keys
 from schemas.messages import Bid, Decision, Move, ServiceStatus
-from services import registry
+from services.launch import registry
 from services.communicator import Communicator, CommunicatorParams
 from services.runtime.bus import LocalBus
 from services.runtime.node import Node
 from services.runtime.service import Service
-from sim.trial import run_trial
+from services.launch.trial import run_trial
 
 SELFISH_CAP = 0.8
 

@@ -15,9 +15,9 @@ from schemas.messages import Bid, Decision, Move
 from services.coordinator import Coordinator
 from services.runtime.bus import LocalBus, ZenohBus
 from services.runtime.node import Node
-from services.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, qnav_cmd
 from services.teleop import Teleop
-from sim.trial import free_port, wait_port
+from services.launch.supervisor import free_port, wait_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

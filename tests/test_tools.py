@@ -14,9 +14,9 @@ from schemas import keys
 from schemas.fuzzy import ALPHA_LEVELS, FuzzyMsg
 from schemas.messages import CameraFrameHeader, MotionCommand, Odometry
 from services.runtime.bus import ZenohBus
-from services.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, qnav_cmd
 from services.tools.live import decode_sample, render_fuzzy, render_line
-from sim.trial import free_port, wait_port
+from services.launch.supervisor import free_port, wait_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BAD_BID = b'{"stamp": 0, "sender": "pilot", "bidder": "pilot"}'

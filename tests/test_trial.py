@@ -12,11 +12,11 @@ import pytest
 
 from schemas import keys
 from schemas.messages import Decision, Odometry
-from services import registry
+from services.launch import registry
 from services.runtime.bus import ZenohBus
-from services.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, qnav_cmd
 from sim.scenario import load_scenario
-from sim.trial import free_port, run_trial, wait_port
+from services.launch.trial import free_port, run_trial, wait_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLASS1 = os.path.join(ROOT, "sim", "scenarios", "class1_single.yaml")
@@ -82,7 +82,7 @@ def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
     try:
         sup.start("router", qnav_cmd("router", "--listen", ep))
         wait_port(port)
-        from sim.trial import scenario_params
+        from services.launch.config import scenario_params
 
         sp = scenario_params(load_scenario(CLASS1))
 
@@ -216,7 +216,7 @@ def test_class3_over_zenoh_is_the_same_trial_as_inproc():
 def test_killing_each_navigation_agent_in_turn_the_robot_still_reaches_the_target(tmp_path):
     """Real time, class 3: SIGKILL each navigation agent in turn mid-run and
     start a new one; no other service crashes and the robot reaches the target."""
-    from sim.trial import scenario_params
+    from services.launch.config import scenario_params
 
     path = os.path.join(SCENARIO_DIR, "class3_landmarks.yaml")
     sp = scenario_params(load_scenario(path))
@@ -258,7 +258,7 @@ def test_a_lockstep_run_fails_instead_of_hanging_when_a_participant_dies(tmp_pat
     dies the run must end, failed, not wait forever."""
     import threading
 
-    from services.supervisor import Supervisor as Sup
+    from services.launch.supervisor import Supervisor as Sup
 
     killed = {}
     real_start = Sup.start

@@ -16,7 +16,7 @@ from sim.scenario import SCENARIO_DIR
 # ------------------------------------------------------------------- space
 def test_space_matches_the_params_classes():
     tune.check_space()  # every name exists, is a number, bounds inside the field's own, default inside
-    from services import registry
+    from services.launch import registry
 
     for d in tune.SPACE:
         P = registry.load(d.service).Params
@@ -205,7 +205,7 @@ TUNED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def test_shipped_defaults_are_the_tuned_parameters():
     """The defaults the services ship are the best of the recorded tuning run
-    (sim/tuned/best.yaml, with its report): a default changed by hand, or a
+    (services/lab/tuned/best.yaml, with its report): a default changed by hand, or a
     new tuning result not carried into the Params classes, fails here."""
     with open(os.path.join(TUNED, "best.yaml")) as f:
         best = yaml.safe_load(f)

@@ -9,7 +9,7 @@ import pytest
 from schemas import label as L
 from services.core.fuzzy import wrap_angle
 from services.vision import RangeParams, detect, sightings
-from services.vision.bench import run_bench
+from services.lab.bench_vision import run_bench
 from services.vision.detector import DetectorParams, label_distance
 from sim.camera import Camera, Landmark, Wall, box_walls, label_texture
 

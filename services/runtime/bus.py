@@ -11,9 +11,11 @@ import json
 import logging
 import os
 import threading
+from dataclasses import dataclass
 from typing import Callable, Protocol
 
 from schemas.keys import keyexpr_matches
+from services.runtime.errors import QnavError
 
 log = logging.getLogger("qnav.bus")
 
@@ -137,11 +139,11 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
     and a short lease (:data:`DEFAULT_LEASE_MS`, unless the file or ``lease_ms``
     sets one).  ``tls_dir`` (else ``$QNAV_TLS_DIR``) adds mutual TLS as
     ``identity`` (else ``$QNAV_TLS_NAME``); ``acl`` adds the access control of
-    :func:`services.security.access_control` (routers).  Bad settings raise
+    :func:`services.runtime.security.access_control` (routers).  Bad settings raise
     ValueError naming the setting."""
     import zenoh
 
-    from services import security
+    from services.runtime import security
 
     config_file = config_file or os.environ.get("QNAV_ZENOH_CONFIG") or None
     if config_file:
@@ -287,3 +289,44 @@ class ZenohBus:
             self.session.close()
         except Exception:
             log.exception("closing the zenoh session failed")
+
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+class BusError(QnavError):
+    """No Zenoh session could be opened: a bad setting, or no router answers."""
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """How a command reaches the bus: the one place every command's
+    ``--connect``, ``--zenoh-mode``, ``--zenoh-config``, ``--tls-dir`` and
+    ``--tls-name`` end up.  With no endpoint and no configuration file a
+    client connects to :data:`DEFAULT_CONNECT` (where ``qnav router`` listens
+    by default)."""
+
+    connect: tuple[str, ...] = ()
+    mode: str = "client"
+    config_file: str | None = None
+    tls_dir: str | None = None
+    identity: str | None = None  # the certificate to present (else $QNAV_TLS_NAME)
+
+    def endpoints(self) -> list[str]:
+        if self.connect:
+            return list(self.connect)
+        if self.config_file or os.environ.get("QNAV_ZENOH_CONFIG"):
+            return []  # the file says where to connect
+        return [DEFAULT_CONNECT]
+
+    def open(self, what: str = "qnav") -> "ZenohBus":
+        """A Zenoh session, or a :class:`BusError` naming ``what`` and the reason (no traceback)."""
+        eps = self.endpoints()
+        try:
+            return ZenohBus(connect=eps or None, mode=self.mode, config_file=self.config_file,
+                            tls_dir=self.tls_dir, identity=self.identity)
+        except ValueError as e:  # a bad setting (config file, TLS directory or identity)
+            raise BusError(f"{what}: {e}") from None
+        except Exception as e:
+            raise BusError(f"{what}: cannot open a Zenoh session ({', '.join(eps) or 'from the config file'}): "
+                           f"{str(e).split(' at ')[0]}") from None

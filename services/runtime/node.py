@@ -20,7 +20,7 @@ Clocks:
 Parameters: every node answers the :class:`ParamRequest` messages addressed
 to it (``qnav/<robot>/<anyone>/param`` with ``service`` its name) on
 ``qnav/<robot>/<name>/param_reply``, on either clock, as soon as they arrive
-(outside the lockstep manifests; see :mod:`services.params`).  After a good
+(outside the lockstep manifests; see :mod:`services.runtime.params`).  After a good
 set it calls the service's optional ``on_params_changed(ctx, name)``.
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ from pydantic import ValidationError
 
 from schemas import keys
 from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
-from services import params as P
+from services.runtime import params as P
 
 from .bus import Encoded
 from .service import Context, Service

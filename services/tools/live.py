@@ -23,7 +23,7 @@ from pydantic import BaseModel, ValidationError
 from schemas import keys
 from schemas.fuzzy import FuzzyMsg
 
-from . import open_bus
+
 
 HEADER_FIELDS = ("stamp", "sender", "seq")
 
@@ -205,7 +205,7 @@ def cmd_tap(a) -> int:
         return 2
     stop = stop_event()
     q: queue.Queue = queue.Queue()
-    bus = open_bus(a)
+    bus = a.bus.open(f"qnav {a.cmd}")
     try:
         bus.subscribe(a.keyexpr, lambda k, p, at: q.put((time.time(), k, p, at)))
         print(f"qnav tap: {a.keyexpr}", file=sys.stderr, flush=True)
@@ -307,7 +307,7 @@ def cmd_ls(a) -> int:
         except ValueError as e:
             print(e, file=sys.stderr)
             return 2
-    bus = open_bus(a)
+    bus = a.bus.open(f"qnav {a.cmd}")
     try:
         table = ls_table(gather(bus, a.robot, a.wait))
     finally:
@@ -390,7 +390,7 @@ def cmd_hz(a) -> int:
         return 2
     stop = stop_event()
     rates = Rates(a.window)
-    bus = open_bus(a)
+    bus = a.bus.open(f"qnav {a.cmd}")
     try:
         bus.subscribe(a.keyexpr, lambda k, p, at: rates.add(k, len(p) + len(at or b"")))
         print(f"qnav hz: {a.keyexpr} (window {a.window:g} s)", file=sys.stderr, flush=True)

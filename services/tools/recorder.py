@@ -33,7 +33,7 @@ import time
 
 from schemas import keys
 
-from . import open_bus
+
 from .live import stop_event, until_stopped
 
 JSON = "json"
@@ -140,10 +140,10 @@ def _keep(key: str, keyexpr: str) -> bool:
 def cmd_record(a) -> int:
     stop = stop_event()
     q: queue.Queue = queue.Queue()
-    bus = open_bus(a)  # first: no empty file when no router answers
+    bus = a.bus.open(f"qnav {a.cmd}")  # first: no empty file when no router answers
     try:
         log = McapLog(a.file, meta={"keyexpr": a.keyexpr, "started_unix": f"{time.time():.6f}",
-                                    "connect": ",".join(a.connect or []), "host": os.uname().nodename})
+                                    "connect": ",".join(a.bus.endpoints()), "host": os.uname().nodename})
     except OSError as e:
         bus.close()
         print(f"qnav record: {a.file}: {e.strerror}", file=sys.stderr)
@@ -183,7 +183,7 @@ def cmd_replay(a) -> int:
         print(f"qnav replay: {a.file}: no such file", file=sys.stderr)
         return 2
     stop = stop_event()
-    bus = open_bus(a)
+    bus = a.bus.open(f"qnav {a.cmd}")
     n = 0
     try:
         if a.settle > 0:

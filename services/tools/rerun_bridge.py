@@ -42,7 +42,7 @@ import shutil
 import sys
 import tempfile
 
-from . import open_bus
+
 from .live import decode_sample, stop_event, until_stopped
 
 SOURCES = {"vision/sightings": "vision", "visual_memory/sightings": "memory", "map_manager/locations": "map"}
@@ -214,7 +214,7 @@ def cmd_rerun(a) -> int:
     bridge = Bridge(rr)
     stop = stop_event()
     q: queue.Queue = queue.Queue()
-    bus = open_bus(a)
+    bus = a.bus.open(f"qnav {a.cmd}")
     try:
         bus.subscribe(a.keyexpr, lambda k, p, at: q.put((k, p, at)))
         print(f"qnav rerun: {a.keyexpr}", file=sys.stderr, flush=True)

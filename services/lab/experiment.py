@@ -13,7 +13,7 @@ hangs), and writes into its output directory:
 * ``table.md``: the measured Table 1 next to the paper's, with a generated
   paragraph per class on where they differ;
 * ``experiment.json``: the experiment's settings;
-* ``plots/``: PNG plots of a few sampled trials (see :mod:`sim.plots`).
+* ``plots/``: PNG plots of a few sampled trials (see :mod:`services.lab.plots`).
 
 Trial seeds come from the experiment seed, the scenario's name, the start
 and the trial's index (:func:`trial_seed`), so the whole experiment is
@@ -21,7 +21,6 @@ reproducible and a resumed one runs exactly the trials that are missing.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import multiprocessing as mp
@@ -34,6 +33,8 @@ import traceback
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Iterable, TextIO
+
+from services.runtime.errors import QnavError
 
 # agent name -> the paper's abbreviation (Table 1)
 ABBREV = {"target_tracker": "TT", "rescuer": "RE", "pilot": "PS", "risk_manager": "RM"}
@@ -141,7 +142,7 @@ def run_job(job: Job, mode: str, max_time: float, params: dict | None, timeout: 
     """One trial (in a worker process); an exception becomes a failed record."""
     import logging
 
-    from sim.trial import run_trial
+    from services.launch.trial import run_trial
 
     logging.getLogger().setLevel(logging.ERROR)
     t0 = time.monotonic()
@@ -428,7 +429,7 @@ def render_table(summary: dict, config: dict | None = None, plots: list[str] | N
                   f"experiment seed {config.get('seed')}, mode {config.get('mode')}, "
                   f"at most {config.get('max_time')} simulated seconds per trial.", ""]
         over = config.get("params") or {}
-        lines += ["Parameters: " + ("the shipped defaults (sim/tuned/report.md says where they come from)." if not over
+        lines += ["Parameters: " + ("the shipped defaults (services/lab/tuned/report.md says where they come from)." if not over
                                     else "the shipped defaults but " + "; ".join(
                                         f"{s} " + ", ".join(f"{k}={v}" for k, v in sorted(vals.items()))
                                         for s, vals in sorted(over.items())) + "."), ""]
@@ -475,7 +476,7 @@ def sample_for_plots(records: list[dict], k: int, seed: int) -> list[dict]:
 
 
 def _plot_worker(args: tuple) -> list[str]:
-    from sim import plots
+    from services.lab import plots
 
     path, rec, max_time, params, out_dir = args
     try:
@@ -499,7 +500,7 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
     existing = read_records(tpath)
     if existing and not resume:
         if not overwrite:
-            raise SystemExit(f"{tpath} already holds {len(existing)} trials: pass --resume to finish that "
+            raise QnavError(f"{tpath} already holds {len(existing)} trials: pass --resume to finish that "
                              f"experiment, --overwrite to start again, or another --out")
     if not resume and os.path.exists(tpath):
         os.remove(tpath)
@@ -568,7 +569,7 @@ def bench_sim(quick: bool = False) -> dict:
     in-process figure includes importing the services and building the
     scene, the Zenoh one starting the router and the service processes."""
     from sim.scenario import SCENARIO_DIR
-    from sim.trial import run_trial
+    from services.launch.trial import run_trial
 
     path = os.path.join(SCENARIO_DIR, BENCH_SCENARIO)
     max_time = 20.0 if quick else 300.0
@@ -585,65 +586,3 @@ def bench_sim(quick: bool = False) -> dict:
     out["same_trajectory"] = out["inproc_sha256"] == out["zenoh_sha256"]
     out["cpu_count"] = os.cpu_count()
     return out
-
-
-# ---------------------------------------------------------------------- CLI
-def cmd_experiment(a) -> int:
-    from sim.scenario import ScenarioError
-
-    params: dict = {}
-    if getattr(a, "params", None) or any(k.startswith("QNAV_") for k in os.environ):
-        try:
-            from services.cli import _file_and_env_params  # the same parameter layers as ``qnav run``
-        except ImportError:  # pragma: no cover - the CLI moved it
-            _file_and_env_params = None
-        if _file_and_env_params is not None:
-            params = _file_and_env_params(a.params)
-        elif a.params:
-            import yaml
-
-            with open(a.params) as f:
-                params = yaml.safe_load(f) or {}
-    if a.trials < 1:
-        raise SystemExit("--trials must be at least 1")
-    try:
-        summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
-                                 out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
-                                 plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet)
-    except ScenarioError as e:
-        print(e, file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        done = len(read_records(os.path.join(a.out, "trials.jsonl")))
-        print(f"\ninterrupted: {done} trials are kept in {os.path.join(a.out, 'trials.jsonl')}; "
-              f"the same command with --resume finishes the experiment", file=sys.stderr)
-        return 130
-    if a.json:
-        print(json.dumps(summary))
-    else:
-        print("\n".join(table_rows(summary)))
-        print(f"\nwrote {os.path.join(a.out, 'trials.jsonl')}, summary.json, table.md"
-              + (" and plots/" if a.plots else ""))
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``qnav experiment`` to the CLI's subcommands."""
-    e = subparsers.add_parser("experiment", help="run many trials and write the paper's Table 1, a summary and plots")
-    e.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files")
-    e.add_argument("--trials", type=int, default=20, help="trials from every start of every scenario (default 20)")
-    e.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
-    e.add_argument("--seed", type=int, default=0, help="experiment seed; every trial's seed derives from it")
-    e.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    e.add_argument("--out", default="experiment", help="output directory (default ./experiment)")
-    e.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
-    e.add_argument("--trial-timeout", type=float, default=None,
-                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
-    e.add_argument("--resume", action="store_true", help="finish the experiment in --out, skipping recorded trials")
-    e.add_argument("--overwrite", action="store_true", help="discard the trials already in --out")
-    e.add_argument("--plots", type=int, default=4, metavar="K", help="plot K sampled trials (default 4; 0: none)")
-    e.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
-    e.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
-    e.set_defaults(func=cmd_experiment)
-    return e

@@ -7,10 +7,12 @@
   separate real-time process, next to the raw Zenoh round trip through the
   same router measured in the same run, and the peak resident memory of
   every service process.
-* ``vision`` - see :mod:`services.vision.bench`.
-* ``map`` - see :mod:`services.map_manager.bench`.
+* ``vision`` - see :mod:`services.lab.bench_vision`.
+* ``map`` - see :mod:`services.lab.bench_map`.
 """
 from __future__ import annotations
+
+from services.runtime.errors import QnavError
 
 import json
 import math
@@ -21,10 +23,10 @@ import threading
 import time
 
 BENCHES: dict[str, str] = {
-    "latency": "services.bench:bench_latency",
-    "vision": "services.vision.bench:run_bench",
-    "map": "services.bench:bench_map",
-    "sim": "sim.experiment:bench_sim",
+    "latency": "services.lab.bench:bench_latency",
+    "vision": "services.lab.bench_vision:run_bench",
+    "map": "services.lab.bench:bench_map",
+    "sim": "services.lab.experiment:bench_sim",
 }
 
 
@@ -34,17 +36,17 @@ def run_benches(names: list[str] | None, quick: bool = False) -> dict[str, dict]
     out = {}
     for name in names or list(BENCHES):
         if name not in BENCHES:
-            raise SystemExit(f"unknown benchmark {name!r}; known: {', '.join(BENCHES)}")
+            raise QnavError(f"unknown benchmark {name!r}; known: {', '.join(BENCHES)}")
         mod, _, fn = BENCHES[name].partition(":")
         out[name] = getattr(importlib.import_module(mod), fn)(quick=quick)
     return out
 
 
 def bench_map(quick: bool = False) -> dict:
-    """The Map Manager library's figures (:mod:`services.map_manager.bench`)
+    """The Map Manager library's figures (:mod:`services.lab.bench_map`)
     and, in simulation, how often the fuzzy location of a landmark the camera
     does not see (remembered or computed) holds the truth."""
-    from services.map_manager.bench import run_bench
+    from services.lab.bench_map import run_bench
 
     out = run_bench(quick=quick)
     out.update(map_containment_in_simulation(quick=quick))
@@ -56,7 +58,7 @@ def map_containment_in_simulation(quick: bool = False) -> dict:
     from schemas.messages import Sightings
     from services.core.fuzzy import Fuzzy, polar_to_cartesian
     from sim.scenario import SCENARIO_DIR, load_scenario
-    from sim.trial import DT, run_trial
+    from services.launch.trial import DT, run_trial
 
     runs = [("class3_landmarks.yaml", 0), ("class3_landmarks_b.yaml", 1)]
     if not quick:
@@ -139,7 +141,7 @@ def bench_latency(quick: bool = False) -> dict:
     from schemas import label as L
     from schemas.messages import CameraFrameHeader, CameraState, MotionCommand
     from services.runtime.bus import ZenohBus
-    from services.supervisor import Supervisor, qnav_cmd
+    from services.launch.supervisor import Supervisor, qnav_cmd
     from sim.camera import Camera
 
     services = ("coordinator", "communicator", "pilot", "vision", "visual_memory", "target_tracker")
@@ -153,7 +155,7 @@ def bench_latency(quick: bool = False) -> dict:
         for s in services:
             sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime",
                                   "--params-json", json.dumps(params.get(s, {}))))
-        sup.start("echo", [sys.executable, "-m", "services.bench", "echo", ep])
+        sup.start("echo", [sys.executable, "-m", "services.lab.bench", "echo", ep])
         bus = ZenohBus(connect=[ep])
         alive: set[str] = set()
         bus.watch_alive("qnav/**", lambda k, up: (alive.add if up else alive.discard)(k))
@@ -260,4 +262,4 @@ def bench_latency(quick: bool = False) -> dict:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "echo":
         sys.exit(_echo(sys.argv[2]))
-    raise SystemExit("usage: python -m services.bench echo ENDPOINT")
+    raise SystemExit("usage: python -m services.lab.bench echo ENDPOINT")

@@ -35,13 +35,12 @@ in flight and ``--resume`` continues it (with the same or a larger budget):
 * ``report.json`` and ``report.md``: default against best, on the training
   and the hold-out scenarios.
 
-Trials run in spawned worker processes through :mod:`sim.experiment`'s
+Trials run in spawned worker processes through :mod:`services.lab.experiment`'s
 worker (the same code path as ``qnav experiment``), in one pool kept for the
 whole search so every core stays busy across candidates.
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
@@ -54,7 +53,9 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence, TextIO
 
-from sim import experiment as ex
+from services.runtime.errors import QnavError
+
+from services.lab import experiment as ex
 
 MARGIN = 0.01  # a bid kept "above" another stays at least this much above it
 SIG_DIGITS = 4  # parameters are rounded to this many significant digits before they are evaluated
@@ -112,7 +113,7 @@ SPACE: tuple[Dim, ...] = (
 
 
 def _params_class(service: str):
-    from services import registry
+    from services.launch import registry
 
     return registry.load(service).Params
 
@@ -399,7 +400,7 @@ class Evaluator:
             c, sha = cands[k], shas[k]
             recs = [self.have[(sha,) + j.key] for j in c.jobs]
             if recs and all(r.get("failure") == "error" for r in recs):
-                raise SystemExit(f"every trial of evaluation {c.eval} raised an exception; the first:\n"
+                raise QnavError(f"every trial of evaluation {c.eval} raised an exception; the first:\n"
                                  f"{recs[0].get('error')}")
             line = {"eval": c.eval, "phase": c.phase, "generation": c.generation, "x": c.x, "params": c.params,
                     "params_sha": sha, **evaluate_records(recs, self.max_time, self.time_weight),
@@ -522,7 +523,7 @@ class Search:
             for i, x in zip(s.ids(), s.asked):
                 if i in done and (done[i].get("x") is None
                                   or max(abs(a - b) for a, b in zip(done[i]["x"], x)) > 1e-12):
-                    raise SystemExit(f"cannot rebuild the search: evaluation {i} in evals.jsonl is not the point "
+                    raise QnavError(f"cannot rebuild the search: evaluation {i} in evals.jsonl is not the point "
                                      f"the optimiser asks for (another cma version, or other settings?); start "
                                      f"again with --overwrite or another --out")
             if not all(i in done for i in s.ids()):
@@ -550,11 +551,11 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
     search's best is often its luckiest candidate, not its best one."""
     check_space()
     if budget < 1:
-        raise SystemExit("--budget must be at least 1 (evaluation 0 is the defaults)")
+        raise QnavError("--budget must be at least 1 (evaluation 0 is the defaults)")
     if trials < 1:
-        raise SystemExit("--trials must be at least 1")
+        raise QnavError("--trials must be at least 1")
     if recheck < 0 or (recheck and recheck_trials < 1):
-        raise SystemExit("--recheck must be at least 0 and --recheck-trials at least 1")
+        raise QnavError("--recheck must be at least 0 and --recheck-trials at least 1")
     train_jobs = ex.plan(train, trials, seed)
     # the recheck's trials: the next trial indices of the same plan (seeds the search never used)
     recheck_jobs = [j for j in ex.plan(train, trials + recheck_trials, seed) if j.trial >= trials] if recheck else []
@@ -563,7 +564,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
     hold_names = sorted({j.scenario for j in hold_jobs})
     both = set(train_names) & set(hold_names)
     if both:
-        raise SystemExit(f"hold-out scenarios must not be trained on: {', '.join(sorted(both))}")
+        raise QnavError(f"hold-out scenarios must not be trained on: {', '.join(sorted(both))}")
     n = len(train_jobs)
     w = time_weight if time_weight is not None else 0.5 / n
     config = {"train": train_names, "train_paths": [os.path.abspath(p) for p in train],
@@ -578,7 +579,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
                                                    ("search", "search.json"), ("config", "tune.json"))}
     existing = read_jsonl(paths["evals"])
     if existing and not resume and not overwrite:
-        raise SystemExit(f"{paths['evals']} already holds {len(existing)} evaluations: pass --resume to continue "
+        raise QnavError(f"{paths['evals']} already holds {len(existing)} evaluations: pass --resume to continue "
                          f"that search, --overwrite to start again, or another --out")
     if not resume:
         for k in ("evals", "trials", "search"):
@@ -591,7 +592,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
         diff = [k for k in SCORE_KEYS if old.get(k) != json.loads(json.dumps(config[k]))]
         if diff:
             why = " (the search space or a searched parameter's default changed)" if "space" in diff else ""
-            raise SystemExit(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json"
+            raise QnavError(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json"
                              f"{why}; they change the scores: use the same settings, or another --out")
     with open(paths["config"], "w") as f:
         json.dump(config, f, indent=2)
@@ -798,62 +799,3 @@ def render_report(r: dict) -> str:
 
 
 # ---------------------------------------------------------------------- CLI
-def cmd_tune(a) -> int:
-    from sim.scenario import ScenarioError
-
-    try:
-        r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
-                     workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
-                     sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
-                     overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials)
-    except ScenarioError as e:
-        print(e, file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        done = len(read_jsonl(os.path.join(a.out, "evals.jsonl")))
-        print(f"\ninterrupted: {done} evaluations are kept in {os.path.join(a.out, 'evals.jsonl')}; the same "
-              f"command with --resume continues the search", file=sys.stderr)
-        return 130
-    if a.json:
-        print(json.dumps(r))
-    else:
-        for who in ("default", "best"):
-            e = r[who]
-            for phase in ("train", "holdout"):
-                if e[phase]:
-                    print(f"{who:8s} {phase:8s} success {100 * e[phase]['success_rate']:5.1f}%  median sim time "
-                          f"{e[phase]['median_sim_time_s']} s  score {e[phase]['score']:.4f}")
-        print(f"wrote {os.path.join(a.out, 'best.yaml')}, report.md, report.json, evals.jsonl")
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``qnav tune`` to the CLI's subcommands."""
-    t = subparsers.add_parser("tune", help="CMA-ES search over the agents' bidding parameters; writes best.yaml")
-    t.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="training scenario files")
-    t.add_argument("--budget", type=int, required=True, metavar="N",
-                   help="evaluations in all, the defaults' included (a resume may raise it)")
-    t.add_argument("--out", default="tune", metavar="DIR", help="output and state directory (default ./tune)")
-    t.add_argument("--holdout", nargs="+", metavar="SCENARIO", help="scenarios to report the best on, never trained on")
-    t.add_argument("--trials", type=int, default=1, metavar="K", help="trials from every start per evaluation (default 1)")
-    t.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
-    t.add_argument("--seed", type=int, default=0, help="seeds the trials and the optimiser")
-    t.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    t.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
-    t.add_argument("--trial-timeout", type=float, default=None,
-                   help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
-    t.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 11 here)")
-    t.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in normalised units (default 0.25)")
-    t.add_argument("--time-weight", type=float, default=None,
-                   help="score = success_rate - W x mean normalised time (default 0.5 / trials per evaluation)")
-    t.add_argument("--recheck", type=int, default=0, metavar="K",
-                   help="after the search, run the K best and the defaults again with new trial seeds and choose "
-                        "the best over all their trials (default 0: the search's best)")
-    t.add_argument("--recheck-trials", type=int, default=2, metavar="T",
-                   help="trials from every training start per rechecked candidate (default 2)")
-    t.add_argument("--resume", action="store_true", help="continue the search in --out")
-    t.add_argument("--overwrite", action="store_true", help="discard the search in --out")
-    t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
-    t.set_defaults(func=cmd_tune)
-    return t

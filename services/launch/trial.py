@@ -14,9 +14,9 @@ import logging
 import time
 from typing import Any, Callable
 
-from services import registry
-from services.supervisor import free_port, wait_port  # noqa: F401  (re-exported: tests and tools use them)
-from services.runtime.bus import LocalBus, ZenohBus
+from services.launch import registry
+from services.launch.config import merge_params, scenario_params
+from services.runtime.bus import BusOptions, LocalBus, ZenohBus
 from services.runtime.host import Host
 from services.runtime.lockstep import Conductor
 from services.runtime.node import Node
@@ -26,23 +26,6 @@ from sim.scenario import Scenario, load_scenario
 log = logging.getLogger("qnav.trial")
 
 DT = 0.05
-
-
-def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
-    """What the services are told of a scenario: only what a user tells a
-    real robot (the target's code, which labels are printed larger)."""
-    scales = {str(lm.code): lm.scale for lm in scenario.landmarks if lm.scale != 1.0}
-    return {"rescuer": {"target": scenario.target}, "target_tracker": {"label_scales": scales},
-            "vision": {"label_scales": scales}, "pilot": {"label_scales": scales},
-            "visual_memory": {"label_scales": scales}}
-
-
-def merge_params(*layers: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    for layer in layers:
-        for svc, vals in (layer or {}).items():
-            out.setdefault(svc, {}).update(vals)
-    return out
 
 
 def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, on_end, clock: str = "lockstep",
@@ -102,7 +85,7 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
 
 
 def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout):
-    from services.supervisor import Supervisor, qnav_cmd
+    from services.launch.supervisor import Supervisor, qnav_cmd
 
     sup = Supervisor(log_dir=log_dir)
     try:
@@ -125,14 +108,14 @@ def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log
         sup.stop_all()
 
 
-def run_sim_process(scenario: Scenario, start: int, seed: int, connect: list[str], clock: str = "realtime",
+def run_sim_process(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions, clock: str = "realtime",
                     max_time: float = 300.0, params: dict | None = None, participants: list[str] | None = None,
                     record_path: str | None = None) -> dict:
     """The simulator as its own process (``qnav sim``): the base and the
     referee on a Zenoh bus.  In real time it runs until the trial ends or it
     is stopped; in lockstep it also conducts the clock for ``participants``."""
     params = merge_params(scenario_params(scenario), params)
-    bus = ZenohBus(connect=connect)
+    bus = bus_opts.open("qnav sim")
     wall0 = time.monotonic()
     conductor = None
     holder: dict[str, Host] = {}

@@ -53,7 +53,7 @@ def collect(scenario, start: int, seed: int, max_time: float = 120.0, params: di
     from schemas.messages import Bid, Decision, MapSnapshot, TargetStatus
     from services.core.fuzzy import Fuzzy
     from sim.scenario import load_scenario
-    from sim.trial import run_trial
+    from services.launch.trial import run_trial
 
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)

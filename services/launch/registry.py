@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import importlib
 
+from services.runtime.errors import QnavError
 from services.runtime.service import Service
+
+
+class UnknownService(QnavError, KeyError):
+    """A service name the registry does not know."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return self.args[0]
 
 SERVICES: dict[str, str] = {
     "coordinator": "services.coordinator:Coordinator",
@@ -29,6 +37,6 @@ def load(name: str) -> type[Service]:
     try:
         spec = SERVICES[name]
     except KeyError:
-        raise SystemExit(f"unknown service {name!r}; known: {', '.join(sorted(SERVICES))}") from None
+        raise UnknownService(f"unknown service {name!r}; known: {', '.join(sorted(SERVICES))}") from None
     mod, _, cls = spec.partition(":")
     return getattr(importlib.import_module(mod), cls)

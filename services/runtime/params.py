@@ -26,6 +26,8 @@ parameter when they start (the arbiters' caps).
 """
 from __future__ import annotations
 
+from services.runtime.errors import QnavError
+
 import json
 import math
 import os
@@ -36,7 +38,7 @@ from pydantic import BaseModel, ValidationError
 SCALARS = (bool, int, float, str, type(None))
 
 
-class ParamError(ValueError):
+class ParamError(QnavError, ValueError):
     """A parameter that does not exist or a value its model refuses; the
     message names the parameter and the reason."""
 

@@ -290,6 +290,8 @@ class ServiceStatus(Msg):
     rejects: int = Field(ge=0)
     rejects_by_reason: dict[str, int] = Field(default_factory=dict)
     bids: int = Field(default=0, ge=0)
+    counters: dict[Name, int] = Field(default_factory=dict, max_length=64,
+                                      description="the service's own counters (bids, answered, ...)")
     uptime_s: float = Field(ge=0.0)
 
 

@@ -5,18 +5,35 @@ the decisions on the bus, counts winning bids per agent as in the paper's
 Table 1, and ends the trial when the Target Tracker declares the robot at
 the target or the time runs out.  A trial succeeds when the Target Tracker
 declares at-target and the true distance from the robot's centre to the
-nearest point of the target box is at most ``success_distance``.
+nearest point of the target box is at most ``SUCCESS_DISTANCE_M``.
+
+Besides the outcome, every record says how efficient the trial was, from
+the truth (the referee only observes: nothing here changes the trajectory):
+
+* ``optimal_path_m``: the shortest collision-free path of the robot's
+  footprint from the start into the success region (``sim/freespace.py``),
+  computed once when the referee is made (cached per scenario and start);
+  None when the target cannot be reached at all;
+* ``path_ratio``: ``path_length_m / optimal_path_m`` (None when the optimum
+  is 0 or there is none);
+* ``target_bumps``: how many of the ``collisions`` were with the target's
+  own box.  ``collisions`` counts every contact with any shape, the
+  target's included, exactly as the physics counts them (one per contact,
+  contacts with one shape less than 0.3 s apart counting once).
 """
 from __future__ import annotations
 
 import hashlib
+import logging
+import math
 from collections import Counter
 from typing import Callable
 
 from schemas.messages import Decision, TargetAnnouncement, TargetStatus, TrialEvent
 from services.runtime.service import Context, Service
+from sim.freespace import SUCCESS_DISTANCE_M, optimal_path_m
 
-SUCCESS_DISTANCE_M = 0.6
+log = logging.getLogger("qnav.referee")
 
 
 def trajectory_sha256(traj) -> str:
@@ -49,6 +66,43 @@ class Referee(Service):
         self.end_time = 0.0
         self.declared = False
         self.t0 = 0.0  # the clock at the start (wall time on a real-time clock)
+        self.target_bumps = 0
+        self.optimal_path_m = self._optimal_path()
+        self._watch_target_bumps()
+
+    def _optimal_path(self) -> float | None:
+        try:
+            return float(optimal_path_m(self.scenario, self.start_index))
+        except Exception as e:  # bookkeeping must never stop a trial
+            log.warning("optimal path of %s start %d not computed: %s", self.scenario.name, self.start_index, e)
+            return None
+
+    def _watch_target_bumps(self) -> None:
+        """Count the World's collisions with the target's box apart.
+
+        The World counts a collision in its pymunk ``begin`` callback.  This
+        puts a wrapper round that callback which calls it unchanged and,
+        when it counted one and the other shape is the target's box, counts
+        it here too.  The physics and the World's own count stay as they are.
+        """
+        world = getattr(self.driver, "world", None)
+        labels = getattr(world, "_labels", None)
+        if world is None or labels is None or not hasattr(world, "_on_begin"):
+            self.target_bumps = None
+            return
+        from sim.physics import _OBSTACLE, _ROBOT
+
+        name = f"landmark {self.scenario.target}"
+        target = {shape for shape, label in labels.items() if label == name}
+        begin = world._on_begin
+
+        def on_begin(arbiter, space, data) -> None:
+            before = world.collisions
+            begin(arbiter, space, data)
+            if world.collisions > before and world._other(arbiter) in target:
+                self.target_bumps += 1
+
+        world.space.on_collision(_ROBOT, _OBSTACLE, begin=on_begin)
 
     def start(self, ctx: Context) -> None:
         self.t0 = ctx.now
@@ -88,6 +142,7 @@ class Referee(Service):
 
     def record(self, mode: str, wall_time_s: float) -> dict:
         w = self.driver.world
+        opt = self.optimal_path_m
         return {
             "scenario": self.scenario.name,
             "class": self.scenario.scenario_class,
@@ -99,8 +154,12 @@ class Referee(Service):
             "sim_time_s": round(self.end_time, 3),
             "wall_time_s": round(wall_time_s, 3),
             "path_length_m": round(float(w.path_length), 3),
+            "optimal_path_m": round(opt, 3) if opt is not None and math.isfinite(opt) else None,
+            "path_ratio": (round(float(w.path_length) / opt, 3)
+                           if opt is not None and math.isfinite(opt) and opt > 0 else None),
             "final_distance_m": round(self.final_distance(), 3),
             "collisions": int(w.collisions),
+            "target_bumps": self.target_bumps,
             "diverting_targets": self.diverting,
             "winning_bids": {res: dict(sorted(c.items())) for res, c in self.winning.items()},
             "trajectory_sha256": trajectory_sha256(self.driver.trajectory),

@@ -115,8 +115,8 @@ def test_experiment_command_writes_everything_and_resumes(tmp_path, capsys):
     assert all((out / "plots" / p).stat().st_size > 10_000 for p in pngs)
 
     # a second run into the same directory needs --resume; resuming runs only what is missing
-    with pytest.raises(SystemExit):
-        main(args)
+    assert main(args) == 2
+    assert "pass --resume" in capsys.readouterr().err
     assert main(args + ["--resume", "--plots", "0"]) == 0
     assert len(ex.read_records(str(out / "trials.jsonl"))) == 1
     assert main(args + ["--resume", "--plots", "0", "--trials", "2"]) == 0

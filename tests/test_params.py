@@ -129,6 +129,7 @@ def test_requests_for_another_service_or_robot_are_not_answered():
 class _Tuner(Service):
     """Sets the Coordinator's teleop cap at tick 3 of a lockstep run."""
     name = "tuner"
+    outputs = ("param",)
 
     def on_tick(self, ctx):
         if ctx.tick == 3:

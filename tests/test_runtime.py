@@ -20,6 +20,7 @@ from services.runtime.service import Service, service_rng
 
 class Producer(Service):
     name = "pilot"
+    outputs = ("cmd_vel",)
 
     def on_tick(self, ctx):
         ctx.publish("cmd_vel", MotionCommand, v=float(ctx.rng.random()), w=0.0)
@@ -58,6 +59,7 @@ def test_lockstep_is_independent_of_arrival_order():
     # two producers whose messages interleave differently must give the same order
     class P2(Producer):
         name = "teleop"
+        outputs = ("bid",)
 
         def on_tick(self, ctx):
             ctx.publish("bid", Bid, bidder="teleop", resource="motion", action=Move(direction=0.0), value=0.5)

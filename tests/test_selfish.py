@@ -34,6 +34,7 @@ class Selfish(Service):
     """Always bids its maximum to go straight ahead (or ``bid``, to test the cap)."""
 
     name = "selfish"
+    outputs = ("nav_bid",)
     period = 0.1
     bid = SELFISH_CAP
 

@@ -22,6 +22,7 @@ from sim import camera as C
 
 class Producer(Service):
     name = "pilot"
+    outputs = ("cmd_vel",)
 
     def on_tick(self, ctx):
         ctx.publish("cmd_vel", MotionCommand, v=0.25, w=float(ctx.tick or 0) * 0.01)
@@ -56,9 +57,8 @@ def test_in_process_messages_are_the_validated_message_and_equal_their_bytes():
 def test_plain_bytes_are_still_validated_on_the_local_bus():
     bus = LocalBus()
     c = Consumer()
-    node = Node(c, bus)
+    node = Node(c, bus, clock="realtime")
     node.open()
-    node.clock = "realtime"
     good = MotionCommand(stamp=0.0, sender="pilot", v=0.1, w=0.0).model_dump_json().encode()
     bus.publish("qnav/r1/pilot/cmd_vel", good.replace(b'"v":0.1', b'"v":9.0'))     # out of range
     # bytes that carry a message of another type are parsed as bytes

@@ -9,7 +9,7 @@ import shutil
 import pytest
 import yaml
 
-from sim import tune
+from services.lab import tune
 from sim.scenario import SCENARIO_DIR
 
 
@@ -99,7 +99,8 @@ def _lines(path):
 
 @pytest.mark.timeout(120)
 def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
-    from services.cli import _file_and_env_params, _load_params, build_parser, main
+    from services.cli import build_parser, main
+    from services.launch.config import file_and_env_params, load_params_file
 
     # class 1 from one start, one trial per evaluation: the machinery, not the navigation
     train, hold = _one_start(tmp_path, "one_a", 0), _one_start(tmp_path, "one_b", 1)
@@ -123,11 +124,11 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
 
     # best.yaml is a parameters file that qnav run, up and experiment take
     best = str(out / "best.yaml")
-    params = _load_params(best)
+    params = load_params_file(best)
     assert params == report["best"]["params"]
     assert set(params) <= {"target_tracker", "risk_manager", "rescuer", "pilot"}
     tune.validate(params)
-    assert _file_and_env_params(best) == params
+    assert file_and_env_params(best) == params
     p = build_parser()
     for cmd in (["run", train], ["up", train], ["experiment", train]):
         assert p.parse_args(cmd + ["--params", best]).params == best
@@ -135,8 +136,8 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["scenario"] == "one_a"
 
     # a second search into the same directory needs --resume (or --overwrite)
-    with pytest.raises(SystemExit):
-        main(args + ["--budget", "3"])
+    assert main(args + ["--budget", "3"]) == 2
+    assert "pass --resume" in capsys.readouterr().err
     # resuming with the same budget runs nothing; a larger one only the new evaluations
     n_trials = len(_lines(out / "trials.jsonl"))
     assert main(args + ["--budget", "3", "--resume"]) == 0
@@ -184,7 +185,7 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     chosen = max(rows, key=lambda r: r["all"]["score"])
     assert rep["best"]["eval"] == chosen["eval"]
     assert "Recheck:" in (out / "report.md").read_text()
-    assert _load_params(str(out / "best.yaml")) == again[chosen["eval"]]["params"]
+    assert load_params_file(str(out / "best.yaml")) == again[chosen["eval"]]["params"]
     # resumed with more recheck trials: only the new ones run
     def n_recheck() -> int:
         return sum(1 for t in _lines(out / "trials.jsonl") if str(t["eval"]).startswith("recheck:"))
@@ -195,8 +196,8 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     assert all(r["all"]["trials"] == 3 and r["recheck"]["trials"] == 2 for r in rep2["recheck"]["candidates"])
 
     # settings that change scores cannot change on resume
-    with pytest.raises(SystemExit, match="max_time"):
-        main([a if a != "25" else "20" for a in args] + ["--budget", "4", "--resume"])
+    assert main([a if a != "25" else "20" for a in args] + ["--budget", "4", "--resume"]) == 2
+    assert "max_time" in capsys.readouterr().err
 
 
 # ------------------------------------------------------- shipped defaults

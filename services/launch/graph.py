@@ -17,26 +17,7 @@ from dataclasses import dataclass, field
 
 from schemas import keys
 from services.launch import registry
-from services.runtime.service import Service
-
-RUNTIME_TOPICS = frozenset({"status", "done", "param", "param_reply"})
-
-
-def check_declarations(cls: type[Service], name: str | None = None) -> list[str]:
-    """What is wrong with a service's declared ``inputs`` and ``outputs``
-    against the wire contract ([] when nothing is)."""
-    name = name or cls.name
-    problems = []
-    for out in cls.outputs:
-        if out in RUNTIME_TOPICS:
-            problems.append(f"{name}: output {out!r} is the runtime's, not the service's")
-        elif f"{name}/{out}" not in keys.TOPICS and f"*/{out}" not in keys.TOPICS:
-            problems.append(f"{name}: output {out!r} is not a topic of {name} in schemas/keys.py")
-    for inp in cls.inputs:
-        if not any(keys.keyexpr_matches(inp, t) or keys.keyexpr_matches(t, inp) for t in keys.TOPICS):
-            problems.append(f"{name}: input {inp!r} matches no topic in schemas/keys.py")
-    return problems
-
+from services.runtime.service import Service, check_declarations
 
 @dataclass
 class Edge:

@@ -15,15 +15,15 @@ class UnknownService(QnavError, KeyError):
         return self.args[0]
 
 SERVICES: dict[str, str] = {
-    "coordinator": "services.coordinator:Coordinator",
-    "communicator": "services.communicator:Communicator",
-    "pilot": "services.pilot:Pilot",
+    "coordinator": "services.coordinator.service:Coordinator",
+    "communicator": "services.communicator.service:Communicator",
+    "pilot": "services.pilot.service:Pilot",
     "vision": "services.vision.service:Vision",
-    "visual_memory": "services.visual_memory:VisualMemory",
-    "target_tracker": "services.target_tracker:TargetTracker",
+    "visual_memory": "services.visual_memory.service:VisualMemory",
+    "target_tracker": "services.target_tracker.service:TargetTracker",
     "map_manager": "services.map_manager.service:MapManager",
-    "risk_manager": "services.risk_manager:RiskManager",
-    "rescuer": "services.rescuer:Rescuer",
+    "risk_manager": "services.risk_manager.service:RiskManager",
+    "rescuer": "services.rescuer.service:Rescuer",
 }
 
 # the services a trial runs, in the order they are started

@@ -24,6 +24,8 @@ from .node import Node
 
 log = logging.getLogger("qnav.host")
 
+_CALL = object()  # marks a queued call (a query's answer) among the samples
+
 
 class Host:
     def __init__(self, bus, nodes: list[Node], conductor: Conductor | None = None, *, local: bool = False) -> None:
@@ -38,6 +40,7 @@ class Host:
         enqueue = self._dq.append if local else self._q.put
         for n in nodes:
             n._enqueue = lambda node, k, p, a: enqueue((node, k, p, a))
+            n._enqueue_call = lambda fn: enqueue((_CALL, fn, None, None))
         if conductor is not None:
             conductor._enqueue = lambda c, k, p, a: enqueue((c, k, p, a))
 
@@ -46,12 +49,13 @@ class Host:
 
     def _dispatch(self, item) -> None:
         target, k, p, a = item
-        if target is self.conductor:
+        if target is _CALL:  # a call queued for this thread (a query): always answered or released
+            k()
+        elif target is self.conductor:
             target.handle(k, p, a)
         else:
             target.handle(k, p, a)
-            if target.clock == "lockstep":
-                target.try_advance()
+            target.after_sample()
 
     def _install_signals(self) -> None:
         if threading.current_thread() is not threading.main_thread():
@@ -99,7 +103,6 @@ class Host:
         return True
 
     def _run_threaded(self, deadline) -> bool:
-        realtime = [n for n in self.nodes if n.clock == "realtime"]
         while not self._stop.is_set():
             if self.nodes and self._all_finished():
                 return True
@@ -109,7 +112,7 @@ class Host:
                 return False
             now = time.time()
             wait = 0.1
-            for n in realtime:
+            for n in self.nodes:
                 wait = min(wait, max(0.0, n.poll(now) - time.time()))
             try:
                 item = self._q.get(timeout=wait)

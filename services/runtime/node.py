@@ -21,11 +21,16 @@ Parameters: every node answers the :class:`ParamRequest` messages addressed
 to it (``qnav/<robot>/<anyone>/param`` with ``service`` its name) on
 ``qnav/<robot>/<name>/param_reply``, on either clock, as soon as they arrive
 (outside the lockstep manifests; see :mod:`services.runtime.params`).  After a good
-set it calls the service's optional ``on_params_changed(ctx, name)``.
+set it calls the service's ``on_params_changed(ctx, name)``.
+
+Declarations: a node refuses to start a service whose ``inputs`` or
+``outputs`` do not fit :data:`schemas.keys.TOPICS`, and refuses to publish a
+topic the service did not declare (see :func:`check_declarations`).
 """
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from collections import Counter, defaultdict
@@ -38,7 +43,7 @@ from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick,
 from services.runtime import params as P
 
 from .bus import Encoded
-from .service import Context, Service
+from .service import RUNTIME_OUTPUTS, Context, Service, check_declarations
 
 log = logging.getLogger("qnav.node")
 
@@ -50,19 +55,25 @@ class Node:
     def __init__(self, service: Service, bus, *, robot: str = "r1", seed: int = 0, clock: str = "lockstep",
                  dt: float = 0.05, instance: str | None = None,
                  enqueue: Callable[["Node", str, bytes, bytes | None], None] | None = None) -> None:
-        if clock not in ("lockstep", "realtime"):
+        if clock not in CLOCKS:
             raise ValueError(f"clock must be 'lockstep' or 'realtime', not {clock!r}")
+        problems = check_declarations(type(service))
+        if problems:
+            raise ValueError("; ".join(problems))
         self.service = service
         self.bus = bus
         self.robot = keys.check_chunk(robot, "robot name")
         self.name = keys.check_chunk(instance or service.name, "service name")
         self.clock = clock
+        self._clock = CLOCKS[clock](self)
         self.dt = dt
-        self.ctx = Context(self.name, robot, seed, self._publish)
-        self.ctx.reject = self.reject  # services report semantic rejects (e.g. unknown bidder)
+        self.ctx = Context(self.name, robot, seed, self._publish, rejecter=self.reject)
         self.prefix = f"{keys.ROOT}/{robot}/"
         self.input_exprs = [self.prefix + i for i in service.inputs]
+        self._outputs = frozenset(service.outputs) | RUNTIME_OUTPUTS
+        # the host's loop: samples from the bus and calls (queries) to run on its thread
         self._enqueue = enqueue or (lambda node, k, p, a: node.handle(k, p, a))
+        self._enqueue_call: Callable[[Callable[[], None]], None] = lambda fn: fn()
         self._seq: Counter[str] = Counter()
         self._published_tick: Counter[str] = Counter()
         self._wants_cache: dict[str, bool] = {}
@@ -90,17 +101,14 @@ class Node:
 
     # ------------------------------------------------------------ lifecycle
     def open(self) -> None:
-        for expr in self.input_exprs:
+        for expr in self.input_exprs + self._clock.extra_inputs():
             self.bus.subscribe(expr, lambda k, p, a: self._enqueue(self, k, p, a))
-        if self.clock == "lockstep":
-            tick_key = keys.TOPICS["clock/tick"].key(self.robot)
-            self.bus.subscribe(tick_key, lambda k, p, a: self._enqueue(self, k, p, a))
         self.bus.subscribe(self.prefix + "*/param", lambda k, p, a: self._enqueue(self, k, p, a))
         for qname in self.service.queries:
             q = keys.QUERIES[f"{self.service.name}/{qname}"]
             self.bus.declare_queryable(keys.query_key(self.robot, self.name, qname),
                                        lambda query, q=q: self._enqueue_call(lambda: self.answer(q, query)))
-        self.ctx.now = 0.0 if self.clock == "lockstep" else time.time()
+        self.ctx.now = self._clock.start_time()
         self.service.start(self.ctx)
         self.bus.declare_alive(keys.alive_key(self.robot, self.name))
 
@@ -111,10 +119,6 @@ class Node:
                 self.service.stop(self.ctx)
             except Exception:
                 log.exception("%s: stop failed", self.name)
-
-    def _enqueue_call(self, fn) -> None:
-        """Run ``fn`` on the host's loop thread (queries come on zenoh threads)."""
-        self._enqueue(self, "", b"", fn)
 
     def answer(self, q, query) -> None:
         """Answer one query with the service's reply, validated like a message."""
@@ -127,8 +131,7 @@ class Node:
                     err = e.errors()[0]
                     self.reject(q.key(self.robot), "?", err.get("type", "invalid"), err.get("msg", ""))
                     return
-            if self.clock == "realtime":
-                self.ctx.now = time.time()
+            self._clock.stamp()
             res = self.service.on_query(self.ctx, q.name, req)
             if res is not None:
                 model, fields = res
@@ -144,6 +147,9 @@ class Node:
     def _publish(self, topic: str, model: type[Msg], payload: bytes | None, fields: dict[str, Any]) -> Msg:
         k = self._keys.get(topic)
         if k is None:
+            if topic not in self._outputs:
+                raise ValueError(f"{self.name}: publishes {topic!r}, which is not among its declared outputs "
+                                 f"{sorted(self.service.outputs)}")
             k = self._keys[topic] = keys.key(self.robot, self.name, topic)
         seq = self._seq[k]
         self._seq[k] = seq + 1
@@ -157,8 +163,7 @@ class Node:
         else:
             self.bus.publish(k, data)
         self.msgs_out += 1
-        if self.clock == "lockstep" and topic not in ("done", "param_reply"):
-            self._published_tick[k] += 1
+        self._clock.published(k, topic)
         return msg
 
     # ------------------------------------------------------------ receiving
@@ -211,44 +216,22 @@ class Node:
 
     def handle(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """One sample from the bus (called on the host's loop thread)."""
-        if callable(attachment):  # a call queued for this thread (a query): always answered or released
-            attachment()
-            return
         if self.finished:
-            return
-        if self.clock == "lockstep" and key.endswith("/clock/tick"):
-            dec = self.decode(key, payload, attachment)
-            if dec is not None:
-                tick = dec[2]
-                self._ticks[tick.tick] = tick
             return
         if key.endswith("/param"):
             self.handle_param(key, payload, attachment)
+            return
+        if self._clock.handle_clock(key, payload, attachment):
             return
         dec = self.decode(key, payload, attachment)
         if dec is None:
             return
         self.msgs_in += 1
-        topic, sender, msg, raw = dec
-        if self.clock == "lockstep":
-            t = round(msg.stamp / self.dt)
-            if t < self.next_tick - 1:
-                self.reject(key, sender, "late", f"stamp tick {t} < {self.next_tick - 1}")
-                return
-            self._buf[t].append((key, msg.seq, topic, sender, msg, raw))
-            self._recv[t][key] += 1
-        else:
-            self.ctx.now = time.time()
-            if self._deliver(topic, sender, msg, raw):
-                # react at once, but at most every MIN_TRIGGER_S, so that two
-                # services feeding each other can never make a storm
-                now = time.time()
-                if now - self._last_tick_rt >= MIN_TRIGGER_S:
-                    self._tick_service()
-                    self._last_tick_rt = now
-                    self._next_tick_rt = now + (self.service.period or self.dt)
-                else:
-                    self._next_tick_rt = min(self._next_tick_rt, self._last_tick_rt + MIN_TRIGGER_S)
+        self._clock.received(key, *dec)
+
+    def after_sample(self) -> None:
+        """The host calls this after each sample: a lockstep node runs the ticks now complete."""
+        self._clock.advance()
 
     def handle_param(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """A run-time parameter request: answer it if it is addressed to this node."""
@@ -257,18 +240,15 @@ class Node:
             return
         req = dec[2]
         self.msgs_in += 1
-        if self.clock == "realtime":
-            self.ctx.now = time.time()
+        self._clock.stamp()
         fields, changed = P.handle_request(self.service, req)
         if changed is not None:
             log.info("%s: parameter %s set to %r by %s", self.name, req.name, fields.get("value"), req.sender)
-            hook = getattr(self.service, "on_params_changed", None)
-            if hook is not None:
-                try:
-                    hook(self.ctx, changed)
-                except Exception as e:
-                    log.exception("%s: on_params_changed(%s) failed", self.name, changed)
-                    fields = dict(fields, ok=False, error=f"{self.name}: {changed} was set but applying it failed: {e}")
+            try:
+                self.service.on_params_changed(self.ctx, changed)
+            except Exception as e:
+                log.exception("%s: on_params_changed(%s) failed", self.name, changed)
+                fields = dict(fields, ok=False, error=f"{self.name}: {changed} was set but applying it failed: {e}")
         elif not fields["ok"]:
             log.warning("%s: parameter request from %s refused: %s", self.name, req.sender, fields["error"])
         self.ctx.publish("param_reply", ParamReply, **fields)
@@ -348,7 +328,11 @@ class Node:
 
     # ------------------------------------------------------------- realtime
     def poll(self, now: float) -> float:
-        """Real-time clock: run what is due at ``now`` (wall seconds); return the next due time."""
+        """Run what is due at ``now`` (wall seconds) on a real-time clock; return the
+        next due time (a lockstep node has nothing due: it runs on ticks)."""
+        return self._clock.poll(now)
+
+    def _poll_realtime(self, now: float) -> float:
         period = self.service.period or self.dt
         if now >= self._next_tick_rt:
             self.ctx.now = time.time()
@@ -363,10 +347,103 @@ class Node:
 
     # --------------------------------------------------------------- status
     def status_fields(self, state: str = "running") -> dict[str, Any]:
-        extra = self.service.status_extra()
+        extra = {k: int(v) for k, v in self.service.status_extra().items()}
         return dict(service=self.name, state=state, pid=os.getpid(), clock=self.clock, msgs_in=self.msgs_in,
                     msgs_out=self.msgs_out, rejects=self.rejects, rejects_by_reason=dict(self.rejects_by_reason),
-                    bids=int(extra.get("bids", 0)), uptime_s=time.monotonic() - self._started_wall)
+                    bids=extra.get("bids", 0), counters=extra, uptime_s=time.monotonic() - self._started_wall)
 
     def publish_status(self, state: str = "running") -> None:
         self.ctx.publish("status", ServiceStatus, **self.status_fields(state))
+
+
+# ------------------------------------------------------------------ clocks
+class _Lockstep:
+    """Messages are buffered by the tick of their stamp and handed over, sorted
+    by (key, seq), when the conductor's manifest says the tick is complete."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+
+    def extra_inputs(self) -> list[str]:
+        return [keys.TOPICS["clock/tick"].key(self.node.robot)]
+
+    def start_time(self) -> float:
+        return 0.0
+
+    def stamp(self) -> None:
+        pass  # the time is the tick's
+
+    def handle_clock(self, key: str, payload: bytes, attachment) -> bool:
+        if not key.endswith("/clock/tick"):
+            return False
+        dec = self.node.decode(key, payload, attachment)
+        if dec is not None:
+            tick = dec[2]
+            self.node._ticks[tick.tick] = tick
+        return True
+
+    def received(self, key: str, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
+        n = self.node
+        t = round(msg.stamp / n.dt)
+        if t < n.next_tick - 1:
+            n.reject(key, sender, "late", f"stamp tick {t} < {n.next_tick - 1}")
+            return
+        n._buf[t].append((key, msg.seq, topic, sender, msg, raw))
+        n._recv[t][key] += 1
+
+    def published(self, key: str, topic: str) -> None:
+        if topic not in ("done", "param_reply"):
+            self.node._published_tick[key] += 1
+
+    def advance(self) -> None:
+        self.node.try_advance()
+
+    def poll(self, now: float) -> float:
+        return math.inf
+
+
+class _Realtime:
+    """Messages are handed over as they arrive; ``on_tick`` runs on the wall
+    clock at the service's period, and at once after a message that changes
+    what the service would do (at most every MIN_TRIGGER_S)."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+
+    def extra_inputs(self) -> list[str]:
+        return []
+
+    def start_time(self) -> float:
+        return time.time()
+
+    def stamp(self) -> None:
+        self.node.ctx.now = time.time()
+
+    def handle_clock(self, key: str, payload: bytes, attachment) -> bool:
+        return False
+
+    def received(self, key: str, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
+        n = self.node
+        n.ctx.now = time.time()
+        if n._deliver(topic, sender, msg, raw):
+            # react at once, but at most every MIN_TRIGGER_S, so that two
+            # services feeding each other can never make a storm
+            now = time.time()
+            if now - n._last_tick_rt >= MIN_TRIGGER_S:
+                n._tick_service()
+                n._last_tick_rt = now
+                n._next_tick_rt = now + (n.service.period or n.dt)
+            else:
+                n._next_tick_rt = min(n._next_tick_rt, n._last_tick_rt + MIN_TRIGGER_S)
+
+    def published(self, key: str, topic: str) -> None:
+        pass
+
+    def advance(self) -> None:
+        pass
+
+    def poll(self, now: float) -> float:
+        return self.node._poll_realtime(now)
+
+
+CLOCKS: dict[str, type] = {"lockstep": _Lockstep, "realtime": _Realtime}

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict
 
+from schemas import keys
 from schemas.messages import Msg
 
 if TYPE_CHECKING:  # numpy is imported only by services that draw random numbers
@@ -127,3 +128,23 @@ class Service:
         """Counters a service adds to its status (e.g. ``bids``, ``answered``);
         every one of them travels in :class:`~schemas.messages.ServiceStatus`."""
         return {}
+
+
+# topics every node publishes for its service: they need not be declared
+RUNTIME_OUTPUTS = frozenset({"status", "done", "param_reply"})
+
+
+def check_declarations(cls: type[Service], name: str | None = None) -> list[str]:
+    """What is wrong with a service's declared ``inputs`` and ``outputs``
+    against the wire contract, :data:`schemas.keys.TOPICS` ([] when nothing is)."""
+    name = name or cls.name
+    problems = []
+    for out in cls.outputs:
+        if out in RUNTIME_OUTPUTS:
+            problems.append(f"{name}: output {out!r} is the runtime's, not the service's")
+        elif f"{name}/{out}" not in keys.TOPICS and f"*/{out}" not in keys.TOPICS:
+            problems.append(f"{name}: output {out!r} is not a topic of {name} in schemas/keys.py")
+    for inp in cls.inputs:
+        if not any(keys.keyexpr_matches(inp, t) or keys.keyexpr_matches(t, inp) for t in keys.TOPICS):
+            problems.append(f"{name}: input {inp!r} matches no topic in schemas/keys.py")
+    return problems

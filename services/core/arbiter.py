@@ -8,13 +8,15 @@ the bidder, or above the bidder's cap (the paper's "selfish agent") is
 refused and logged.  Ties go to the bidder with the higher cap (an override
 over the Pilot over Navigation), then to the name that sorts first.  A bid
 lives its time-to-live from its stamp, so no hop can make it live longer.
+
+Pure: no transport.  The service that runs it is
+:class:`services.coordinator.service.ArbitrationService`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from schemas.messages import Bid, Decision
-from services.runtime.service import Context, Service
+from schemas.messages import Bid
 
 
 @dataclass
@@ -66,56 +68,12 @@ class Arbiter:
         best = min(live, key=lambda h: (-h.bid.value, -self.caps.get(h.bid.bidder, 0.0), h.bid.bidder))
         return best, len(live)
 
+    def set_caps(self, caps: dict[str, float]) -> None:
+        """New caps, at once: a held bid whose bidder is gone or now over its cap is dropped."""
+        self.caps = dict(caps)
+        for k in [k for k, h in self.held.items() if h.bid.value > self.caps.get(h.bid.bidder, -1.0) + 1e-12]:
+            del self.held[k]
+
     def prune(self, now: float) -> None:
         for k in [k for k, h in self.held.items() if h.expires <= now]:
             del self.held[k]
-
-
-class ArbitrationService(Service):
-    """A service that arbitrates bids (the Coordinator, the Communicator).
-
-    Its ``Params`` has ``caps``: bidder -> highest bid.  At each tick it
-    publishes one :class:`Decision` per resource with the winner (and the
-    agent the winner speaks for) and calls :meth:`forward` with the winning
-    bid, for a forwarder to pass on."""
-
-    def __init__(self, params=None) -> None:
-        super().__init__(params)
-        self.arbiter = Arbiter(self.p.caps)
-
-    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> bool:
-        if not isinstance(msg, Bid):
-            return False
-        reason = self.arbiter.offer(ctx.now, sender, msg)
-        if reason:
-            ctx.reject(f"{ctx.robot}/{topic}", sender, reason, f"bidder={msg.bidder} value={msg.value}")
-            return False
-        return self.arbiter.changes_outcome(ctx.now, msg)
-
-    def on_tick(self, ctx: Context) -> None:
-        for resource in ("motion", "camera"):
-            held, n = self.arbiter.winner(ctx.now, resource)
-            self.arbiter.mark(resource, held)
-            if held is None:
-                ctx.publish("decision", Decision, resource=resource, candidates=0)
-                continue
-            b = held.bid
-            ttl = max(1e-3, held.expires - ctx.now)
-            ctx.publish("decision", Decision, resource=resource, winner=b.bidder, origin=b.origin or b.bidder,
-                        action=b.action, value=b.value, ttl=ttl, candidates=n)
-            self.forward(ctx, b, ttl)
-        self.arbiter.prune(ctx.now)
-
-    def forward(self, ctx: Context, bid: Bid, ttl: float) -> None:
-        """Pass the winning bid on (``ttl``: what remains of its time-to-live)."""
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        """New caps take effect at once: a held bid whose bidder is gone or now over its cap is dropped."""
-        if name == "caps":
-            self.arbiter.caps = dict(self.p.caps)
-            for k in [k for k, h in self.arbiter.held.items()
-                      if h.bid.value > self.arbiter.caps.get(h.bid.bidder, -1.0) + 1e-12]:
-                del self.arbiter.held[k]
-
-    def status_extra(self) -> dict[str, int]:
-        return {"bids": self.arbiter.accepted}

@@ -40,6 +40,21 @@ def wrap_angle(a: float) -> float:
     return a - math.pi
 
 
+def wrap_atan2(a: float) -> float:
+    """Wrap an angle to [-pi, pi] as ``atan2(sin a, cos a)``.
+
+    Not :func:`wrap_angle`: the two differ in the last bits (and this one
+    gives -pi as well as pi), so each caller keeps the one it was written with."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def mid(f) -> float:
+    """Midpoint of the core of a :class:`Fuzzy` or of a
+    :class:`~schemas.fuzzy.FuzzyMsg` (anything with ``lo`` and ``hi`` cuts):
+    the crisp value the number stands for."""
+    return 0.5 * float(f.lo[-1] + f.hi[-1])
+
+
 class Fuzzy:
     __slots__ = ("lo", "hi")
 
@@ -121,7 +136,7 @@ class Fuzzy:
     @property
     def mid(self) -> float:
         """Midpoint of the core: the crisp value the number stands for."""
-        return 0.5 * float(self.lo[-1] + self.hi[-1])
+        return mid(self)
 
     def contains(self, x: float, alpha: float = 0.0) -> bool:
         lo, hi = self.cut(alpha)
@@ -263,7 +278,7 @@ def cartesian_to_polar(x: Fuzzy, y: Fuzzy) -> tuple[Fuzzy, Fuzzy]:
     rmin = np.hypot(nx, ny)
     rmax = np.hypot(np.maximum(np.abs(xl), np.abs(xh)), np.maximum(np.abs(yl), np.abs(yh)))
     # heading: the corners' angles unwrapped around the centre direction
-    c = math.atan2(0.5 * (y.lo[-1] + y.hi[-1]), 0.5 * (x.lo[-1] + x.hi[-1]))
+    c = math.atan2(y.mid, x.mid)
     corners = np.stack([np.arctan2(yl, xl), np.arctan2(yl, xh), np.arctan2(yh, xl), np.arctan2(yh, xh)])
     rel = np.mod(corners - c + math.pi, TWO_PI) - math.pi
     plo = c + rel.min(axis=0)

@@ -12,13 +12,11 @@ Pilot's blocked-edge reports.
 """
 from __future__ import annotations
 
-import math
-
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import (Arc, BlockedEdge, DivertingTarget, LandmarkSighting, MapReply, MapRequest, MapSnapshot,
                               Sightings)
-from services.core.fuzzy import Fuzzy, imprecision
+from services.core.fuzzy import Fuzzy, imprecision, wrap_atan2
 from services.map_manager.mapcore import DEFAULTS, MapCore
 from services.runtime.service import Context, Service
 
@@ -38,6 +36,7 @@ def _fz(msg) -> Fuzzy:
 class MapManager(Service):
     name = "map_manager"
     inputs = ("vision/sightings", "visual_memory/sightings", "pilot/blocked_edge", "*/map_request")
+    outputs = ("locations", "reply", "snapshot")
     period = 0.1
     Params = MapManagerParams
     queries = ("map_request", "snapshot")
@@ -108,7 +107,7 @@ class MapManager(Service):
         if kind == "edge":
             return DivertingTarget(kind="edge", left=int(r["left"]), right=int(r["right"]), avoided=avoided)
         if kind == "direction":
-            h = math.atan2(math.sin(r["heading"]), math.cos(r["heading"]))
+            h = wrap_atan2(r["heading"])
             return DivertingTarget(kind="direction", heading=h, reason=str(r.get("reason", "")), avoided=avoided)
         if kind == "landmark":
             return DivertingTarget(kind="landmark", code=int(r["code"]), avoided=avoided)

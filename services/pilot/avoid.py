@@ -13,9 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
+from services.core.fuzzy import wrap_atan2
 
 
 @dataclass(frozen=True)
@@ -104,13 +102,13 @@ def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, ste
         for side in (1, -1):
             if side in found:
                 continue
-            th = _wrap(desired + side * k * step)
+            th = wrap_atan2(desired + side * k * step)
             if not any(blocks(ob, th, lookahead) for ob in near):
                 found[side] = th
         if found:
             break
     if not found:  # boxed in: back out the way we came
-        return first, _wrap(desired + math.pi), 0
+        return first, wrap_atan2(desired + math.pi), 0
     side = next(s for s in sides if s in found)
     return first, found[side], side
 

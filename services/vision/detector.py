@@ -50,6 +50,7 @@ import numpy as np
 
 from schemas import label as L
 from services.core.fuzzy import Fuzzy, wrap_angle
+from services.core.robot import box_half_side
 
 _CLOSE_KERNEL = cv2.getStructuringElement(cv2.MORPH_RECT, (1, 3))
 
@@ -645,7 +646,7 @@ def locate(det: Detection, K: L.CameraIntrinsics, pan: float, tilt: float, scale
     if rp.to_box_centre and math.isfinite(d):
         # the box's centre is half a side behind the label, along the label's
         # normal: foreshortening gives the angle, the bars' heights its side
-        off = 0.5 * L.BOX_SIDE_M * scale
+        off = box_half_side(scale)
         c = det.cos_view
         s = math.sqrt(max(0.0, 1.0 - c * c))
         if abs(det.skew) * det.bar_height_px < 1.0:

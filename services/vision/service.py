@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas import label as L
 from schemas.messages import CameraCommand, CameraFrameHeader, Decision, LandmarkSighting, Sightings
 from services.core.fuzzy import imprecision
+from services.core.robot import label_scale, label_scales_field
 from services.runtime.service import Context, Service
 from services.vision import detector as D
 
@@ -27,14 +28,14 @@ class VisionParams(BaseModel):
                                description="a code must be seen in this many of the last confirmations+1 frames")
     max_range: float = Field(default=3.0, gt=0, description="report landmarks within this distance, m")
     max_range_large: float = Field(default=8.0, gt=0, description="... and large (scale >= 1.5) ones within this")
-    label_scales: dict[str, float] = Field(default_factory=dict,
-                                           description="code -> printed scale of labels that are not standard")
+    label_scales: dict[str, float] = label_scales_field()
     thresholds: tuple[int, ...] = Field(default=D.DetectorParams().thresholds, min_length=1)
 
 
 class Vision(Service):
     name = "vision"
     inputs = ("base/frame", "coordinator/decision")
+    outputs = ("sightings", "camera_cmd")
     period = 1.0  # nothing periodic but the status
     Params = VisionParams
 
@@ -42,13 +43,12 @@ class Vision(Service):
         super().__init__(params)
         self.det_params = D.DetectorParams(thresholds=tuple(self.p.thresholds))
         self.range_params = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large)
-        self.scales = {int(k): float(v) for k, v in self.p.label_scales.items()}
         self.confirmer = D.Confirmer(required=self.p.confirmations, window=self.p.confirmations + 1)
         self.frames = 0
         self._K: L.CameraIntrinsics | None = None
 
     def scale_of(self, code: int) -> float:
-        return self.scales.get(code, 1.0)
+        return label_scale(self.p.label_scales, code)
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, CameraFrameHeader):

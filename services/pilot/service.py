@@ -1,0 +1,251 @@
+"""The Pilot system (paper section 4.1): executive for motion.
+
+It offers the motion service: the Coordinator engages it with the winning
+motion action (move(direction), stop), which it turns into velocity
+commands for the robot base within its speed limits; when no live decision
+holds, it sends nothing and the base's watchdog stops the robot.
+
+It avoids obstacles by obstacle growing (:mod:`.avoid`): landmarks from
+Vision, the Visual Memory and the Map Manager and bumped points from the
+Visual Memory become circles, blocked edges rounded rectangles; when the
+direction the Navigation system wants would enter a forbidden area within
+the look-ahead distance, it bids ``avoid_bid`` (high, but below 1 so an
+override such as teleoperation stays possible) to move tangentially to the
+grown obstacle, and bids nothing when safe.  A series of bumps along the
+line between two landmarks is a linear obstacle: it tells the Navigation
+system that edge is blocked.  It bids for the camera to look ahead by
+equation (5), ``(dist_since_last_look / max_dist_not_looking)^exp``.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
+                              Sightings, TargetStatus)
+from services.core.fuzzy import mid
+from services.core.robot import ROBOT_SIDE_M, half_side, label_scales_field
+from services.runtime.service import Context, Service
+
+from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
+
+
+class PilotParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    max_speed: float = Field(default=0.4, gt=0, le=2.0, description="top forward speed, m/s")
+    max_turn: float = Field(default=1.0, gt=0, le=6.0, description="top turn rate, rad/s")
+    k_turn: float = Field(default=1.8, gt=0, description="turn rate per radian of heading error")
+    turn_in_place_deg: float = Field(default=35.0, ge=0, le=180, description="turn in place beyond this error")
+    max_dist_not_looking: float = Field(default=1.093, gt=0, description="eq. (5), metres")
+    exp: float = Field(default=2.357, gt=0, description="eq. (5) exponent")
+    look_ahead_tol_deg: float = Field(default=10.0, ge=0, description="a pan within this counts as looking ahead")
+    look_ahead_max_tilt_deg: float = Field(default=20.0, ge=0, le=90,
+                                           description="looking ahead keeps the head's tilt up to this")
+    look_bid_max: float = Field(default=0.9, ge=0, le=1, description="the look-ahead bid is clipped here")
+    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+    grow: float = Field(default=ROBOT_SIDE_M, ge=0, description="obstacles are grown by this much (the robot's diameter)")
+    lookahead: float = Field(default=0.45, gt=0, description="check this far along the intended direction, m")
+    avoid_bid: float = Field(default=0.95, gt=0, lt=1, description="bid to avoid: above every navigation cap, below 1")
+    avoid_speed: float = Field(default=0.6, gt=0, le=1, description="speed fraction while avoiding")
+    landmark_fresh_s: float = Field(default=1.0, gt=0, description="forget a landmark location older than this")
+    label_scales: dict[str, float] = label_scales_field()
+    line_tol: float = Field(default=0.3, gt=0, description="a bump this close to the line between landmarks is on it")
+    line_gap: float = Field(default=0.7, gt=0, description="bumps closer than this form a linear obstacle")
+    line_min_bumps: int = Field(default=3, ge=2, description="bumps needed for a linear obstacle")
+    edge_episodes: int = Field(default=2, ge=1, description="separate bumps on one map edge that block it")
+    edge_spread: float = Field(default=0.35, ge=0, description="... spread at least this far along the edge, m")
+    edge_memory_s: float = Field(default=120.0, gt=0, description="... within this long")
+    side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
+    backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
+    backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
+
+
+class Pilot(Service):
+    name = "pilot"
+    inputs = ("coordinator/decision", "communicator/decision", "base/odom", "base/bumper", "base/camera_state",
+              "vision/sightings",
+              "visual_memory/sightings", "visual_memory/obstacles", "map_manager/locations",
+              "target_tracker/tracking", "map_manager/snapshot")
+    outputs = ("cmd_vel", "bid", "blocked_edge")
+    period = 0.1
+    Params = PilotParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.motion: Decision | None = None
+        self.motion_expires = -1.0
+        self.dist_since_look = 0.0
+        self.tilt = 0.0
+        self.bids = 0
+        self.nav: Decision | None = None
+        self.nav_expires = -1.0
+        self.landmarks: dict[int, tuple[float, float, float, int]] = {}  # code -> x, y, time, source rank
+        self.points: list[tuple[float, float]] = []
+        self.points_changed = False
+        self.blocked: set[tuple[int, int]] = set()
+        self.exclude: set[int] = set()
+        self.map_edges: set[frozenset] | None = None
+        self.side = 0
+        self.side_until = -1.0
+        self.avoiding: str | None = None
+        self.avoid_count = 0
+        self.backoff_until = -1.0
+        self.backoff_dir = 0.0
+        self.edge_evidence = EdgeEvidence(self.p.edge_episodes, self.p.edge_spread, self.p.edge_memory_s)
+
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Decision) and topic == "communicator/decision":
+            if msg.resource == "motion":
+                self.nav, self.nav_expires = msg, min(ctx.now, msg.stamp) + msg.ttl
+            return
+        if isinstance(msg, Sightings):
+            rank = {"vision/sightings": 0, "visual_memory/sightings": 1}.get(topic, 2)
+            for sg in msg.sightings:
+                old = self.landmarks.get(sg.code)
+                if old is not None and old[3] < rank and ctx.now - old[2] < 0.3:
+                    continue  # keep the more precise source while it is fresh
+                r, h = mid(sg.distance), mid(sg.heading)
+                self.landmarks[sg.code] = (r * math.cos(h), r * math.sin(h), ctx.now, rank)
+            return
+        if isinstance(msg, Obstacles):
+            self.points = [(mid(p.x), mid(p.y)) for p in msg.points]
+            self.points_changed = True
+            return
+        if isinstance(msg, BumperContact):
+            # a reflex: a square robot flush against a wall cannot turn in place, so back away first
+            self.backoff_until = ctx.now + self.p.backoff_s
+            self.backoff_dir = -1.0 if msg.side == "front" else 1.0
+            self.bump_on_edge(ctx, msg.x, msg.y)
+            return
+        if isinstance(msg, MapSnapshot):
+            self.map_edges = {frozenset(e) for r in msg.regions for e in ((r[0], r[1]), (r[1], r[2]), (r[0], r[2]))} or None
+            return
+        if isinstance(msg, TargetStatus):
+            t = msg.target
+            self.exclude = {t.code} if t is not None and t.kind == "landmark" else set()
+            return
+        if isinstance(msg, Decision) and msg.resource == "motion":
+            old = self.motion.action if self.motion is not None and ctx.now < self.motion_expires else None
+            if msg.winner is not None and msg.action is not None:
+                self.motion, self.motion_expires = msg, min(ctx.now, msg.stamp) + msg.ttl
+            else:
+                self.motion, self.motion_expires = None, -1.0
+            return msg.action != old  # a new motion: execute it now
+        elif isinstance(msg, Odometry):
+            self.dist_since_look += math.hypot(mid(msg.dx), mid(msg.dy))
+        elif isinstance(msg, CameraState):
+            self.tilt = msg.tilt
+            if abs(msg.pan) <= math.radians(self.p.look_ahead_tol_deg) and abs(msg.tilt) <= math.radians(self.p.look_ahead_max_tilt_deg):
+                self.dist_since_look = 0.0
+
+    def velocity_for(self, action) -> tuple[float, float]:
+        """The base velocity that executes a motion action."""
+        if action.kind == "stop":
+            return 0.0, 0.0
+        err = action.direction
+        w = max(-self.p.max_turn, min(self.p.max_turn, self.p.k_turn * err))
+        if abs(err) > math.radians(self.p.turn_in_place_deg):
+            return 0.0, w
+        v = self.p.max_speed * action.speed * max(0.0, math.cos(err))
+        return v, w
+
+    def look_ahead_bid(self) -> float:
+        """Equation (5), clipped below 1 (1 stays free for an override)."""
+        return min(self.p.look_bid_max, (self.dist_since_look / self.p.max_dist_not_looking) ** self.p.exp)
+
+    def obstacles(self, now: float) -> list:
+        """The grown obstacles (paper Fig. 15)."""
+        out: list = []
+        for code, (x, y, t, _) in self.landmarks.items():
+            if now - t > self.p.landmark_fresh_s or code in self.exclude:
+                continue
+            half = half_side(code, self.p.label_scales)
+            out.append(Circle(x, y, self.p.grow + half, f"lm{code}"))
+        targets = [(self.landmarks[c][0], self.landmarks[c][1], half_side(c, self.p.label_scales))
+                   for c in self.exclude if c in self.landmarks]
+        for i, (x, y) in enumerate(self.points):
+            # a bump on the target's own box is arriving, not an obstacle
+            if any(math.hypot(x - tx, y - ty) <= half + 0.35 for tx, ty, half in targets):
+                continue
+            out.append(Circle(x, y, self.p.grow, f"bump{i}"))
+        for a, b in self.blocked:
+            pa, pb = self.landmarks.get(a), self.landmarks.get(b)
+            if pa is not None and pb is not None and now - pa[2] <= self.p.landmark_fresh_s and now - pb[2] <= self.p.landmark_fresh_s:
+                out.append(Capsule(pa[0], pa[1], pb[0], pb[1], self.p.grow, f"edge{a}-{b}"))
+        return out
+
+    def desired_direction(self, now: float) -> float | None:
+        """Where the Navigation system wants to go (None: it wants to stand still)."""
+        if self.nav is not None and now < self.nav_expires and self.nav.action is not None:
+            return self.nav.action.direction if self.nav.action.kind == "move" else None
+        if self.motion is not None and now < self.motion_expires and self.motion.action.kind == "move" \
+                and self.motion.winner != self.name:
+            # an override's motion (teleop, Rescuer via the Coordinator); never the
+            # Pilot's own avoidance, which would otherwise keep itself going
+            return self.motion.action.direction
+        return None
+
+    def fresh_landmarks(self, now: float) -> dict[int, tuple[float, float]]:
+        """Egocentric positions of the landmarks located within landmark_fresh_s."""
+        return {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if now - t <= self.p.landmark_fresh_s}
+
+    def bump_on_edge(self, ctx: Context, x: float, y: float) -> None:
+        """A bump judged against the map's edges when it happens (no odometry
+        drift: the bump and the landmarks are both egocentric now)."""
+        if not self.map_edges:
+            return
+        hit = edge_of_bump((x, y), self.fresh_landmarks(ctx.now), self.map_edges, self.p.line_tol)
+        if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):
+            self.report_blocked(ctx, *hit[0], how="bumps along the edge")
+
+    def report_blocked(self, ctx: Context, a: int, b: int, how: str) -> None:
+        a, b = min(a, b), max(a, b)
+        if (a, b) in self.blocked:
+            return
+        self.blocked.add((a, b))
+        ctx.log.info("linear obstacle between landmarks %d and %d (%s)", a, b, how)
+        ctx.publish("blocked_edge", BlockedEdge, a=a, b=b)
+
+    def detect_linear_obstacles(self, ctx: Context) -> None:
+        if not self.points_changed:
+            return
+        self.points_changed = False
+        lms = self.fresh_landmarks(ctx.now)
+        for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
+                                     edges=self.map_edges, min_extent=self.p.edge_spread):
+            self.report_blocked(ctx, a, b, how="remembered bumps in a row")
+
+    def on_tick(self, ctx: Context) -> None:
+        self.detect_linear_obstacles(ctx)
+        desired = self.desired_direction(ctx.now)
+        prefer = self.side if ctx.now < self.side_until else 0
+        hit = None if desired is None else avoid(self.obstacles(ctx.now), desired, self.p.lookahead, prefer)
+        if hit is not None:
+            ob, direction, side = hit
+            if side:
+                self.side, self.side_until = side, ctx.now + self.p.side_hold_s
+            if self.avoiding != ob.key:
+                self.avoiding = ob.key
+                self.avoid_count += 1
+            ctx.publish("bid", Bid, bidder=ctx.name, resource="motion",
+                        action=Move(direction=direction, speed=self.p.avoid_speed), value=self.p.avoid_bid,
+                        ttl=self.p.bid_ttl)
+            self.bids += 1
+        else:
+            self.avoiding = None
+        if self.motion is not None and ctx.now < self.motion_expires:
+            v, w = self.velocity_for(self.motion.action)
+            if ctx.now < self.backoff_until:
+                v = self.backoff_dir * self.p.backoff_speed
+            ctx.publish("cmd_vel", MotionCommand, v=v, w=w)
+        value = self.look_ahead_bid()
+        if value > 0.0:
+            lim = math.radians(self.p.look_ahead_max_tilt_deg)
+            ahead = Look(pan=0.0, tilt=max(-lim, min(lim, self.tilt)))
+            ctx.publish("bid", Bid, bidder=ctx.name, resource="camera", action=ahead, value=value,
+                        ttl=self.p.bid_ttl)
+            self.bids += 1
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.bids}

@@ -1,0 +1,355 @@
+"""The Rescuer (paper section 5.4): gets the robot out of trouble.
+
+* At the start it stops the robot and scans around, then announces the target.
+* When the path is blocked it asks the Map Manager for a diverting target
+  and announces it.  Blocked means the Pilot reports a linear obstacle, or
+  the Pilot's avoidance has held the motion for most of the last
+  ``blocked_window_s``: an obstacle it cannot easily get round, whether or
+  not it lies between two located landmarks.  A diverting
+  target that is only a direction is handled with the paper's device: the
+  Rescuer turns the robot that way and keeps it moving there for a while,
+  announcing a landmark that does not exist, so that the Target Tracker,
+  finding no location for it, raises the imprecision to 1 and wakes the
+  Rescuer up again, by which time new landmarks may have been seen.
+* When no diverting target can be computed it turns the robot around by a
+  random angle in pi +- pi/6 and moves that way for a while.
+* When the imprecision of the target's location passes a threshold it
+  stops and scans, and if the scan does not bring it down, asks for a
+  diverting target.
+* When a diverting target is reached, it announces the original target again.
+
+Its bids are constant, omega, above every other navigation agent's maximum.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import (BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move, Odometry,
+                              Stop, TargetAnnouncement, TargetStatus)
+from services.core.fuzzy import mid, wrap_atan2
+from services.runtime.service import Context, Service
+
+NONEXISTENT = 0  # landmark codes are 1..30: code 0 is never seen
+
+
+def _as_target(dt):
+    """The target a diverting target announces (None: a direction, none, no answer)."""
+    if dt is not None and dt.kind == "edge":
+        return EdgeTarget(left=dt.left, right=dt.right)
+    if dt is not None and dt.kind == "landmark":
+        return LandmarkTarget(code=dt.code)
+    return None
+
+
+class RescuerParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    target: int | None = Field(default=None, ge=1, description="the target to reach (the user's)")
+    omega: float = Field(default=0.8365, gt=0, le=1, description="constant bid, above kappa1, kappa2 and gamma_r")
+    imprecision_threshold: float = Field(default=0.5905, gt=0, le=1, description="I-bar: stop and scan above this")
+    imprecision_ok: float = Field(default=0.25, ge=0, le=1, description="a scan ends early below this")
+    lost_hold_s: float = Field(default=1.0, ge=0, description="imprecision must stay high this long")
+    scan_pans_deg: tuple[float, ...] = Field(default=(0, 30, 60, 90, 120, 150, -30, -60, -90, -120, -150, 0),
+                                             description="the camera pans of a scan (30 degrees apart: the field "
+                                             "of view is 45)")
+    scan_tilt_deg: float = Field(default=0.0, ge=-90, le=90, description="the tilt of a scan: level sees labels "
+                                 "from 0.6 m out (looking up cuts off a near label's bottom)")
+    lost_scan_tilts_deg: tuple[float, ...] = Field(default=(0.0, 25.0), description="a scan for a lost target "
+                                                   "repeats the pans at each of these tilts (raised labels, close)")
+    scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
+    direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
+    turn_tolerance_deg: float = Field(default=10.0, gt=0)
+    turn_timeout_s: float = Field(default=8.0, gt=0)
+    reply_timeout_s: float = Field(default=1.0, gt=0)
+    blocked_window_s: float = Field(default=15.0, gt=0, description="judge 'blocked' over this long")
+    blocked_fraction: float = Field(default=0.85, gt=0, le=1,
+                                    description="blocked when the Pilot won this share of the window's motion")
+    failed_memory_s: float = Field(default=60.0, ge=0, description="a diverting target given up on is not taken "
+                                   "again for this long: turn around instead")
+    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+
+
+class Rescuer(Service):
+    name = "rescuer"
+    inputs = ("target_tracker/tracking", "pilot/blocked_edge", "map_manager/reply", "base/odom",
+              "coordinator/decision")
+    outputs = ("target", "map_request", "nav_bid")
+    period = 0.1
+    Params = RescuerParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.goal = self.p.target
+        self.current = None  # the announced target
+        self.diverting = 0
+        self.state = "idle" if self.goal is None else "scan"
+        self.state_t = 0.0
+        self.scan_i = 0
+        self.scan_reason = "initial"
+        self.yaw = 0.0  # heading integrated from odometry (for turns and direction targets)
+        self.turn_goal = 0.0
+        self.direction_goal = 0.0
+        self.status: TargetStatus | None = None
+        self.high_since: float | None = None
+        self.req_id = 0
+        self.pending: int | None = None
+        self.pending_t = 0.0
+        self.reached = False
+        self.bids = 0
+        self.next_announce = 0.0
+        self.started = False
+        self.motion_wins: list[tuple[float, bool]] = []  # (time, won by the Pilot)
+        self.failed: dict = {}  # diverting target -> when it was given up on
+        self.goal_fails: list[float] = []  # when heading straight for the goal failed
+        self.scanned_for_block = False
+        self.failed_edges: dict[frozenset, float] = {}  # edges not crossed (or avoided by the map) -> when
+        self.blocked_seen: set[frozenset] = set()  # linear obstacles the Pilot reported
+        self.continuing = False  # the pending request follows the route after a diverting target
+
+    # ------------------------------------------------------------ inputs
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, Odometry):
+            self.yaw = wrap_atan2(self.yaw + mid(msg.dyaw))
+        elif isinstance(msg, TargetStatus):
+            self.status = msg
+            if self.state == "scan" and self.scan_reason == "initial" and self.current is None \
+                    and msg.target is not None and self.goal is not None:
+                # a Rescuer (re)started in a running system: the robot is already under
+                # way to this target (the goal or a diverting one): carry on, no scan
+                ctx.log.info("joining a run under way to %s", msg.target)
+                self.current = msg.target
+                self.set_state(ctx, "navigate")
+        elif isinstance(msg, BlockedEdge):
+            self.blocked_seen.add(frozenset((msg.a, msg.b)))
+            if self.state == "navigate" and not self.reached:
+                ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
+                self.ask(ctx, failed=False)
+        elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
+            self.motion_wins.append((ctx.now, msg.winner == "pilot"))
+            start = ctx.now - self.p.blocked_window_s - 1.0
+            while self.motion_wins and self.motion_wins[0][0] < start:
+                self.motion_wins.pop(0)
+        elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
+            self.pending = None
+            self.on_diverting(ctx, msg.diverting)
+
+    # ------------------------------------------------------------ actions
+    def announce(self, ctx: Context, target) -> None:
+        self.current = target
+        ctx.publish("target", TargetAnnouncement, target=target, goal=self.goal, diverting=self.diverting)
+        self.next_announce = ctx.now + 1.0
+
+    def give_up(self, ctx: Context) -> None:
+        """The current diverting target did not work (blocked, or lost after a scan)."""
+        self.failed = {t: when for t, when in self.failed.items() if ctx.now - when <= self.p.failed_memory_s}
+        if self.current is not None and self.current != LandmarkTarget(code=self.goal):
+            self.failed[self.current] = ctx.now
+        elif self.current is not None:
+            self.goal_fails.append(ctx.now)
+        if isinstance(self.current, EdgeTarget):
+            self.failed_edges[frozenset((self.current.left, self.current.right))] = ctx.now
+
+    def avoid_edges(self, now: float) -> tuple[tuple[int, int], ...]:
+        self.failed_edges = {e: t for e, t in self.failed_edges.items() if now - t <= self.p.failed_memory_s}
+        return tuple(sorted(tuple(sorted(e)) for e in self.failed_edges))[:64]
+
+    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False) -> None:
+        """Ask for a diverting target; ``failed``: the current one did not work;
+        ``continuing``: one was reached and this asks for the next on the route."""
+        toward = None
+        if failed:
+            self.give_up(ctx)
+            st = self.status
+            if (isinstance(self.current, LandmarkTarget) and self.current.code != NONEXISTENT and st is not None
+                    and st.target == self.current and st.heading is not None):
+                toward = wrap_atan2(st.heading)  # could not make progress that way: not across that edge
+        self.continuing = continuing
+        self.req_id += 1
+        self.pending = self.req_id
+        self.pending_t = ctx.now
+        self.set_state(ctx, "asking")
+        ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
+                    avoid=self.avoid_edges(ctx.now), toward=toward)
+
+    def on_diverting(self, ctx: Context, dt) -> None:
+        continuing, self.continuing = self.continuing, False
+        for a, b in (dt.avoided if dt is not None else ()):
+            self.failed_edges.setdefault(frozenset((a, b)), ctx.now)
+        if dt is not None and dt.kind == "landmark" and dt.code == self.goal:
+            self.goal_fails = [t for t in self.goal_fails if ctx.now - t <= self.p.failed_memory_s]
+            if not continuing and len(self.goal_fails) >= 2:
+                # the map says "go straight" but that failed again: the map is
+                # missing what blocks the way.  Scan for the landmarks at the
+                # obstacle's ends; if the map still says "straight", look at
+                # the world from elsewhere (turn around, 5.4)
+                if not self.scanned_for_block:
+                    ctx.log.info("the goal is in the robot's region but the way there failed %d times: scanning",
+                                 len(self.goal_fails))
+                    self.scanned_for_block = True
+                    self.scan_reason = "blocked"
+                    self.set_state(ctx, "scan")
+                    return
+                ctx.log.info("the goal is in the robot's region but the way there failed %d times: turning around",
+                             len(self.goal_fails))
+                self.goal_fails.clear()
+                self.scanned_for_block = False
+                self.turn_around(ctx)
+                return
+            ctx.log.info("the goal is in the robot's region: heading for %d", self.goal)
+            self.head_for_goal(ctx)
+            return
+        target = _as_target(dt)
+        if continuing and target is not None and target == self.current:
+            ctx.log.info("the next diverting target is the one just reached: heading for %d", self.goal)
+            self.head_for_goal(ctx)
+            return
+        if continuing and (dt is None or dt.kind == "none"):
+            ctx.log.info("no next diverting target (%s): heading for %d", dt.reason if dt else "no answer", self.goal)
+            self.head_for_goal(ctx)
+            return
+        if dt is None or dt.kind == "none":
+            ctx.log.info("no diverting target (%s): turning around", dt.reason if dt else "no answer")
+            self.turn_around(ctx)
+            return
+        t_failed = self.failed.get(target) if target is not None else None
+        if t_failed is not None and ctx.now - t_failed <= self.p.failed_memory_s:
+            ctx.log.info("diverting target %s failed %.0f s ago: turning around instead", target, ctx.now - t_failed)
+            self.turn_around(ctx)
+            return
+        self.diverting += 1
+        ctx.log.info("diverting target %d: %s", self.diverting, dt.model_dump(exclude_none=True, exclude={"reason"}))
+        if target is not None:
+            self.announce(ctx, target)
+            self.set_state(ctx, "navigate")
+        else:  # a direction: move that way, chasing a landmark that does not exist
+            self.direction_goal = wrap_atan2(self.yaw + dt.heading)
+            self.announce(ctx, LandmarkTarget(code=NONEXISTENT))
+            self.set_state(ctx, "direction")
+
+    def turn_around(self, ctx: Context) -> None:
+        """Section 5.4: turn by a random angle in pi +- pi/6 (then move that way)."""
+        self.turn_goal = wrap_atan2(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
+        self.set_state(ctx, "turn")
+
+    def head_for_goal(self, ctx: Context) -> None:
+        self.announce(ctx, LandmarkTarget(code=self.goal))
+        self.set_state(ctx, "navigate")
+
+    def set_state(self, ctx: Context, state: str) -> None:
+        self.state, self.state_t = state, ctx.now
+        if state == "scan":
+            self.scan_i = 0
+
+    def bid(self, ctx: Context, resource: str, action) -> None:
+        ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=self.p.omega,
+                    ttl=self.p.bid_ttl)
+        self.bids += 1
+
+    # ------------------------------------------------------------ behaviour
+    def on_tick(self, ctx: Context) -> None:
+        if not self.started:
+            self.started = True
+            self.state_t = ctx.now
+        if self.goal is None:
+            return
+        if self.current is not None and ctx.now >= self.next_announce:
+            self.announce(ctx, self.current)  # again, for agents that (re)joined
+        st = self.status
+        on_current = st is not None and self.current is not None and st.target == self.current
+        if self.state == "navigate" and on_current and st.at_target:
+            if self.current == LandmarkTarget(code=self.goal):
+                self.reached = True
+                self.state = "done"
+            elif self.blocked_seen:
+                # linear obstacles are known: the straight line to the goal may
+                # cross one, so follow the map's route (the next diverting target)
+                ctx.log.info("diverting target %s reached: asking for the next one", self.current)
+                self.ask(ctx, failed=False, continuing=True)
+                return
+            else:  # a diverting target reached: back to the goal
+                ctx.log.info("diverting target %s reached: back to %d", self.current, self.goal)
+                self.announce(ctx, LandmarkTarget(code=self.goal))
+        if self.state == "done":
+            return
+        getattr(self, f"_{self.state}")(ctx, st, on_current)
+
+    def _idle(self, ctx, st, on_current) -> None:
+        pass
+
+    def _scan(self, ctx, st, on_current) -> None:
+        """Stop and look around (at the start, or when the target is lost)."""
+        tilts = self.p.lost_scan_tilts_deg if self.scan_reason == "lost" and self.p.lost_scan_tilts_deg \
+            else (self.p.scan_tilt_deg,)
+        pans = [(p, t) for k, t in enumerate(tilts)
+                for p in (self.p.scan_pans_deg if k % 2 == 0 else self.p.scan_pans_deg[::-1])]
+        i = int((ctx.now - self.state_t) / self.p.scan_dwell_s)
+        if self.scan_reason == "lost" and on_current and st.imprecision <= self.p.imprecision_ok:
+            self.set_state(ctx, "navigate")
+            return
+        if i >= len(pans):
+            if self.scan_reason == "initial":
+                self.announce(ctx, LandmarkTarget(code=self.goal))
+                self.set_state(ctx, "navigate")
+            elif self.scan_reason == "blocked":
+                self.ask(ctx, failed=False)  # with what the scan added to the map
+            elif on_current and st.imprecision <= self.p.imprecision_threshold:
+                self.set_state(ctx, "navigate")
+            else:
+                self.ask(ctx)
+            return
+        self.bid(ctx, "motion", Stop())
+        self.bid(ctx, "camera", Look(pan=math.radians(pans[i][0]), tilt=math.radians(pans[i][1])))
+
+    def pilot_share(self, now: float) -> float:
+        """The Pilot's share of the motion decisions over the blocked window."""
+        start = now - self.p.blocked_window_s
+        self.motion_wins = [(t, p) for t, p in self.motion_wins if t >= start]
+        if not self.motion_wins or self.motion_wins[0][0] > start + 1.0:
+            return 0.0  # not a whole window yet
+        return sum(p for _, p in self.motion_wins) / len(self.motion_wins)
+
+    def _navigate(self, ctx, st, on_current) -> None:
+        if not on_current:
+            return
+        if self.pilot_share(ctx.now) >= self.p.blocked_fraction:
+            ctx.log.info("the Pilot keeps avoiding: blocked, asking for a diverting target")
+            self.motion_wins.clear()
+            self.ask(ctx)
+            return
+        if st.imprecision > self.p.imprecision_threshold:
+            if self.high_since is None:
+                self.high_since = ctx.now
+            if ctx.now - self.high_since >= self.p.lost_hold_s:
+                self.high_since = None
+                if self.current == LandmarkTarget(code=NONEXISTENT):
+                    self.ask(ctx)  # the device of 5.4: the phantom target is "lost", ask again
+                else:
+                    ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
+                    self.scan_reason = "lost"
+                    self.set_state(ctx, "scan")
+        else:
+            self.high_since = None
+
+    def _asking(self, ctx, st, on_current) -> None:
+        self.bid(ctx, "motion", Stop())
+        if ctx.now - self.pending_t > self.p.reply_timeout_s:
+            self.pending = None
+            self.on_diverting(ctx, None)
+
+    def _turn(self, ctx, st, on_current) -> None:
+        err = wrap_atan2(self.turn_goal - self.yaw)
+        if abs(err) <= math.radians(self.p.turn_tolerance_deg) or ctx.now - self.state_t > self.p.turn_timeout_s:
+            self.direction_goal = self.turn_goal  # then move that way, to see the world from elsewhere
+            self.set_state(ctx, "direction")
+            return
+        self.bid(ctx, "motion", Move(direction=err, speed=0.5))
+
+    def _direction(self, ctx, st, on_current) -> None:
+        if ctx.now - self.state_t > self.p.direction_time_s:
+            self.set_state(ctx, "navigate")  # the phantom target's imprecision will wake us
+            return
+        self.bid(ctx, "motion", Move(direction=wrap_atan2(self.direction_goal - self.yaw), speed=0.8))
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.bids}

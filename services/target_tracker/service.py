@@ -1,0 +1,228 @@
+"""The Target Tracker (paper section 5.2).
+
+It keeps the target located and moves towards it.  The imprecision of the
+target's location is equation (6), ``I = (eps/2pi)^beta``, where ``eps`` is 0
+while the target is in the camera's view, the width of the 70% alpha-cut of
+its fuzzy heading when the location comes from the Visual Memory or the
+Map Manager, and 2*pi (I = 1) when no location has come within a time
+limit.  It bids to move towards the target by equation (7),
+``kappa1 (1 - I^(1/alpha))``, and to look at it by equation (8),
+``kappa2 sin(pi I)``, broadcasts the imprecision, and decides whether the
+robot is at the target: the upper bound of the phi-cut of the fuzzy
+distance below delta times the robot's size.  For an edge target (a
+diverting target between landmarks L_l and L_r) it uses the larger of the
+two imprecisions, moves along the bearing between them, looks at the more
+imprecise one, and declares the edge crossed when the robot is on the left
+of the directed line L_l -> L_r.
+"""
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
+from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, imprecision, mid, polar_to_cartesian, wrap_angle
+from services.core.robot import ROBOT_SIDE_M, clip_pan, half_side, label_scales_field
+from services.runtime.service import Context, Service
+
+
+class TargetTrackerParams(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+    target: int | None = Field(default=None, ge=0, description="initial target; else wait for the Rescuer's")
+    kappa1: float = Field(default=0.7714, ge=0, le=1, description="eq. (7): highest move bid")
+    kappa2: float = Field(default=0.2365, ge=0, le=1, description="eq. (8): highest look bid")
+    alpha: float = Field(default=4.644, gt=0, description="eq. (7): how fast move bids fall with imprecision")
+    beta: float = Field(default=0.5511, gt=0, description="eq. (6): shape of the imprecision function")
+    phi: float = Field(default=0.6321, ge=0, le=1, description="alpha-cut level of the at-target test")
+    delta: float = Field(default=1.065, gt=0, description="at target when the phi-cut of the distance is below "
+                         "delta * robot_size (plus half the target box's side: distances are to box centres)")
+    label_scales: dict[str, float] = label_scales_field()
+    robot_size: float = Field(default=ROBOT_SIDE_M, gt=0, description="body size of the robot, m")
+    in_view_s: float = Field(default=0.25, gt=0, description="a Vision sighting this recent means 'in view'")
+    location_timeout_s: float = Field(default=1.5, gt=0, description="no location for this long: I = 1")
+    slow_distance: float = Field(default=2.0, gt=0, description="slow down within this distance of the target")
+    min_speed: float = Field(default=0.25, gt=0, le=1, description="speed fraction near the target")
+    approach_look_width: float = Field(default=0.5, gt=0, description="beyond the paper: within slow_distance, "
+                                       "bid to look at the target in proportion to the width of the phi-cut of "
+                                       "its distance, kappa2 from this width up")
+    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+
+
+class _Loc:
+    __slots__ = ("distance", "heading", "time", "source", "elevation")
+
+    def __init__(self, distance: Fuzzy, heading: Fuzzy, time: float, source: str, elevation: float | None) -> None:
+        self.distance, self.heading, self.time, self.source = distance, heading, time, source
+        self.elevation = elevation
+
+
+class TargetTracker(Service):
+    name = "target_tracker"
+    inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target")
+    outputs = ("tracking", "nav_bid")
+    period = 0.1
+    Params = TargetTrackerParams
+
+    def __init__(self, params=None) -> None:
+        super().__init__(params)
+        self.target = LandmarkTarget(code=self.p.target) if self.p.target is not None else None
+        self.locs: dict[int, dict[str, _Loc]] = {}
+        self.imprecision = 1.0
+        self.at_target = False
+        self.bids = 0
+        self.label_heights: dict[int, float] = {}  # code -> label centre over the camera, m
+
+    # ------------------------------------------------------------ inputs
+    def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, TargetAnnouncement):
+            if msg.target != self.target:
+                self.target = msg.target
+                self.at_target = False
+            return
+        if isinstance(msg, Sightings):
+            source = {"vision/sightings": "vision", "visual_memory/sightings": "memory"}.get(topic, "map")
+            for s in msg.sightings:
+                if source == "vision" and s.elevation is not None:
+                    # the label's height over the camera is the landmark's own: it
+                    # gives the tilt to look at it from anywhere later
+                    self.label_heights[s.code] = mid(s.distance) * math.tan(s.elevation)
+                self.locs.setdefault(s.code, {})[source] = _Loc(
+                    Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
+            tgt = self.target
+            codes = () if tgt is None else (tgt.code,) if tgt.kind == "landmark" else (tgt.left, tgt.right)
+            # the camera sees the target: bid on what it saw at once
+            return source == "vision" and any(s.code in codes for s in msg.sightings)
+
+    def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
+        """Best current location of a landmark and its eps_theta (eq. 6).
+
+        In the camera's view: eps = 0.  Otherwise the least imprecise (eq. 3)
+        of the Visual Memory's and the Map Manager's fresh estimates, with eps
+        the width of the 70% alpha-cut of its heading."""
+        srcs = self.locs.get(code, {})
+        v = srcs.get("vision")
+        if v is not None and now - v.time <= self.p.in_view_s:
+            return v, 0.0
+        best = None
+        for name in ("memory", "map"):
+            loc = srcs.get(name)
+            if loc is None or now - loc.time > self.p.location_timeout_s:
+                continue
+            imp = imprecision(loc.distance, loc.heading)
+            if best is None or imp < best[0]:
+                best = (imp, loc)
+        if best is None:
+            return None, TWO_PI
+        return best[1], angle_width(best[1].heading, 0.7)
+
+    def distance_bound(self, now: float, code: int) -> float:
+        """The upper bound of the phi-cut of the distance to a landmark.  Every
+        fresh estimate (seen, remembered, computed) is an outer bound of the
+        truth, so the tightest of their upper bounds is one too."""
+        best = math.inf
+        for name, loc in self.locs.get(code, {}).items():
+            fresh = self.p.in_view_s if name == "vision" else self.p.location_timeout_s
+            if now - loc.time <= fresh:
+                best = min(best, loc.distance.cut(self.p.phi)[1])
+        return best
+
+    def arrival_distance(self, code: int) -> float:
+        """delta times the robot's size from the box's surface, as a distance to its centre."""
+        return self.p.delta * self.p.robot_size + half_side(code, self.p.label_scales)
+
+    def imprecision_of(self, eps: float) -> float:
+        return min(1.0, max(0.0, eps / TWO_PI)) ** self.p.beta
+
+    # ------------------------------------------------------------ bidding
+    def move_bid(self, imp: float) -> float:
+        """Equation (7)."""
+        return self.p.kappa1 * (1.0 - imp ** (1.0 / self.p.alpha))
+
+    def look_bid(self, imp: float) -> float:
+        """Equation (8)."""
+        return self.p.kappa2 * math.sin(math.pi * imp)
+
+    def tilt_for(self, code: int, loc: _Loc) -> float:
+        """The tilt to look at a landmark: its sighting's elevation, else from
+        the label height Vision measured before and the current distance."""
+        if loc.elevation is not None:
+            return loc.elevation
+        h = self.label_heights.get(code)
+        if h is None:
+            return 0.0
+        return math.atan2(h, max(0.3, loc.distance.mid))
+
+    def approach_look_bid(self, distance: Fuzzy) -> float:
+        """Beyond the paper: eq. (6) counts only the heading's imprecision, but
+        arriving needs the distance.  Near the target (its distance's core
+        within ``slow_distance``), bid to look at it in proportion to the
+        width of the phi-cut of its distance (kappa2 from
+        ``approach_look_width`` up), so Vision refreshes the distance before
+        the label is too close to read."""
+        if distance.mid > self.p.slow_distance:
+            return 0.0
+        lo, hi = distance.cut(self.p.phi)
+        return self.p.kappa2 * min(1.0, max(0.0, (hi - lo) / self.p.approach_look_width))
+
+    def on_tick(self, ctx: Context) -> None:
+        tgt = self.target
+        heading = None
+        distance = None
+        look_at = None
+        tilt = 0.0
+        if tgt is None:
+            imp = 1.0
+        elif tgt.kind == "landmark":
+            loc, eps = self.locate(ctx.now, tgt.code)
+            imp = self.imprecision_of(eps)
+            if loc is not None:
+                heading = wrap_angle(loc.heading.mid)
+                distance = loc.distance
+                look_at = heading
+                tilt = self.tilt_for(tgt.code, loc)
+                self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
+        else:  # edge target: cross between left and right
+            (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
+            il, ir = self.imprecision_of(el), self.imprecision_of(er)
+            imp = max(il, ir)
+            if ll is not None and lr is not None:
+                xl, yl = (f.mid for f in polar_to_cartesian(ll.distance, ll.heading))
+                xr, yr = (f.mid for f in polar_to_cartesian(lr.distance, lr.heading))
+                heading = math.atan2(0.5 * (yl + yr), 0.5 * (xl + xr))
+                look_at = wrap_angle((ll if il >= ir else lr).heading.mid)
+                # robot (origin) on the left of the directed line L_l -> L_r: crossed
+                cross = (xr - xl) * (0.0 - yl) - (yr - yl) * (0.0 - xl)
+                self.at_target = cross > 0.0
+            else:
+                missing = ll if ll is not None else lr
+                look_at = wrap_angle(missing.heading.mid) if missing is not None else None
+        self.imprecision = imp
+        ctx.publish("tracking", TargetStatus, target=tgt, imprecision=imp, heading=heading,
+                    distance=distance.to_msg() if distance is not None else None,
+                    at_target=self.at_target and tgt is not None)
+        if tgt is None:
+            return
+        if self.at_target:  # arrived, or the edge is crossed: no more moving towards it
+            self._bid(ctx, "motion", Stop(), self.p.kappa1)
+        elif heading is not None:
+            speed = 1.0
+            if distance is not None:
+                speed = min(1.0, max(self.p.min_speed, distance.mid / self.p.slow_distance))
+            self._bid(ctx, "motion", Move(direction=heading, speed=speed), self.move_bid(imp))
+        if look_at is not None:
+            pan = clip_pan(look_at)
+            value = self.look_bid(imp)
+            if tgt.kind == "landmark" and distance is not None and not self.at_target:
+                value = max(value, self.approach_look_bid(distance))
+            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), value)
+
+    def _bid(self, ctx: Context, resource: str, action, value: float) -> None:
+        value = min(1.0, max(0.0, value))
+        if value <= 0.0:
+            return
+        ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=value, ttl=self.p.bid_ttl)
+        self.bids += 1
+
+    def status_extra(self) -> dict[str, int]:
+        return {"bids": self.bids}

@@ -282,6 +282,8 @@ def _tool(module: str, name: str):
 
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
+    from services.core.robot import STEP_S
+
     p = argparse.ArgumentParser(prog="qnav", description="qualitative landmark-based robot navigation")
     p.add_argument("-v", "--verbose", action="count", default=0)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -304,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_args(s, "the instance's name")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--dt", type=float, default=0.05)
+    s.add_argument("--dt", type=float, default=STEP_S, help=f"lockstep step, simulated seconds (default {STEP_S:g})")
     s.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     s.add_argument("--params-json", help="this service's parameters as a JSON object")
     s.add_argument("--scenario", help="take the target and the label sizes from this scenario file")

@@ -8,6 +8,7 @@ import sys
 import threading
 from typing import Callable, TextIO
 
+from services.core.robot import STEP_S
 from services.launch import registry
 from services.launch.config import start_params
 from services.runtime.bus import BusOptions
@@ -18,7 +19,7 @@ from services.runtime.params import build
 
 
 def run_service(name: str, bus_opts: BusOptions, *, robot: str = "r1", instance: str | None = None,
-                seed: int = 0, clock: str = "realtime", dt: float = 0.05, scenario_path: str | None = None,
+                seed: int = 0, clock: str = "realtime", dt: float = STEP_S, scenario_path: str | None = None,
                 params_path: str | None = None, params_json: str | None = None,
                 flags: list[str] | None = None) -> bool:
     """Run service ``name`` until its run ends (lockstep) or it is stopped; True if it ended normally."""

@@ -14,6 +14,7 @@ import logging
 import time
 from typing import Any, Callable
 
+from services.core.robot import STEP_S
 from services.launch import registry
 from services.launch.config import merge_params, scenario_params
 from services.runtime.bus import BusOptions, LocalBus, ZenohBus
@@ -25,7 +26,10 @@ from sim.scenario import Scenario, load_scenario
 
 log = logging.getLogger("qnav.trial")
 
-DT = 0.05
+DT = STEP_S
+# a lockstep run ends on its own stop tick: these bound what happens when it does not
+EXTRA_TICKS = 10  # ticks the conductor may run past max_time (the stop tick, then the services' leaving)
+LEAVE_S = 10.0  # wall seconds a distributed run waits for its service processes to leave by themselves
 
 
 def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, on_end, clock: str = "lockstep",
@@ -60,7 +64,7 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
         raise ValueError(f"{scenario.path}: start {start} does not exist (it has {len(scenario.starts)})")
     services = tuple(services or registry.DEFAULT_SERVICES)
     params = merge_params(scenario_params(scenario), params)
-    max_ticks = int(round(max_time / DT)) + 10
+    max_ticks = int(round(max_time / DT)) + EXTRA_TICKS
     wall0 = time.monotonic()
     if mode == "inproc":
         bus = LocalBus()
@@ -100,7 +104,7 @@ def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log
         host = Host(bus, sim_nodes, conductor)
         ok = host.run(timeout=timeout)
         # the services leave by themselves on the stop tick
-        end = time.monotonic() + 10.0
+        end = time.monotonic() + LEAVE_S
         while time.monotonic() < end and len(sup.poll()) < len(services):
             time.sleep(0.02)
         return ok, referee
@@ -128,7 +132,7 @@ def run_sim_process(scenario: Scenario, start: int, seed: int, bus_opts: BusOpti
 
     if clock == "lockstep":
         conductor = Conductor(bus, [*(participants or registry.DEFAULT_SERVICES), "base", "referee"], dt=DT,
-                              max_ticks=int(round(max_time / DT)) + 10)
+                              max_ticks=int(round(max_time / DT)) + EXTRA_TICKS)
     referee, nodes = build_sim(scenario, start, seed, max_time, bus, on_end, clock=clock,
                                driver_params=params.get("base"))
     host = holder["host"] = Host(bus, nodes, conductor)

@@ -15,6 +15,7 @@ from typing import Callable
 from pydantic import ValidationError
 
 from schemas import keys
+from services.core.robot import STEP_S
 from schemas.messages import Tick, TickDone
 
 from .bus import Encoded
@@ -23,7 +24,7 @@ log = logging.getLogger("qnav.lockstep")
 
 
 class Conductor:
-    def __init__(self, bus, participants: list[str], *, robot: str = "r1", dt: float = 0.05,
+    def __init__(self, bus, participants: list[str], *, robot: str = "r1", dt: float = STEP_S,
                  max_ticks: int | None = None, enqueue: Callable | None = None) -> None:
         if not participants:
             raise ValueError("a lockstep run needs at least one participant")

@@ -36,10 +36,11 @@ import time
 from collections import Counter, defaultdict
 from typing import Any, Callable
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas import keys
 from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
+from services.core.robot import STEP_S
 from services.runtime import params as P
 
 from .bus import Encoded
@@ -47,14 +48,26 @@ from .service import RUNTIME_OUTPUTS, Context, Service, check_declarations
 
 log = logging.getLogger("qnav.node")
 
-STATUS_PERIOD_S = 1.0
-MIN_TRIGGER_S = 0.005  # real time: the shortest interval between two on_tick calls
+
+
+class NodeParams(BaseModel):
+    """The node's own settings (the service's are its ``Params``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    status_period_s: float = Field(default=1.0, gt=0, description="seconds between two status messages")
+    min_trigger_s: float = Field(default=0.005, ge=0,
+                                 description="real time: the shortest interval between two on_tick calls that "
+                                             "messages trigger, so two services feeding each other never storm")
+    stall_report_s: float = Field(default=10.0, gt=0,
+                                  description="lockstep: log what a tick still waits for after this many wall "
+                                              "seconds, and again every as many")
 
 
 class Node:
     def __init__(self, service: Service, bus, *, robot: str = "r1", seed: int = 0, clock: str = "lockstep",
-                 dt: float = 0.05, instance: str | None = None,
-                 enqueue: Callable[["Node", str, bytes, bytes | None], None] | None = None) -> None:
+                 dt: float = STEP_S, instance: str | None = None,
+                 enqueue: Callable[["Node", str, bytes, bytes | None], None] | None = None,
+                 options: NodeParams | None = None) -> None:
         if clock not in CLOCKS:
             raise ValueError(f"clock must be 'lockstep' or 'realtime', not {clock!r}")
         problems = check_declarations(type(service))
@@ -65,6 +78,7 @@ class Node:
         self.robot = keys.check_chunk(robot, "robot name")
         self.name = keys.check_chunk(instance or service.name, "service name")
         self.clock = clock
+        self.options = options or NodeParams()
         self._clock = CLOCKS[clock](self)
         self.dt = dt
         self.ctx = Context(self.name, robot, seed, self._publish, rejecter=self.reject)
@@ -291,7 +305,7 @@ class Node:
             if self.missing(t):
                 if self._waiting_since is None:
                     self._waiting_since = time.monotonic()
-                elif time.monotonic() - self._waiting_since > 10.0:
+                elif time.monotonic() - self._waiting_since > self.options.stall_report_s:
                     log.error("%s: tick %d still waiting for %s", self.name, t, self.missing(t))
                     self._waiting_since = time.monotonic()
                 return ran
@@ -316,7 +330,7 @@ class Node:
         if t % self._tick_every == 0:
             self._tick_service()
         if self.ctx.now >= self._next_status:
-            self._next_status = self.ctx.now + STATUS_PERIOD_S
+            self._next_status = self.ctx.now + self.options.status_period_s
             self.publish_status()
         self.ctx.publish("done", TickDone, tick=t, published=dict(self._published_tick))
 
@@ -341,7 +355,7 @@ class Node:
             self._next_tick_rt = max(self._next_tick_rt + period, now)
         if now >= self._next_status:
             self.ctx.now = time.time()
-            self._next_status = now + STATUS_PERIOD_S
+            self._next_status = now + self.options.status_period_s
             self.publish_status()
         return min(self._next_tick_rt, self._next_status)
 
@@ -405,7 +419,7 @@ class _Lockstep:
 class _Realtime:
     """Messages are handed over as they arrive; ``on_tick`` runs on the wall
     clock at the service's period, and at once after a message that changes
-    what the service would do (at most every MIN_TRIGGER_S)."""
+    what the service would do (at most every ``min_trigger_s``)."""
 
     def __init__(self, node: Node) -> None:
         self.node = node
@@ -426,15 +440,16 @@ class _Realtime:
         n = self.node
         n.ctx.now = time.time()
         if n._deliver(topic, sender, msg, raw):
-            # react at once, but at most every MIN_TRIGGER_S, so that two
+            # react at once, but at most every min_trigger_s, so that two
             # services feeding each other can never make a storm
             now = time.time()
-            if now - n._last_tick_rt >= MIN_TRIGGER_S:
+            gap = n.options.min_trigger_s
+            if now - n._last_tick_rt >= gap:
                 n._tick_service()
                 n._last_tick_rt = now
                 n._next_tick_rt = now + (n.service.period or n.dt)
             else:
-                n._next_tick_rt = min(n._next_tick_rt, n._last_tick_rt + MIN_TRIGGER_S)
+                n._next_tick_rt = min(n._next_tick_rt, n._last_tick_rt + gap)
 
     def published(self, key: str, topic: str) -> None:
         pass

@@ -81,7 +81,7 @@ class Supervisor:
         """Start an embedded Zenoh router listening on ``host`` (the loopback); its
         endpoint once it listens.  With ``tls_dir`` it speaks mutual TLS as
         ``tls_name`` (``tls/`` endpoint) and ``acl`` turns on access control
-        (services/security.py)."""
+        (services/runtime/security.py)."""
         port = port or free_port()
         endpoint = f"{'tls' if tls_dir else 'tcp'}/{host}:{port}"
         cmd = ["router", "--listen", endpoint]

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.messages import (Arc, BlockedEdge, DivertingTarget, LandmarkSighting, MapReply, MapRequest, MapSnapshot,
                               Sightings)
 from services.core.fuzzy import Fuzzy, imprecision, wrap_atan2
+from services.core.landmarks import Landmarks
 from services.map_manager.mapcore import DEFAULTS, MapCore
 from services.runtime.service import Context, Service
 
@@ -27,10 +28,6 @@ class MapManagerParams(BaseModel):
     memory_fresh_s: float = Field(default=0.5, gt=0, description="... a Visual Memory one")
     snapshot_period_s: float = Field(default=1.0, gt=0, description="publish the snapshot at least this often")
     core: dict = Field(default_factory=dict, description=f"MapCore parameters: {', '.join(sorted(DEFAULTS))}")
-
-
-def _fz(msg) -> Fuzzy:
-    return Fuzzy.from_msg(msg)
 
 
 class MapManager(Service):
@@ -44,31 +41,31 @@ class MapManager(Service):
     def __init__(self, params=None) -> None:
         super().__init__(params)
         self.core = MapCore(self.p.core)
-        self.vision: dict[int, tuple[Fuzzy, Fuzzy]] = {}
-        self.memory: dict[int, tuple[Fuzzy, Fuzzy]] = {}
-        self.vision_t = self.memory_t = -1e9
+        # each message is a whole viewframe of its stream
+        self.landmarks = Landmarks(self._fresh(), frames=True)
         self.requests: list[tuple[str, MapRequest]] = []
         self._last_snapshot: MapSnapshot | None = None
         self._snapshot_due = 0.0
         self.answered = 0
 
+    def _fresh(self) -> dict[str, float]:
+        return {"vision": self.p.vision_fresh_s, "memory": self.p.memory_fresh_s}
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name in ("vision_fresh_s", "memory_fresh_s"):
+            self.landmarks.set_fresh(self._fresh())
+
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):
-            view = {s.code: (_fz(s.distance), _fz(s.heading)) for s in msg.sightings}
-            if topic == "vision/sightings":
-                self.vision, self.vision_t = view, ctx.now
-            else:
-                self.memory, self.memory_t = view, ctx.now
+            self.landmarks.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
         elif isinstance(msg, MapRequest):
             self.requests.append((sender, msg))
 
     def viewframe(self, now: float) -> dict[int, tuple[Fuzzy, Fuzzy]]:
-        view = dict(self.memory) if now - self.memory_t <= self.p.memory_fresh_s else {}
-        if now - self.vision_t <= self.p.vision_fresh_s:
-            view.update(self.vision)
-        return view
+        """The fresh view: the Visual Memory's, with what Vision sees now over it."""
+        return {code: (s.distance, s.heading) for code, s in self.landmarks.view(now).items()}
 
     def on_tick(self, ctx: Context) -> None:
         self.core.update(self.viewframe(ctx.now))

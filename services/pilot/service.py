@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, CameraState, Decision, Look, MotionCommand, Move, Obstacles, Odometry,
                               Sightings, TargetStatus)
 from services.core.fuzzy import mid
+from services.core.landmarks import Landmarks
 from services.core.robot import ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
@@ -49,7 +50,12 @@ class PilotParams(BaseModel):
     avoid_bid: float = Field(default=0.95, gt=0, lt=1, description="bid to avoid: above every navigation cap, below 1")
     avoid_speed: float = Field(default=0.6, gt=0, le=1, description="speed fraction while avoiding")
     landmark_fresh_s: float = Field(default=1.0, gt=0, description="forget a landmark location older than this")
+    precise_hold_s: float = Field(default=0.3, ge=0, description="a landmark location from a more precise stream "
+                                  "(Vision, then the Visual Memory, then the Map Manager) is kept this long "
+                                  "against a less precise one")
     label_scales: dict[str, float] = label_scales_field()
+    target_bump_margin: float = Field(default=0.35, ge=0, description="a bump this far out of the target's box "
+                                      "(beyond its half side) is arriving, not an obstacle, m")
     line_tol: float = Field(default=0.3, gt=0, description="a bump this close to the line between landmarks is on it")
     line_gap: float = Field(default=0.7, gt=0, description="bumps closer than this form a linear obstacle")
     line_min_bumps: int = Field(default=3, ge=2, description="bumps needed for a linear obstacle")
@@ -80,7 +86,7 @@ class Pilot(Service):
         self.bids = 0
         self.nav: Decision | None = None
         self.nav_expires = -1.0
-        self.landmarks: dict[int, tuple[float, float, float, int]] = {}  # code -> x, y, time, source rank
+        self.landmarks = Landmarks(self._fresh(), hold_s=self.p.precise_hold_s)
         self.points: list[tuple[float, float]] = []
         self.points_changed = False
         self.blocked: set[tuple[int, int]] = set()
@@ -94,19 +100,22 @@ class Pilot(Service):
         self.backoff_dir = 0.0
         self.edge_evidence = EdgeEvidence(self.p.edge_episodes, self.p.edge_spread, self.p.edge_memory_s)
 
+    def _fresh(self) -> dict[str, float]:
+        return dict.fromkeys(("vision", "memory", "map"), self.p.landmark_fresh_s)
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name == "landmark_fresh_s":
+            self.landmarks.set_fresh(self._fresh())
+        elif name == "precise_hold_s":
+            self.landmarks.hold_s = self.p.precise_hold_s
+
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Decision) and topic == "communicator/decision":
             if msg.resource == "motion":
                 self.nav, self.nav_expires = msg, min(ctx.now, msg.stamp) + msg.ttl
             return
         if isinstance(msg, Sightings):
-            rank = {"vision/sightings": 0, "visual_memory/sightings": 1}.get(topic, 2)
-            for sg in msg.sightings:
-                old = self.landmarks.get(sg.code)
-                if old is not None and old[3] < rank and ctx.now - old[2] < 0.3:
-                    continue  # keep the more precise source while it is fresh
-                r, h = mid(sg.distance), mid(sg.heading)
-                self.landmarks[sg.code] = (r * math.cos(h), r * math.sin(h), ctx.now, rank)
+            self.landmarks.take(ctx.now, topic, msg.sightings)
             return
         if isinstance(msg, Obstacles):
             self.points = [(mid(p.x), mid(p.y)) for p in msg.points]
@@ -157,22 +166,23 @@ class Pilot(Service):
     def obstacles(self, now: float) -> list:
         """The grown obstacles (paper Fig. 15)."""
         out: list = []
-        for code, (x, y, t, _) in self.landmarks.items():
-            if now - t > self.p.landmark_fresh_s or code in self.exclude:
+        for code, lm in self.landmarks.view(now).items():
+            if code in self.exclude:
                 continue
+            x, y = lm.xy
             half = half_side(code, self.p.label_scales)
             out.append(Circle(x, y, self.p.grow + half, f"lm{code}"))
-        targets = [(self.landmarks[c][0], self.landmarks[c][1], half_side(c, self.p.label_scales))
-                   for c in self.exclude if c in self.landmarks]
+        targets = [(*lm.xy, half_side(c, self.p.label_scales))
+                   for c in self.exclude if (lm := self.landmarks.latest(c)) is not None]
         for i, (x, y) in enumerate(self.points):
             # a bump on the target's own box is arriving, not an obstacle
-            if any(math.hypot(x - tx, y - ty) <= half + 0.35 for tx, ty, half in targets):
+            if any(math.hypot(x - tx, y - ty) <= half + self.p.target_bump_margin for tx, ty, half in targets):
                 continue
             out.append(Circle(x, y, self.p.grow, f"bump{i}"))
         for a, b in self.blocked:
-            pa, pb = self.landmarks.get(a), self.landmarks.get(b)
-            if pa is not None and pb is not None and now - pa[2] <= self.p.landmark_fresh_s and now - pb[2] <= self.p.landmark_fresh_s:
-                out.append(Capsule(pa[0], pa[1], pb[0], pb[1], self.p.grow, f"edge{a}-{b}"))
+            la, lb = self.landmarks.best(now, a), self.landmarks.best(now, b)
+            if la is not None and lb is not None:
+                out.append(Capsule(*la.xy, *lb.xy, self.p.grow, f"edge{a}-{b}"))
         return out
 
     def desired_direction(self, now: float) -> float | None:
@@ -188,7 +198,7 @@ class Pilot(Service):
 
     def fresh_landmarks(self, now: float) -> dict[int, tuple[float, float]]:
         """Egocentric positions of the landmarks located within landmark_fresh_s."""
-        return {c: (x, y) for c, (x, y, t, _) in self.landmarks.items() if now - t <= self.p.landmark_fresh_s}
+        return {c: lm.xy for c, lm in self.landmarks.view(now).items()}
 
     def bump_on_edge(self, ctx: Context, x: float, y: float) -> None:
         """A bump judged against the map's edges when it happens (no odometry

@@ -21,7 +21,8 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import Bid, Decision, Look, MapReply, MapRequest, Sightings
-from services.core.fuzzy import mid, wrap_atan2
+from services.core.fuzzy import wrap_atan2
+from services.core.landmarks import Landmarks
 from services.core.robot import clip_pan
 from services.runtime.service import Context, Service
 
@@ -53,7 +54,7 @@ class RiskManager(Service):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
-        self.known: dict[int, tuple[float, float]] = {}  # code -> heading, time
+        self.known = Landmarks(self._fresh(), hold_s=0.0)  # the latest location of each, from any stream
         self.motion_dir = 0.0
         self.q = {"ahead": 0.0, "around": 0.0}
         self.req = {"ahead": 0, "around": 0}  # id of the newest answer taken, per set
@@ -65,10 +66,16 @@ class RiskManager(Service):
         self.risk = 1.0
         self.bids = 0
 
+    def _fresh(self) -> dict[str, float]:
+        return dict.fromkeys(("vision", "memory", "map"), self.p.fresh_s)
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name == "fresh_s":
+            self.known.set_fresh(self._fresh())
+
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):
-            for s in msg.sightings:
-                self.known[s.code] = (mid(s.heading), ctx.now)
+            self.known.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.action is not None:
             if msg.action.kind == "move":
                 self.motion_dir = msg.action.direction
@@ -83,10 +90,8 @@ class RiskManager(Service):
     def sets(self, now: float) -> tuple[list[int], list[int]]:
         half = math.radians(self.p.ahead_half_angle_deg)
         ahead, around = [], []
-        for code, (h, t) in sorted(self.known.items()):
-            if now - t > self.p.fresh_s:
-                continue
-            (ahead if abs(wrap_atan2(h - self.motion_dir)) <= half else around).append(code)
+        for code, lm in sorted(self.known.view(now).items()):
+            (ahead if abs(wrap_atan2(lm.bearing - self.motion_dir)) <= half else around).append(code)
         return ahead, around
 
     def on_tick(self, ctx: Context) -> None:

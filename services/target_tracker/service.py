@@ -22,7 +22,8 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
-from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, imprecision, mid, polar_to_cartesian, wrap_angle
+from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, mid, polar_to_cartesian, wrap_angle
+from services.core.landmarks import Landmarks, Sighted
 from services.core.robot import ROBOT_SIDE_M, clip_pan, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
@@ -46,15 +47,13 @@ class TargetTrackerParams(BaseModel):
     approach_look_width: float = Field(default=0.5, gt=0, description="beyond the paper: within slow_distance, "
                                        "bid to look at the target in proportion to the width of the phi-cut of "
                                        "its distance, kappa2 from this width up")
-    bid_ttl: float = Field(default=0.5, gt=0, le=10)
-
-
-class _Loc:
-    __slots__ = ("distance", "heading", "time", "source", "elevation")
-
-    def __init__(self, distance: Fuzzy, heading: Fuzzy, time: float, source: str, elevation: float | None) -> None:
-        self.distance, self.heading, self.time, self.source = distance, heading, time, source
-        self.elevation = elevation
+    eps_alpha: float = Field(default=0.7, ge=0, le=1, description="eq. (6): out of view, eps is the width of "
+                             "this alpha-cut of the target's heading")
+    tilt_min_distance: float = Field(default=0.3, gt=0, description="the tilt to look at a landmark is computed "
+                                     "for no less than this distance, m")
+    look_max_tilt: float = Field(default=1.5, gt=0, le=math.pi / 2, description="a look bid's tilt is clipped "
+                                 "to +-this, rad")
+    bid_ttl: float = Field(default=0.5, gt=0, le=10, description="time-to-live of each bid, s")
 
 
 class TargetTracker(Service):
@@ -67,11 +66,19 @@ class TargetTracker(Service):
     def __init__(self, params=None) -> None:
         super().__init__(params)
         self.target = LandmarkTarget(code=self.p.target) if self.p.target is not None else None
-        self.locs: dict[int, dict[str, _Loc]] = {}
+        self.landmarks = Landmarks(self._fresh())
         self.imprecision = 1.0
         self.at_target = False
         self.bids = 0
         self.label_heights: dict[int, float] = {}  # code -> label centre over the camera, m
+
+    def _fresh(self) -> dict[str, float]:
+        t = self.p.location_timeout_s
+        return {"vision": self.p.in_view_s, "memory": t, "map": t}
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name in ("in_view_s", "location_timeout_s"):
+            self.landmarks.set_fresh(self._fresh())
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -81,50 +88,39 @@ class TargetTracker(Service):
                 self.at_target = False
             return
         if isinstance(msg, Sightings):
-            source = {"vision/sightings": "vision", "visual_memory/sightings": "memory"}.get(topic, "map")
-            for s in msg.sightings:
-                if source == "vision" and s.elevation is not None:
-                    # the label's height over the camera is the landmark's own: it
-                    # gives the tilt to look at it from anywhere later
-                    self.label_heights[s.code] = mid(s.distance) * math.tan(s.elevation)
-                self.locs.setdefault(s.code, {})[source] = _Loc(
-                    Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading), ctx.now, source, s.elevation)
+            source = self.landmarks.take(ctx.now, topic, msg.sightings)
+            if source == "vision":
+                for s in msg.sightings:
+                    if s.elevation is not None:
+                        # the label's height over the camera is the landmark's own: it
+                        # gives the tilt to look at it from anywhere later
+                        self.label_heights[s.code] = mid(s.distance) * math.tan(s.elevation)
             tgt = self.target
             codes = () if tgt is None else (tgt.code,) if tgt.kind == "landmark" else (tgt.left, tgt.right)
             # the camera sees the target: bid on what it saw at once
             return source == "vision" and any(s.code in codes for s in msg.sightings)
 
-    def locate(self, now: float, code: int) -> tuple[_Loc | None, float]:
+    def locate(self, now: float, code: int) -> tuple[Sighted | None, float]:
         """Best current location of a landmark and its eps_theta (eq. 6).
 
-        In the camera's view: eps = 0.  Otherwise the least imprecise (eq. 3)
-        of the Visual Memory's and the Map Manager's fresh estimates, with eps
-        the width of the 70% alpha-cut of its heading."""
-        srcs = self.locs.get(code, {})
-        v = srcs.get("vision")
-        if v is not None and now - v.time <= self.p.in_view_s:
-            return v, 0.0
-        best = None
-        for name in ("memory", "map"):
-            loc = srcs.get(name)
-            if loc is None or now - loc.time > self.p.location_timeout_s:
-                continue
-            imp = imprecision(loc.distance, loc.heading)
-            if best is None or imp < best[0]:
-                best = (imp, loc)
-        if best is None:
+        In the camera's view (a Vision sighting within ``in_view_s``): eps =
+        0.  Otherwise the least imprecise (eq. 3) of the Visual Memory's and
+        the Map Manager's fresh estimates, with eps the width of the
+        ``eps_alpha`` cut of its heading."""
+        loc = self.landmarks.best(now, code)
+        if loc is None:
             return None, TWO_PI
-        return best[1], angle_width(best[1].heading, 0.7)
+        if loc.stream == "vision":
+            return loc, 0.0
+        return loc, angle_width(loc.heading, self.p.eps_alpha)
 
     def distance_bound(self, now: float, code: int) -> float:
         """The upper bound of the phi-cut of the distance to a landmark.  Every
         fresh estimate (seen, remembered, computed) is an outer bound of the
         truth, so the tightest of their upper bounds is one too."""
         best = math.inf
-        for name, loc in self.locs.get(code, {}).items():
-            fresh = self.p.in_view_s if name == "vision" else self.p.location_timeout_s
-            if now - loc.time <= fresh:
-                best = min(best, loc.distance.cut(self.p.phi)[1])
+        for loc in self.landmarks.fresh(now, code):
+            best = min(best, loc.distance.cut(self.p.phi)[1])
         return best
 
     def arrival_distance(self, code: int) -> float:
@@ -143,7 +139,7 @@ class TargetTracker(Service):
         """Equation (8)."""
         return self.p.kappa2 * math.sin(math.pi * imp)
 
-    def tilt_for(self, code: int, loc: _Loc) -> float:
+    def tilt_for(self, code: int, loc: Sighted) -> float:
         """The tilt to look at a landmark: its sighting's elevation, else from
         the label height Vision measured before and the current distance."""
         if loc.elevation is not None:
@@ -151,7 +147,7 @@ class TargetTracker(Service):
         h = self.label_heights.get(code)
         if h is None:
             return 0.0
-        return math.atan2(h, max(0.3, loc.distance.mid))
+        return math.atan2(h, max(self.p.tilt_min_distance, loc.distance.mid))
 
     def approach_look_bid(self, distance: Fuzzy) -> float:
         """Beyond the paper: eq. (6) counts only the heading's imprecision, but
@@ -215,7 +211,8 @@ class TargetTracker(Service):
             value = self.look_bid(imp)
             if tgt.kind == "landmark" and distance is not None and not self.at_target:
                 value = max(value, self.approach_look_bid(distance))
-            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-1.5, min(1.5, tilt))), value)
+            lim = self.p.look_max_tilt
+            self._bid(ctx, "camera", Look(pan=pan, tilt=max(-lim, min(lim, tilt))), value)
 
     def _bid(self, ctx: Context, resource: str, action, value: float) -> None:
         value = min(1.0, max(0.0, value))

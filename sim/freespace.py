@@ -45,7 +45,7 @@ import networkx as nx
 import numpy as np
 import shapely
 import shapely.ops
-from shapely.geometry import LineString, Point, Polygon, box
+from shapely.geometry import Point, Polygon, box
 
 from .scenario import ROBOT_LENGTH, ROBOT_WIDTH, Scenario
 

@@ -19,28 +19,24 @@
 * When a diverting target is reached, it announces the original target again.
 
 Its bids are constant, omega, above every other navigation agent's maximum.
+
+It is a state machine (:mod:`.states`): :class:`~.states.State` names the
+states, :meth:`Rescuer.transition` is the one way between them, and each
+tick runs the current state's behaviour from :attr:`Rescuer.BEHAVIOUR`.
 """
 from __future__ import annotations
 
 import math
+from typing import Callable, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import (BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move, Odometry,
-                              Stop, TargetAnnouncement, TargetStatus)
+from schemas.messages import (BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move,
+                              Odometry, Stop, TargetAnnouncement, TargetStatus)
 from services.core.fuzzy import mid, wrap_atan2
 from services.runtime.service import Context, Service
 
-NONEXISTENT = 0  # landmark codes are 1..30: code 0 is never seen
-
-
-def _as_target(dt):
-    """The target a diverting target announces (None: a direction, none, no answer)."""
-    if dt is not None and dt.kind == "edge":
-        return EdgeTarget(left=dt.left, right=dt.right)
-    if dt is not None and dt.kind == "landmark":
-        return LandmarkTarget(code=dt.code)
-    return None
+from .states import NONEXISTENT, ScanReason, State, as_target, pilot_share, scan_positions
 
 
 class RescuerParams(BaseModel):
@@ -59,15 +55,24 @@ class RescuerParams(BaseModel):
                                                    "repeats the pans at each of these tilts (raised labels, close)")
     scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
     direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
-    turn_tolerance_deg: float = Field(default=10.0, gt=0)
-    turn_timeout_s: float = Field(default=8.0, gt=0)
-    reply_timeout_s: float = Field(default=1.0, gt=0)
+    turn_tolerance_deg: float = Field(default=10.0, gt=0, description="a turn is done within this of its heading")
+    turn_timeout_s: float = Field(default=8.0, gt=0, description="... or after this long")
+    turn_speed: float = Field(default=0.5, gt=0, le=1, description="speed fraction of a turn")
+    turn_around_spread_deg: float = Field(default=30.0, ge=0, le=180, description="turning around is by 180 "
+                                          "degrees plus a random angle within +-this (5.4: pi +- pi/6)")
+    direction_speed: float = Field(default=0.8, gt=0, le=1, description="speed fraction along a direction target")
+    reply_timeout_s: float = Field(default=1.0, gt=0, description="no answer from the Map Manager this long: "
+                                   "as if it had none")
+    announce_period_s: float = Field(default=1.0, gt=0, description="the target is announced again this often, "
+                                     "for agents that (re)join")
     blocked_window_s: float = Field(default=15.0, gt=0, description="judge 'blocked' over this long")
     blocked_fraction: float = Field(default=0.85, gt=0, le=1,
                                     description="blocked when the Pilot won this share of the window's motion")
+    blocked_fill_s: float = Field(default=1.0, ge=0, description="the window counts once the motion decisions "
+                                  "held cover it to within this")
     failed_memory_s: float = Field(default=60.0, ge=0, description="a diverting target given up on is not taken "
                                    "again for this long: turn around instead")
-    bid_ttl: float = Field(default=0.5, gt=0, le=10)
+    bid_ttl: float = Field(default=0.5, gt=0, le=10, description="time-to-live of each bid, s")
 
 
 class Rescuer(Service):
@@ -83,10 +88,9 @@ class Rescuer(Service):
         self.goal = self.p.target
         self.current = None  # the announced target
         self.diverting = 0
-        self.state = "idle" if self.goal is None else "scan"
-        self.state_t = 0.0
-        self.scan_i = 0
-        self.scan_reason = "initial"
+        self.state = State.IDLE if self.goal is None else State.SCAN
+        self.state_t = 0.0  # when the current state was entered
+        self.scan_reason = ScanReason.INITIAL
         self.yaw = 0.0  # heading integrated from odometry (for turns and direction targets)
         self.turn_goal = 0.0
         self.direction_goal = 0.0
@@ -113,21 +117,21 @@ class Rescuer(Service):
             self.yaw = wrap_atan2(self.yaw + mid(msg.dyaw))
         elif isinstance(msg, TargetStatus):
             self.status = msg
-            if self.state == "scan" and self.scan_reason == "initial" and self.current is None \
+            if self.state is State.SCAN and self.scan_reason is ScanReason.INITIAL and self.current is None \
                     and msg.target is not None and self.goal is not None:
                 # a Rescuer (re)started in a running system: the robot is already under
                 # way to this target (the goal or a diverting one): carry on, no scan
                 ctx.log.info("joining a run under way to %s", msg.target)
                 self.current = msg.target
-                self.set_state(ctx, "navigate")
+                self.transition(ctx, State.NAVIGATE)
         elif isinstance(msg, BlockedEdge):
             self.blocked_seen.add(frozenset((msg.a, msg.b)))
-            if self.state == "navigate" and not self.reached:
+            if self.state is State.NAVIGATE and not self.reached:
                 ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
                 self.ask(ctx, failed=False)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
             self.motion_wins.append((ctx.now, msg.winner == "pilot"))
-            start = ctx.now - self.p.blocked_window_s - 1.0
+            start = ctx.now - self.p.blocked_window_s - self.p.blocked_fill_s
             while self.motion_wins and self.motion_wins[0][0] < start:
                 self.motion_wins.pop(0)
         elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
@@ -138,7 +142,7 @@ class Rescuer(Service):
     def announce(self, ctx: Context, target) -> None:
         self.current = target
         ctx.publish("target", TargetAnnouncement, target=target, goal=self.goal, diverting=self.diverting)
-        self.next_announce = ctx.now + 1.0
+        self.next_announce = ctx.now + self.p.announce_period_s
 
     def give_up(self, ctx: Context) -> None:
         """The current diverting target did not work (blocked, or lost after a scan)."""
@@ -168,7 +172,7 @@ class Rescuer(Service):
         self.req_id += 1
         self.pending = self.req_id
         self.pending_t = ctx.now
-        self.set_state(ctx, "asking")
+        self.transition(ctx, State.ASKING)
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
                     avoid=self.avoid_edges(ctx.now), toward=toward)
 
@@ -187,8 +191,7 @@ class Rescuer(Service):
                     ctx.log.info("the goal is in the robot's region but the way there failed %d times: scanning",
                                  len(self.goal_fails))
                     self.scanned_for_block = True
-                    self.scan_reason = "blocked"
-                    self.set_state(ctx, "scan")
+                    self.transition(ctx, State.SCAN, ScanReason.BLOCKED)
                     return
                 ctx.log.info("the goal is in the robot's region but the way there failed %d times: turning around",
                              len(self.goal_fails))
@@ -199,7 +202,7 @@ class Rescuer(Service):
             ctx.log.info("the goal is in the robot's region: heading for %d", self.goal)
             self.head_for_goal(ctx)
             return
-        target = _as_target(dt)
+        target = as_target(dt)
         if continuing and target is not None and target == self.current:
             ctx.log.info("the next diverting target is the one just reached: heading for %d", self.goal)
             self.head_for_goal(ctx)
@@ -221,25 +224,38 @@ class Rescuer(Service):
         ctx.log.info("diverting target %d: %s", self.diverting, dt.model_dump(exclude_none=True, exclude={"reason"}))
         if target is not None:
             self.announce(ctx, target)
-            self.set_state(ctx, "navigate")
+            self.transition(ctx, State.NAVIGATE)
         else:  # a direction: move that way, chasing a landmark that does not exist
             self.direction_goal = wrap_atan2(self.yaw + dt.heading)
             self.announce(ctx, LandmarkTarget(code=NONEXISTENT))
-            self.set_state(ctx, "direction")
+            self.transition(ctx, State.DIRECTION)
 
     def turn_around(self, ctx: Context) -> None:
         """Section 5.4: turn by a random angle in pi +- pi/6 (then move that way)."""
-        self.turn_goal = wrap_atan2(self.yaw + math.pi + float(ctx.rng.uniform(-math.pi / 6, math.pi / 6)))
-        self.set_state(ctx, "turn")
+        spread = math.radians(self.p.turn_around_spread_deg)
+        self.turn_goal = wrap_atan2(self.yaw + math.pi + float(ctx.rng.uniform(-spread, spread)))
+        self.transition(ctx, State.TURN)
 
     def head_for_goal(self, ctx: Context) -> None:
         self.announce(ctx, LandmarkTarget(code=self.goal))
-        self.set_state(ctx, "navigate")
+        self.transition(ctx, State.NAVIGATE)
 
-    def set_state(self, ctx: Context, state: str) -> None:
+    # ------------------------------------------------------------ the state machine
+    @property
+    def state(self) -> State:
+        return self._state
+
+    @state.setter
+    def state(self, value: State | str) -> None:
+        self._state = State(value)
+
+    def transition(self, ctx: Context, state: State, scan: ScanReason | None = None) -> None:
+        """The one way from a state to another: ``scan`` says why a SCAN is entered."""
+        if (state is State.SCAN) != (scan is not None):
+            raise ValueError(f"a scan, and only a scan, has a reason: {state}, {scan}")
         self.state, self.state_t = state, ctx.now
-        if state == "scan":
-            self.scan_i = 0
+        if scan is not None:
+            self.scan_reason = scan
 
     def bid(self, ctx: Context, resource: str, action) -> None:
         ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=self.p.omega,
@@ -257,10 +273,10 @@ class Rescuer(Service):
             self.announce(ctx, self.current)  # again, for agents that (re)joined
         st = self.status
         on_current = st is not None and self.current is not None and st.target == self.current
-        if self.state == "navigate" and on_current and st.at_target:
+        if self.state is State.NAVIGATE and on_current and st.at_target:
             if self.current == LandmarkTarget(code=self.goal):
                 self.reached = True
-                self.state = "done"
+                self.transition(ctx, State.DONE)
             elif self.blocked_seen:
                 # linear obstacles are known: the straight line to the goal may
                 # cross one, so follow the map's route (the next diverting target)
@@ -270,31 +286,29 @@ class Rescuer(Service):
             else:  # a diverting target reached: back to the goal
                 ctx.log.info("diverting target %s reached: back to %d", self.current, self.goal)
                 self.announce(ctx, LandmarkTarget(code=self.goal))
-        if self.state == "done":
+        if self.state is State.DONE:
             return
-        getattr(self, f"_{self.state}")(ctx, st, on_current)
+        self.BEHAVIOUR[self.state](self, ctx, st, on_current)
 
     def _idle(self, ctx, st, on_current) -> None:
         pass
 
     def _scan(self, ctx, st, on_current) -> None:
         """Stop and look around (at the start, or when the target is lost)."""
-        tilts = self.p.lost_scan_tilts_deg if self.scan_reason == "lost" and self.p.lost_scan_tilts_deg \
-            else (self.p.scan_tilt_deg,)
-        pans = [(p, t) for k, t in enumerate(tilts)
-                for p in (self.p.scan_pans_deg if k % 2 == 0 else self.p.scan_pans_deg[::-1])]
+        pans = scan_positions(self.p.scan_pans_deg, self.p.scan_tilt_deg, self.p.lost_scan_tilts_deg,
+                              self.scan_reason)
         i = int((ctx.now - self.state_t) / self.p.scan_dwell_s)
-        if self.scan_reason == "lost" and on_current and st.imprecision <= self.p.imprecision_ok:
-            self.set_state(ctx, "navigate")
+        if self.scan_reason is ScanReason.LOST and on_current and st.imprecision <= self.p.imprecision_ok:
+            self.transition(ctx, State.NAVIGATE)
             return
         if i >= len(pans):
-            if self.scan_reason == "initial":
+            if self.scan_reason is ScanReason.INITIAL:
                 self.announce(ctx, LandmarkTarget(code=self.goal))
-                self.set_state(ctx, "navigate")
-            elif self.scan_reason == "blocked":
+                self.transition(ctx, State.NAVIGATE)
+            elif self.scan_reason is ScanReason.BLOCKED:
                 self.ask(ctx, failed=False)  # with what the scan added to the map
             elif on_current and st.imprecision <= self.p.imprecision_threshold:
-                self.set_state(ctx, "navigate")
+                self.transition(ctx, State.NAVIGATE)
             else:
                 self.ask(ctx)
             return
@@ -303,11 +317,8 @@ class Rescuer(Service):
 
     def pilot_share(self, now: float) -> float:
         """The Pilot's share of the motion decisions over the blocked window."""
-        start = now - self.p.blocked_window_s
-        self.motion_wins = [(t, p) for t, p in self.motion_wins if t >= start]
-        if not self.motion_wins or self.motion_wins[0][0] > start + 1.0:
-            return 0.0  # not a whole window yet
-        return sum(p for _, p in self.motion_wins) / len(self.motion_wins)
+        self.motion_wins, share = pilot_share(self.motion_wins, now, self.p.blocked_window_s, self.p.blocked_fill_s)
+        return share
 
     def _navigate(self, ctx, st, on_current) -> None:
         if not on_current:
@@ -326,8 +337,7 @@ class Rescuer(Service):
                     self.ask(ctx)  # the device of 5.4: the phantom target is "lost", ask again
                 else:
                     ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
-                    self.scan_reason = "lost"
-                    self.set_state(ctx, "scan")
+                    self.transition(ctx, State.SCAN, ScanReason.LOST)
         else:
             self.high_since = None
 
@@ -341,15 +351,19 @@ class Rescuer(Service):
         err = wrap_atan2(self.turn_goal - self.yaw)
         if abs(err) <= math.radians(self.p.turn_tolerance_deg) or ctx.now - self.state_t > self.p.turn_timeout_s:
             self.direction_goal = self.turn_goal  # then move that way, to see the world from elsewhere
-            self.set_state(ctx, "direction")
+            self.transition(ctx, State.DIRECTION)
             return
-        self.bid(ctx, "motion", Move(direction=err, speed=0.5))
+        self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
 
     def _direction(self, ctx, st, on_current) -> None:
         if ctx.now - self.state_t > self.p.direction_time_s:
-            self.set_state(ctx, "navigate")  # the phantom target's imprecision will wake us
+            self.transition(ctx, State.NAVIGATE)  # the phantom target's imprecision will wake us
             return
-        self.bid(ctx, "motion", Move(direction=wrap_atan2(self.direction_goal - self.yaw), speed=0.8))
+        self.bid(ctx, "motion", Move(direction=wrap_atan2(self.direction_goal - self.yaw), speed=self.p.direction_speed))
+
+    # what each state does at a tick (DONE does nothing)
+    BEHAVIOUR: ClassVar[dict[State, Callable]] = {State.IDLE: _idle, State.SCAN: _scan, State.NAVIGATE: _navigate, State.ASKING: _asking,
+                 State.TURN: _turn, State.DIRECTION: _direction}
 
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids}
+        return {"bids": self.bids, "diverting_targets": self.diverting}

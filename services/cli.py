@@ -184,6 +184,62 @@ def cmd_schemas(a) -> int:
     return 0
 
 
+def _range(text: str) -> tuple[float, float]:
+    """``LO,HI`` or one value for both (argparse type)."""
+    parts = text.split(",")
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LO,HI or one number") from None
+    if len(vals) == 1:
+        vals *= 2
+    if len(vals) != 2:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected LO,HI or one number")
+    return vals[0], vals[1]
+
+
+def _irange(text: str) -> tuple[int, int]:
+    lo, hi = _range(text)
+    if lo != int(lo) or hi != int(hi):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected whole numbers")
+    return int(lo), int(hi)
+
+
+def _scales(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected scales like 1,2") from None
+
+
+def cmd_scenarios_generate(a) -> int:
+    from dataclasses import fields
+
+    from services.runtime.errors import QnavError
+    from sim.generate import GenerationError, GenOptions, generate, write_scenarios
+
+    given = {f.name: getattr(a, f.name) for f in fields(GenOptions) if getattr(a, f.name, None) is not None}
+    try:
+        options = GenOptions(**given)
+    except ValueError as e:
+        raise QnavError(f"qnav scenarios generate: {e}") from None
+    if a.count < 1:
+        raise QnavError("qnav scenarios generate: --count must be at least 1")
+    classes = a.cls or [1, 2, 3, 4]
+    total = 0
+    for c in classes:
+        try:
+            scenarios = generate(c, a.count, a.seed, options=options)
+        except GenerationError as e:
+            raise QnavError(f"qnav scenarios generate: {e}") from None
+        out = os.path.join(a.out, f"class{c}") if len(classes) > 1 else a.out
+        paths = write_scenarios(scenarios, out)
+        total += len(paths)
+        print(f"class {c}: {len(paths)} scenarios in {out}")
+    print(f"wrote {total} scenario files, each checked feasible from every start")
+    return 0
+
+
 def cmd_graph(a) -> int:
     from services.launch.graph import service_graph, to_dot, to_mermaid, to_text
 
@@ -443,6 +499,31 @@ def build_parser() -> argparse.ArgumentParser:
     ex = scs.add_parser("export", help="write JSON Schema for every message")
     ex.add_argument("dir")
     ex.set_defaults(func=cmd_schemas)
+
+    scn = sub.add_parser("scenarios", help="scenario files")
+    scns = scn.add_subparsers(dest="sub", required=True)
+    gen = scns.add_parser("generate", help="write random scenario files of the paper's classes, each checked "
+                                           "feasible for the robot's footprint from every start")
+    gen.add_argument("--class", dest="cls", type=int, action="append", choices=(1, 2, 3, 4),
+                     help="class (repeatable; default: all four, each in DIR/classN)")
+    gen.add_argument("--count", type=int, default=40, help="scenarios per class (default 40)")
+    gen.add_argument("--seed", type=int, default=0, help="generator seed; scenario i depends only on (seed, class, i)")
+    gen.add_argument("--out", required=True, metavar="DIR")
+    for name, typ, help_ in (
+            ("arena_width", _range, "arena width range LO,HI m (default 6,12)"),
+            ("arena_height", _range, "arena height range LO,HI m (default 6,12)"),
+            ("starts", _irange, "starts per scenario LO,HI (default 3)"),
+            ("start_heading", _range, "start heading range, degrees (default -180,180)"),
+            ("target_scales", _scales, "target label scales drawn from (default 1,2)"),
+            ("target_label_z", _range, "target label centre height range, m (default 0.2,1.2)"),
+            ("landmarks", _irange, "classes 3-4: landmarks besides the target LO,HI (default 6,14)"),
+            ("landmark_scales", _scales, "other landmarks' scales drawn from (default 1,1,1,2)"),
+            ("boxes", _irange, "class 2: small obstacles LO,HI (default 0,10)"),
+            ("box_size", _range, "class 2: box side range, m (default 0.2,0.4)"),
+            ("cluster_prob", float, "class 2: chance a box joins a cluster (default 0.35)"),
+            ("walls", _irange, "class 4: walls LO,HI (default 1,4)")):
+        gen.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=help_)
+    gen.set_defaults(func=cmd_scenarios_generate)
 
     _add_tool_parsers(sub)
     return p

@@ -258,4 +258,4 @@ class Pilot(Service):
             self.bids += 1
 
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids}
+        return {"bids": self.bids, "avoidances": self.avoid_count}

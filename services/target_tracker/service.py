@@ -22,10 +22,12 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
-from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, mid, polar_to_cartesian, wrap_angle
+from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, mid, wrap_angle
 from services.core.landmarks import Landmarks, Sighted
 from services.core.robot import ROBOT_SIDE_M, clip_pan, half_side, label_scales_field
 from services.runtime.service import Context, Service
+
+from . import equations as eq
 
 
 class TargetTrackerParams(BaseModel):
@@ -128,16 +130,17 @@ class TargetTracker(Service):
         return self.p.delta * self.p.robot_size + half_side(code, self.p.label_scales)
 
     def imprecision_of(self, eps: float) -> float:
-        return min(1.0, max(0.0, eps / TWO_PI)) ** self.p.beta
+        """Equation (6)."""
+        return eq.imprecision_of(eps, self.p.beta)
 
     # ------------------------------------------------------------ bidding
     def move_bid(self, imp: float) -> float:
         """Equation (7)."""
-        return self.p.kappa1 * (1.0 - imp ** (1.0 / self.p.alpha))
+        return eq.move_bid(imp, self.p.kappa1, self.p.alpha)
 
     def look_bid(self, imp: float) -> float:
         """Equation (8)."""
-        return self.p.kappa2 * math.sin(math.pi * imp)
+        return eq.look_bid(imp, self.p.kappa2)
 
     def tilt_for(self, code: int, loc: Sighted) -> float:
         """The tilt to look at a landmark: its sighting's elevation, else from
@@ -150,16 +153,9 @@ class TargetTracker(Service):
         return math.atan2(h, max(self.p.tilt_min_distance, loc.distance.mid))
 
     def approach_look_bid(self, distance: Fuzzy) -> float:
-        """Beyond the paper: eq. (6) counts only the heading's imprecision, but
-        arriving needs the distance.  Near the target (its distance's core
-        within ``slow_distance``), bid to look at it in proportion to the
-        width of the phi-cut of its distance (kappa2 from
-        ``approach_look_width`` up), so Vision refreshes the distance before
-        the label is too close to read."""
-        if distance.mid > self.p.slow_distance:
-            return 0.0
-        lo, hi = distance.cut(self.p.phi)
-        return self.p.kappa2 * min(1.0, max(0.0, (hi - lo) / self.p.approach_look_width))
+        """Beyond the paper (see :func:`.equations.approach_look_bid`)."""
+        return eq.approach_look_bid(distance, self.p.kappa2, self.p.phi, self.p.slow_distance,
+                                    self.p.approach_look_width)
 
     def on_tick(self, ctx: Context) -> None:
         tgt = self.target
@@ -183,13 +179,8 @@ class TargetTracker(Service):
             il, ir = self.imprecision_of(el), self.imprecision_of(er)
             imp = max(il, ir)
             if ll is not None and lr is not None:
-                xl, yl = (f.mid for f in polar_to_cartesian(ll.distance, ll.heading))
-                xr, yr = (f.mid for f in polar_to_cartesian(lr.distance, lr.heading))
-                heading = math.atan2(0.5 * (yl + yr), 0.5 * (xl + xr))
+                heading, self.at_target = eq.edge_crossing(ll.distance, ll.heading, lr.distance, lr.heading)
                 look_at = wrap_angle((ll if il >= ir else lr).heading.mid)
-                # robot (origin) on the left of the directed line L_l -> L_r: crossed
-                cross = (xr - xl) * (0.0 - yl) - (yr - yl) * (0.0 - xl)
-                self.at_target = cross > 0.0
             else:
                 missing = ll if ll is not None else lr
                 look_at = wrap_angle(missing.heading.mid) if missing is not None else None

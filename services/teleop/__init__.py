@@ -1,2 +1,3 @@
-"""Teleoperation, a robot-level override; the service is in :mod:`.service`."""
-from services.teleop.service import ALIASES, HELP, Teleop, TeleopParams  # noqa: F401
+"""Teleoperation, a robot-level override; the service is in :mod:`.service`, the command lines in :mod:`.commands`."""
+from services.teleop.commands import ALIASES, HELP  # noqa: F401
+from services.teleop.service import Teleop, TeleopParams  # noqa: F401

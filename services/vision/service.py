@@ -76,3 +76,6 @@ class Vision(Service):
                                         source="vision", imprecision=min(1.0, imprecision(s.distance, s.heading)),
                                         elevation=el))
         ctx.publish("sightings", Sightings, sightings=tuple(out), pan=hdr.pan, tilt=hdr.tilt)
+
+    def status_extra(self) -> dict[str, int]:
+        return {"frames": self.frames}

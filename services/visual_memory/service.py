@@ -27,56 +27,14 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import BumperContact, LandmarkSighting, ObstaclePoint, Obstacles, Odometry, Sightings
-from services.core.fuzzy import LEVELS, Fuzzy, imprecision, normalize_angle, wrap_atan2
+from services.core.fuzzy import Fuzzy, imprecision
 from services.core.robot import half_side, label_scales_field
 from services.runtime.service import Context, Service
 
-
-def _dev(f: Fuzzy) -> np.ndarray:
-    """Half-width of each cut about the core's midpoint."""
-    m = f.mid
-    return np.maximum(m - f.lo, f.hi - m)
-
-
-class Item:
-    __slots__ = ("x", "y", "dd", "dh", "err", "height")
-
-    def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy, height: float | None = None) -> None:
-        self.x, self.y = x, y          # crisp egocentric centre
-        self.dd, self.dh = dd, dh      # distance / heading shape about 0
-        self.err = np.zeros(len(LEVELS))  # position error radius per alpha level
-        self.height = height           # label centre above the camera, from the sighting's elevation
-
-    @classmethod
-    def from_polar(cls, d: Fuzzy, h: Fuzzy, elevation: float | None = None) -> "Item":
-        r, th = d.mid, h.mid
-        height = None if elevation is None else r * math.tan(elevation)
-        return cls(r * math.cos(th), r * math.sin(th), d.shift(-r), h.shift(-th), height)
-
-    def elevation(self) -> float | None:
-        if self.height is None:
-            return None
-        return math.atan2(self.height, max(0.05, math.hypot(self.x, self.y)))
-
-    def move(self, dx: Fuzzy, dy: Fuzzy, dyaw: Fuzzy) -> None:
-        r = math.hypot(self.x, self.y)
-        px, py = self.x - dx.mid, self.y - dy.mid
-        c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
-        self.x, self.y = c * px - s * py, s * px + c * py
-        self.err = self.err + _dev(dx) + _dev(dy) + (r + 1e-9) * _dev(dyaw)
-
-    def polar(self) -> tuple[Fuzzy, Fuzzy]:
-        r = max(1e-6, math.hypot(self.x, self.y))
-        th = math.atan2(self.y, self.x)
-        e = self.err
-        d = Fuzzy(np.maximum(0.0, r + self.dd.lo - e), r + self.dd.hi + e, check=False)
-        ang = np.where(e >= r, math.pi, np.arcsin(np.clip(e / r, 0.0, 1.0)))
-        h = normalize_angle(Fuzzy(th + self.dh.lo - ang, th + self.dh.hi + ang, check=False))
-        return d, h
+from .items import Item, bump_fit, deviation, item_on_face
 
 
 class VisualMemoryParams(BaseModel):
@@ -125,7 +83,7 @@ class VisualMemory(Service):
                 return  # the same contact again (the bumper stays pressed)
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
-            it.err = _dev(sp)
+            it.err = deviation(sp)
             self.obstacles.append(it)
             del self.obstacles[: max(0, len(self.obstacles) - self.p.max_obstacles)]
 
@@ -134,37 +92,11 @@ class VisualMemory(Service):
 
     def fuse_bump(self, bx: float, by: float) -> int | None:
         """Locate the one landmark whose box the bump can be on (see the module doc)."""
-        rb, tb = math.hypot(bx, by), math.atan2(by, bx)
-        fits = []
-        for code, it in self.landmarks.items():
-            d, h = it.polar()
-            half = self.half_side(code)
-            dl, dh_ = d.cut(self.p.bump_alpha)
-            hl, hh = h.cut(self.p.bump_alpha)
-            widen = math.asin(min(1.0, half * math.sqrt(2) / max(rb, 1e-6)))
-            off = wrap_atan2(tb - h.mid)
-            # how far the contact is from where this box's face is believed to be
-            gap = max(0.0, math.hypot(it.x - bx, it.y - by) - half * math.sqrt(2))
-            # and the centre the bump implies (behind the face, along the ray) must
-            # itself be where the box can be: a bump on a wall that starts next to
-            # the box would otherwise drag the box onto the wall
-            rc = rb + half
-            centre_ok = dl - 0.05 <= rc <= dh_ + 0.05 and hl - h.mid - 0.05 <= off <= hh - h.mid + 0.05
-            if (dl - half * 1.5 - 0.05 <= rb <= dh_ and hl - h.mid - widen <= off <= hh - h.mid + widen
-                    and gap <= self.p.bump_gap + min(0.25, 0.5 * (dh_ - dl)) and centre_ok):
-                fits.append((gap, code))
-        fits.sort()
-        # exactly one landmark must explain the contact: the best, and clearly better than the next
-        if not fits or (len(fits) > 1 and fits[1][0] - fits[0][0] < self.p.bump_margin):
+        code = bump_fit(self.landmarks, bx, by, self.half_side, self.p.bump_alpha, self.p.bump_gap,
+                        self.p.bump_margin)
+        if code is None:
             return None
-        fits = [fits[0][1]]
-        code = fits[0]
-        half = self.half_side(code)
-        r = rb + half  # the centre lies behind the face, along the ray through the contact
-        it = Item(r * math.cos(tb), r * math.sin(tb), Fuzzy.around(0.0, 0.03), Fuzzy.crisp(0.0),
-                  self.landmarks[code].height)
-        it.err = (0.5 * half + 0.03) * (1.0 - LEVELS) + 0.01  # the box's unknown orientation
-        self.landmarks[code] = it
+        self.landmarks[code] = item_on_face(bx, by, self.half_side(code), self.landmarks[code].height)
         self.fused += 1
         return code
 
@@ -185,3 +117,6 @@ class VisualMemory(Service):
         pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
                     for o in self.obstacles)
         ctx.publish("obstacles", Obstacles, points=pts)
+
+    def status_extra(self) -> dict[str, int]:
+        return {"forgotten": self.forgotten, "fused": self.fused}

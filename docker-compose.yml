@@ -11,6 +11,16 @@
 # `offboard` (its own router, linked to the robot's, and the navigation
 # agents).  .env enables both; on a real split run one profile per machine
 # and point the off-board router at the robot (QNAV_ROBOT_ROUTER).
+#
+# Secured as deploy/README.md describes: every link is mutual TLS, and both
+# routers run the shipped access control (deploy/robot/router.json5,
+# deploy/offboard/router.json5): a container publishes only on keys of its
+# own certificate's name, and only the operator role may teleoperate, set
+# parameters or swap.  The `certs` container makes the CA and one
+# certificate per identity at start (deploy/make-certs.sh) into the `tls`
+# volume, which every other container mounts read-only; it keeps what the
+# volume already holds.  On two machines, copy each side's certificates of
+# one CA into its volume first (deploy/README.md, "Containers on two machines").
 x-qnav: &qnav
   image: ${QNAV_IMAGE:-qnav:latest}
   init: true
@@ -18,6 +28,9 @@ x-qnav: &qnav
   environment:
     OPENBLAS_NUM_THREADS: "1"
     QNAV_LOG: ${QNAV_LOG:-WARNING}
+    QNAV_TLS_DIR: /tls
+  volumes:
+    - tls:/tls:ro
 
 x-onboard: &onboard
   <<: *qnav
@@ -30,43 +43,61 @@ x-offboard: &offboard
   depends_on: [router-offboard]
 
 services:
+  certs:
+    <<: *qnav
+    profiles: [onboard, offboard]
+    entrypoint: [bash, /opt/qnav/deploy/make-certs.sh]
+    # the routers' certificates name the hosts the other containers reach them by
+    command: [/tls, --san, "DNS:router", --san, "DNS:router-offboard"]
+    volumes:
+      - tls:/tls
   router:
     <<: *qnav
     profiles: [onboard]
-    command: [router, --listen, tcp/0.0.0.0:7447]
+    depends_on:
+      certs:
+        condition: service_completed_successfully
+    command: [router, --zenoh-config, /opt/qnav/deploy/robot/router.json5, --tls-name, robot-router]
   sim:
     <<: *onboard
     command: [sim, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}", --start, "${QNAV_START:-0}", --seed, "${QNAV_SEED:-0}",
-              --connect, tcp/router:7447, --clock, realtime, --max-time, "${QNAV_MAX_TIME:-300}"]
+              --connect, tls/router:7447, --clock, realtime, --max-time, "${QNAV_MAX_TIME:-300}"]
   coordinator:
     <<: *onboard
-    command: [service, coordinator, --connect, tcp/router:7447]
+    command: [service, coordinator, --connect, tls/router:7447]
   pilot:
     <<: *onboard
-    command: [service, pilot, --connect, tcp/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+    command: [service, pilot, --connect, tls/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
   vision:
     <<: *onboard
-    command: [service, vision, --connect, tcp/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+    command: [service, vision, --connect, tls/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
   visual_memory:
     <<: *onboard
-    command: [service, visual_memory, --connect, tcp/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+    command: [service, visual_memory, --connect, tls/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
 
   router-offboard:
     <<: *qnav
     profiles: [offboard]
-    command: [router, --listen, tcp/0.0.0.0:7447, --connect, "${QNAV_ROBOT_ROUTER:-tcp/router:7447}"]
+    depends_on:
+      certs:
+        condition: service_completed_successfully
+    command: [router, --zenoh-config, /opt/qnav/deploy/offboard/router.json5, --tls-name, offboard-router,
+              --connect, "${QNAV_ROBOT_ROUTER:-tls/router:7447}"]
   communicator:
     <<: *offboard
-    command: [service, communicator, --connect, tcp/router-offboard:7447]
+    command: [service, communicator, --connect, tls/router-offboard:7447]
   map_manager:
     <<: *offboard
-    command: [service, map_manager, --connect, tcp/router-offboard:7447]
+    command: [service, map_manager, --connect, tls/router-offboard:7447]
   target_tracker:
     <<: *offboard
-    command: [service, target_tracker, --connect, tcp/router-offboard:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+    command: [service, target_tracker, --connect, tls/router-offboard:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
   risk_manager:
     <<: *offboard
-    command: [service, risk_manager, --connect, tcp/router-offboard:7447]
+    command: [service, risk_manager, --connect, tls/router-offboard:7447]
   rescuer:
     <<: *offboard
-    command: [service, rescuer, --connect, tcp/router-offboard:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+    command: [service, rescuer, --connect, tls/router-offboard:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+
+volumes:
+  tls:

@@ -25,7 +25,7 @@ cleanup() {
 trap cleanup EXIT
 
 echo "== debootstrap $SUITE into $work/root"
-debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates "$SUITE" "$work/root" "$MIRROR" >"$work/debootstrap.log" 2>&1 \
+debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates,openssl "$SUITE" "$work/root" "$MIRROR" >"$work/debootstrap.log" 2>&1 \
   || { tail -20 "$work/debootstrap.log"; exit 1; }
 cp /etc/resolv.conf "$work/root/etc/resolv.conf"
 
@@ -39,6 +39,11 @@ HOST_CA=${SSL_CERT_FILE:-/etc/ssl/certs/ca-certificates.crt}
 cp "$work"/dist/*.whl "$work/root/tmp/"
 mkdir -p "$work/root/opt/qnav"
 cp -r "$ROOT/sim/scenarios" "$work/root/opt/qnav/scenarios"
+# what docker-compose.yml runs besides qnav: the certificates made at start, the routers' configurations
+mkdir -p "$work/root/opt/qnav/deploy/robot" "$work/root/opt/qnav/deploy/offboard"
+cp "$ROOT/deploy/make-certs.sh" "$work/root/opt/qnav/deploy/"
+cp "$ROOT/deploy/robot/router.json5" "$work/root/opt/qnav/deploy/robot/"
+cp "$ROOT/deploy/offboard/router.json5" "$work/root/opt/qnav/deploy/offboard/"
 for m in proc sys dev; do mount --bind "/$m" "$work/root/$m"; done
 chroot "$work/root" /usr/bin/env REQUESTS_CA_BUNDLE=/tmp/host-ca.crt PIP_DISABLE_PIP_VERSION_CHECK=1 /bin/sh -ec '
   [ -s /tmp/host-ca.crt ] || unset REQUESTS_CA_BUNDLE  # Debian pip honours this, not PIP_CERT

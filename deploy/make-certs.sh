@@ -2,8 +2,11 @@
 # Make the certificates that secure qnav's Zenoh link: one certificate
 # authority (CA) and one key and certificate per identity, signed by it.
 # The certificate's common name (CN) is the identity the routers' access
-# control knows: the Coordinator's certificate (CN=coordinator) is the one
-# allowed to publish the robot's motion and camera decisions.
+# control knows: a client publishes only on keys of its own name
+# (qnav/<robot>/<CN>/...), so the Coordinator's certificate (CN=coordinator)
+# is the one that publishes the robot's motion and camera decisions, and only
+# the operator role (CN operator or teleop, or $QNAV_OPERATORS) may teleoperate,
+# set parameters and swap services.
 #
 #   deploy/make-certs.sh DIR [--san DNS:robot.local] [--san IP:192.168.1.20] [--days N] [--force] [NAME...]
 #
@@ -13,7 +16,8 @@
 # DIR/NAME/key.pem      NAME's private key (mode 600)
 #
 # Without NAMEs it makes the default set: both routers, the simulator or robot
-# driver (base), every service, teleop and operator (qnav ls/tap/param).  An
+# driver (base), every service, the supervisor (qnav up's swaps), teleop and
+# operator (qnav ls/tap/param/swap).  An
 # existing CA is reused, so running it again with a new NAME adds one identity
 # to the same CA; an existing identity is kept unless --force.  Router
 # certificates carry the subject alternative names the other side connects to
@@ -22,7 +26,7 @@
 # Needs the openssl command line (OpenSSL 1.1.1 or later).
 set -euo pipefail
 
-usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,/^[^#]/{/^#/p}' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 
 DIR=""
 DAYS=825
@@ -46,7 +50,7 @@ done
 command -v openssl >/dev/null || { echo "make-certs: the openssl command is needed (apt-get install openssl)" >&2; exit 1; }
 if [ ${#NAMES[@]} -eq 0 ]; then
   NAMES=(robot-router offboard-router base coordinator communicator pilot vision visual_memory map_manager
-         target_tracker risk_manager rescuer teleop operator)
+         target_tracker risk_manager rescuer supervisor teleop operator)
 fi
 for n in "${NAMES[@]}"; do
   [[ "$n" =~ ^[A-Za-z0-9_-]+$ ]] || { echo "make-certs: identity $n: must be letters, digits, '_' or '-'" >&2; exit 2; }
@@ -57,7 +61,19 @@ mkdir -p "$DIR"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 
-if [ ! -f "$DIR/ca.pem" ] || [ ! -f "$DIR/ca-key.pem" ]; then
+if [ -f "$DIR/ca.pem" ] && [ ! -f "$DIR/ca-key.pem" ]; then
+  # a machine's copy (deploy/README.md step 2): its CA cannot sign here, and is never replaced
+  for n in "${NAMES[@]}"; do
+    if [ ! -f "$DIR/$n/cert.pem" ] || [ ! -f "$DIR/$n/key.pem" ] || [ $FORCE -eq 1 ]; then
+      echo "make-certs: $DIR holds the CA certificate but not its key, so $n cannot be made here: make it where" \
+           "ca-key.pem is and copy it in" >&2
+      exit 1
+    fi
+  done
+  echo "kept the certificates in $DIR (their CA's key is elsewhere)"
+  exit 0
+fi
+if [ ! -f "$DIR/ca.pem" ]; then
   openssl genpkey -algorithm EC -pkeyopt ec_paramgen_curve:P-256 -out "$DIR/ca-key.pem" 2>/dev/null
   cat >"$work/ca.cnf" <<EOF
 [req]

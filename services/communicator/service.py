@@ -9,18 +9,16 @@ speaks for.  It is the navigation-level coordinator: an
 """
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict
 
 from schemas.messages import Bid
-from services.coordinator.service import ArbitrationService
+from services.coordinator.service import ArbitrationService, Caps, caps_field
 from services.runtime.service import Context
 
 
 class CommunicatorParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-    caps: dict[str, float] = Field(
-        default_factory=lambda: {"target_tracker": 0.8, "risk_manager": 0.8, "rescuer": 0.9},
-        description="navigation agents and the highest bid each may make; others are refused")
+    caps: Caps = caps_field({"target_tracker": 0.8, "risk_manager": 0.8, "rescuer": 0.9}, "navigation agents")
 
 
 class Communicator(ArbitrationService):

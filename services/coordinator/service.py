@@ -13,11 +13,29 @@ navigation-level coordinator).
 """
 from __future__ import annotations
 
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import Bid, Decision
+from schemas.messages import Bid, Decision, Name
 from services.core.arbiter import Arbiter
+from services.runtime import params as P
+from services.runtime import security
 from services.runtime.service import Context, Service
+
+# bidder -> the highest bid it may make: a bid is at most 1.0, so is a cap
+Caps = dict[Name, Annotated[float, Field(ge=0.0, le=1.0)]]
+
+
+def caps_field(default: dict[str, float], what: str):
+    """The arbiters' ``caps`` parameter: each in [0, 1]; at run time they can
+    only be lowered (no new bidder, none above its start value: a set that
+    would let a bidder outbid what the start configuration allowed is
+    refused, see :func:`services.runtime.params.check_lower_only`)."""
+    return Field(default_factory=lambda: dict(default),
+                 description=f"{what} and the highest bid each may make (0..1); others are refused. At run time "
+                             "caps can only be lowered: no new bidder, none above its start value",
+                 json_schema_extra={"run_time": P.LOWER_ONLY})
 
 
 class ArbitrationService(Service):
@@ -33,6 +51,21 @@ class ArbitrationService(Service):
     def __init__(self, params=None) -> None:
         super().__init__(params)
         self.arbiter = Arbiter(self.p.caps)
+        self._override: dict[str, str | None] = {}  # resource -> the operator-role bidder holding it
+
+    def _log_override(self, ctx: Context, resource: str, bidder: str | None) -> None:
+        """An operator's bid (teleoperation) taking or leaving a resource is an operator action: logged with who."""
+        try:
+            holder = bidder if bidder is not None and security.is_operator(bidder) else None
+        except security.SecurityError:
+            holder = None
+        was = self._override.get(resource)
+        if holder != was:
+            self._override[resource] = holder
+            if holder is not None:
+                ctx.log.warning("operator action: %s holds %s (its bids override the others)", holder, resource)
+            else:
+                ctx.log.warning("operator action ended: %s no longer holds %s", was, resource)
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> bool:
         if not isinstance(msg, Bid):
@@ -47,6 +80,7 @@ class ArbitrationService(Service):
         for resource in ("motion", "camera"):
             held, n = self.arbiter.winner(ctx.now, resource)
             self.arbiter.mark(resource, held)
+            self._log_override(ctx, resource, None if held is None else held.bid.bidder)
             if held is None:
                 ctx.publish("decision", Decision, resource=resource, candidates=0)
                 continue
@@ -71,9 +105,7 @@ class ArbitrationService(Service):
 
 class CoordinatorParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
-    caps: dict[str, float] = Field(
-        default_factory=lambda: {"pilot": 0.95, "communicator": 0.9, "teleop": 1.0},
-        description="robot-level bidders and the highest bid each may make; others are refused")
+    caps: Caps = caps_field({"pilot": 0.95, "communicator": 0.9, "teleop": 1.0}, "robot-level bidders")
 
 
 class Coordinator(ArbitrationService):

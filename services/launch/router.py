@@ -11,6 +11,11 @@ from services.runtime.bus import zenoh_config
 from services.runtime.errors import QnavError
 
 
+# the one line a plain (no TLS) router or `qnav up` says on stderr
+UNAUTHENTICATED = ("{what}: UNAUTHENTICATED: no TLS, no access control: anyone who reaches {where} can publish as any "
+                   "service or operator (steer the robot, set parameters); deploy/README.md secures it")
+
+
 def router_config(*, listen: list[str] | None, connect: list[str] | None = None, config_file: str | None = None,
                   tls_dir: str | None = None, identity: str | None = None, acl: bool = False,
                   trust: list[str] | None = None):
@@ -40,7 +45,13 @@ def run_router(conf) -> None:
     listen = json.loads(conf.get_json("listen/endpoints"))
     listen = listen if isinstance(listen, list) else listen.get("router", [])
     tls_on = json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
-    if tls_on:
+    if not tls_on:
+        print(UNAUTHENTICATED.format(what="qnav router", where=", ".join(map(str, listen)) or "its endpoints"),
+              file=sys.stderr, flush=True)
+    else:
+        if json.loads(conf.get_json("access_control/enabled")) is not True:
+            print("qnav router: warning: mutual TLS without access control (--acl): every holder of a certificate of "
+                  "the CA can publish as any service or operator", file=sys.stderr, flush=True)
         plain = [e for e in listen if not str(e).startswith("tls/")]
         if plain:
             print(f"qnav router: warning: mutual TLS is set up but {', '.join(plain)} accepts unauthenticated, "

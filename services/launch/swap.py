@@ -5,11 +5,18 @@ new process for the service with the same command, waits until that process
 reports its status (so the service is subscribed and alive), and only then
 stops the old one - the robot never loses the service for longer than the
 handover, and the old process's bids simply go stale if it had any.
+
+A swap is an operator action: under the routers' access control only a
+certificate in the operator role may ask the swap query
+(services/runtime/security.py), and the supervisor refuses a request whose
+sender is not in that role.  Every request, done or refused, is logged
+with who asked.
 """
 from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -18,6 +25,7 @@ from pydantic import ValidationError
 
 from schemas import keys
 from schemas.messages import SwapReply, SwapRequest
+from services.runtime import security
 
 log = logging.getLogger("qnav.swap")
 
@@ -66,6 +74,17 @@ class SwapHandler:
             log.warning("dropped swap request: %s", e.errors()[0].get("type"))
             return
         name = req.service
+        try:
+            operator = security.is_operator(req.sender)
+        except security.SecurityError as e:
+            operator, why = False, str(e)
+        else:
+            why = f"{req.sender!r} is not in the operator role ({', '.join(security.operators())}; $QNAV_OPERATORS)"
+        if not operator:
+            log.warning("operator action refused: swap of %s asked by %s: %s", name, req.sender, why)
+            reply(service=name, ok=False, error=f"swap refused: {why}")
+            return
+        log.warning("operator action: swap of %s asked by %s", name, req.sender)
         old = self.sup.children.get(name)
         if name in NOT_SWAPPABLE or old is None or old.proc is None:
             reply(service=name, ok=False, error=f"no swappable service {name!r} in this run")
@@ -91,12 +110,16 @@ class SwapHandler:
             return
         self.sup.stop(parked)
         self.swaps += 1
-        log.info("swapped %s: pid %d -> %d", name, old_pid, new.proc.pid)
+        log.warning("operator action: swapped %s for %s: pid %d -> %d", name, req.sender, old_pid, new.proc.pid)
         reply(service=name, ok=True, old_pid=old_pid, new_pid=new.proc.pid)
 
 
-def request_swap(bus, service: str, robot: str = "r1", timeout: float = 30.0) -> SwapReply | None:
-    req = SwapRequest(stamp=time.time(), sender="cli", service=service)
+def request_swap(bus, service: str, robot: str = "r1", timeout: float = 30.0,
+                 sender: str | None = None) -> SwapReply | None:
+    """Ask the supervisor to swap ``service``, as ``sender`` (the certificate's
+    identity: ``operator`` unless $QNAV_TLS_NAME says otherwise)."""
+    sender = sender or os.environ.get("QNAV_TLS_NAME") or "operator"
+    req = SwapRequest(stamp=time.time(), sender=sender, service=service)
     for data in bus.query(keys.query_key(robot, "supervisor", "swap"), req.model_dump_json().encode(), timeout=timeout):
         return SwapReply.model_validate_json(data)
     return None

@@ -10,6 +10,7 @@ import time
 
 from services.launch import registry
 from services.launch.config import load_params_file, merge_params, scenario_params
+from services.launch.router import UNAUTHENTICATED
 from services.launch.supervisor import Supervisor, free_port, qnav_cmd
 from services.runtime.bus import BusOptions
 from sim.scenario import load_scenario
@@ -49,6 +50,7 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
         print(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
               f"{' (logs in ' + log_dir + ')' if log_dir else ''}; `qnav swap NAME --connect {ep}` replaces one;"
               f" Ctrl-C stops everything", file=sys.stderr, flush=True)
+        print(UNAUTHENTICATED.format(what="qnav up", where=ep), file=sys.stderr, flush=True)
         while True:
             swapper.poll()
             exited = sup.poll()

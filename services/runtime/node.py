@@ -42,6 +42,7 @@ from schemas import keys
 from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
 from services.core.robot import STEP_S
 from services.runtime import params as P
+from services.runtime import security
 
 from .bus import Encoded
 from .service import RUNTIME_OUTPUTS, Context, Service, check_declarations
@@ -255,9 +256,21 @@ class Node:
         req = dec[2]
         self.msgs_in += 1
         self._clock.stamp()
-        fields, changed = P.handle_request(self.service, req)
+        # a set is an operator action: its sender (its key's chunk, which the routers' access control ties to the
+        # certificate) must be in the operator role; every set, done or refused, is logged with who asked
+        try:
+            refused = None if req.op != "set" or security.is_operator(req.sender) else (
+                f"{req.sender!r} is not in the operator role ({', '.join(security.operators())}; $QNAV_OPERATORS)")
+        except security.SecurityError as e:
+            refused = str(e)
+        if refused:
+            fields, changed = dict(request_seq=req.seq, requester=req.sender, name=req.name, ok=False,
+                                   error=f"{self.name}: setting {req.name} refused: {refused}"), None
+        else:
+            fields, changed = P.handle_request(self.service, req)
         if changed is not None:
-            log.info("%s: parameter %s set to %r by %s", self.name, req.name, fields.get("value"), req.sender)
+            log.warning("%s: operator action: parameter %s set to %r by %s", self.name, req.name, fields.get("value"),
+                        req.sender)
             try:
                 self.service.on_params_changed(self.ctx, changed)
             except Exception as e:

@@ -23,6 +23,13 @@ start; a bad value changes nothing and the reply names the parameter and
 the reason.  After a good set the runtime calls the service's
 ``on_params_changed(name)``, for services that build state from a
 parameter when they start (the arbiters' caps).
+
+A parameter whose field says ``json_schema_extra={"run_time": "lower_only"}``
+(the arbiters' ``caps``) can only be lowered at run time: a number no higher
+than its start value, a mapping with no entry its start value lacks and
+none above its start value (see :func:`check_lower_only`).  The start value
+is the one the service had when the first run-time request reached it
+(parameters change at run time only through requests).
 """
 from __future__ import annotations
 
@@ -176,9 +183,50 @@ def get_param(p: BaseModel, service: str, name: str) -> Any:
     return wire_value(value[sub])
 
 
-def set_param(p: BaseModel, service: str, name: str, value: Any) -> str:
+LOWER_ONLY = "lower_only"
+
+
+def lower_only(Params: type[BaseModel], head: str) -> bool:
+    """Can parameter ``head`` only be lowered at run time (its field's ``run_time`` is ``lower_only``)?"""
+    extra = Params.model_fields[head].json_schema_extra
+    return isinstance(extra, dict) and extra.get("run_time") == LOWER_ONLY
+
+
+def _as_plain(value: Any) -> Any:
+    return value.model_dump() if isinstance(value, BaseModel) else value
+
+
+def check_lower_only(service: str, head: str, new: Any, start: Any) -> None:
+    """Refuse (:class:`ParamError`) a run-time value of a lower-only parameter
+    that is above its start value: a higher number, or a mapping with a new
+    entry or an entry above its start value."""
+    new, start = _as_plain(new), _as_plain(start)
+    why = f"{head} can only be lowered at run time, never above its start value"
+    if isinstance(new, Mapping) and isinstance(start, Mapping):
+        for k, v in new.items():
+            if k not in start:
+                known = ", ".join(map(str, start)) or "none"
+                raise ParamError(f"{service}: {head}.{k} refused: {k!r} is not an entry at start ({known}); "
+                                 f"no entry can be added: {why}")
+            if _above(v, start[k]):
+                raise ParamError(f"{service}: {head}.{k} = {v!r} refused: above its start value {start[k]!r}; {why}")
+        return
+    if _above(new, start):
+        raise ParamError(f"{service}: {head} = {new!r} refused: above its start value {start!r}; {why}")
+
+
+def _above(v: Any, start: Any) -> bool:
+    if isinstance(v, bool) or isinstance(start, bool):
+        return bool(v) and not bool(start)
+    if isinstance(v, (int, float)) and isinstance(start, (int, float)):
+        return v > start + 1e-12
+    return v != start  # not a number: only the start value itself
+
+
+def set_param(p: BaseModel, service: str, name: str, value: Any, start: BaseModel | None = None) -> str:
     """Validate and assign; returns the top-level parameter changed.  A value
-    the model refuses raises :class:`ParamError` and changes nothing.
+    the model refuses raises :class:`ParamError` and changes nothing; so does
+    one above its ``start`` value for a lower-only parameter (:func:`lower_only`).
 
     A string value is first tried as JSON (so ``"0.5"`` or ``'{"a": 1}'``
     work for a number or a mapping), then as the string itself."""
@@ -199,6 +247,8 @@ def set_param(p: BaseModel, service: str, name: str, value: Any) -> str:
         except ValidationError as e:
             first = first or ParamError(f"{service}: bad value for parameter {name!r}: {_reason(e)}")
             continue
+        if start is not None and lower_only(type(p), head):
+            check_lower_only(service, head, getattr(trial, head), getattr(start, head))
         setattr(p, head, new)
         return head
     assert first is not None
@@ -209,10 +259,13 @@ def handle_request(service, req) -> tuple[dict[str, Any], str | None]:
     """Answer a ParamRequest for ``service``: the ParamReply's fields and the
     parameter that changed (None if nothing did)."""
     base = dict(request_seq=req.seq, requester=req.sender, name=req.name)
+    start = service.__dict__.get("_start_params")
+    if start is None:  # the first request: the parameters are still the start ones
+        start = service.__dict__["_start_params"] = service.p.model_copy(deep=True)
     try:
         if req.op == "get":
             return dict(base, value=get_param(service.p, req.service, req.name), ok=True), None
-        changed = set_param(service.p, req.service, req.name, req.value)
+        changed = set_param(service.p, req.service, req.name, req.value, start=start)
         return dict(base, value=get_param(service.p, req.service, req.name), ok=True), changed
     except ParamError as e:
         return dict(base, ok=False, error=str(e)), None

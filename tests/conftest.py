@@ -1,9 +1,32 @@
-"""Test configuration: Hypothesis runs derandomized, so CI is repeatable
-(set HYPOTHESIS_PROFILE=explore to search with fresh random examples)."""
-import os
+"""Test configuration.
 
+* Each test is marked by the folder it lives in: ``unit`` (tests/unit: pure
+  and in-process, seconds), ``integration`` (tests/integration: processes,
+  Zenoh sessions and routers, the CLI, whole trials) or ``system``
+  (tests/system: Docker, systemd, network namespaces, long real-time runs
+  with faults), so ``uv run pytest -m unit`` runs the fast ones.
+* Hypothesis runs derandomized, so CI is repeatable (set
+  HYPOTHESIS_PROFILE=explore to search with fresh random examples).
+"""
+import os
+import pathlib
+
+import pytest
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.register_profile("explore", derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+TESTS = pathlib.Path(__file__).resolve().parent
+LEVELS = ("unit", "integration", "system")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        try:
+            level = pathlib.Path(str(item.path)).resolve().relative_to(TESTS).parts[0]
+        except ValueError:
+            continue
+        if level in LEVELS:
+            item.add_marker(getattr(pytest.mark, level))

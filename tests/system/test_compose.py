@@ -13,8 +13,8 @@ import subprocess
 import uuid
 
 import pytest
+from tests.support.paths import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IMAGE = os.environ.get("QNAV_IMAGE", "qnav:latest")
 
 

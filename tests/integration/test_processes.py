@@ -1,4 +1,5 @@
-"""Processes: qnav up stops everything on Ctrl-C, services report status."""
+"""Processes: qnav up stops everything on Ctrl-C, services report status and liveliness
+(qnav swap in a running qnav up: tests/system/test_realtime_faults.py)."""
 from __future__ import annotations
 
 import os
@@ -11,57 +12,43 @@ import pytest
 from schemas import keys
 from schemas.messages import ServiceStatus
 from services.runtime.bus import ZenohBus
-from services.launch.supervisor import Supervisor, qnav_cmd
-from services.launch.supervisor import free_port, wait_port
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLASS1 = os.path.join(ROOT, "sim", "scenarios", "class1_single.yaml")
-
-
-def _descendants(pid: int) -> set[int]:
-    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True).stdout
-    children: dict[int, list[int]] = {}
-    for line in out.split("\n"):
-        if line.strip():
-            p, pp = map(int, line.split())
-            children.setdefault(pp, []).append(p)
-    seen, todo = set(), [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            if c not in seen:
-                seen.add(c)
-                todo.append(c)
-    return seen
-
-
-def _running(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            return "zombie" not in f.read().lower()
-    except OSError:
-        return False
+from services.launch import registry
+from services.launch.supervisor import Supervisor, free_port, qnav_cmd, wait_port
+from tests.support.paths import CLASS1, ROOT
+from tests.support.procs import descendants, running
+from tests.support.zenoh import Alive
 
 
 @pytest.mark.timeout(90)
 def test_qnav_up_stops_every_process_on_ctrl_c():
-    proc = subprocess.Popen(qnav_cmd("up", CLASS1), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True)
+    port = free_port()
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port)), cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    bus = None
     try:
         end = time.monotonic() + 30
         kids: set[int] = set()
         while time.monotonic() < end:
-            kids = _descendants(proc.pid)
-            if len(kids) >= 8:  # router, simulator and six services
+            kids = descendants(proc.pid)
+            if len(kids) >= 8:  # router, simulator and the services
                 break
             time.sleep(0.2)
         assert len(kids) >= 8, kids
-        time.sleep(2.0)
+        # Ctrl-C once every service is up (alive on the bus), not in the middle of starting
+        wait_port(port)
+        bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])
+        Alive(bus).wait_up(*registry.DEFAULT_SERVICES, timeout=60)
+        kids = descendants(proc.pid)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=30)
-        time.sleep(0.5)
-        alive = [k for k in kids if _running(k)]
+        alive: list[int] = []
+        end = time.monotonic() + 10  # the last children may take a moment to be reaped
+        while time.monotonic() < end and (alive := [k for k in kids if running(k)]):
+            time.sleep(0.05)
         assert alive == [], f"left behind: {alive}"
     finally:
+        if bus is not None:
+            bus.close()
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
@@ -135,29 +122,3 @@ def test_a_frozen_service_is_noticed_within_its_lease():
         if bus is not None:
             bus.close()
         sup.stop_all()
-
-
-@pytest.mark.timeout(150)
-def test_qnav_swap_replaces_a_service_of_a_running_qnav_up(tmp_path):
-    port = free_port()
-    out = tmp_path / "run"
-    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(out)), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        time.sleep(8.0)  # the scan is over, the robot is under way
-        sw = subprocess.run(qnav_cmd("swap", "target_tracker", "--connect", f"tcp/127.0.0.1:{port}"),
-                            capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert sw.returncode == 0, sw.stderr
-        old_pid, new_pid = [int(w) for w in sw.stdout.split() if w.isdigit()]
-        assert old_pid != new_pid
-        assert not _running(old_pid), "the old process was not stopped"
-        assert _running(new_pid)
-        bad = subprocess.run(qnav_cmd("swap", "nobody", "--connect", f"tcp/127.0.0.1:{port}"),
-                             capture_output=True, text=True, timeout=60, cwd=ROOT)
-        assert bad.returncode == 1 and "nobody" in bad.stderr
-        stdout, _ = proc.communicate(timeout=120)
-        assert proc.returncode == 0 and "reached the target" in stdout
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()

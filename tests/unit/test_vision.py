@@ -216,7 +216,7 @@ def test_no_false_ids_over_random_frames():
 
 def test_no_false_ids_under_harsh_conditions():
     # a worse camera: more noise and blur, dim light
-    from services.vision import bench
+    from services.lab import bench_vision as bench
     cam = Camera(noise_sigma=7.0, blur_sigma=(0.9, 1.4))
     rng = np.random.default_rng(99)
     K = cam.intrinsics

@@ -4,11 +4,11 @@ control lets only a command's owner publish it (the Coordinator its
 decisions), on one router and across the robot/off-board link.
 
 Routers run as `qnav router` processes; the clients are ZenohBus sessions of
-this process, each closed on every path."""
+this process, each closed on every path.  The access-control rules themselves:
+tests/unit/test_security_acl.py."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import threading
@@ -21,16 +21,12 @@ from schemas.messages import Decision, MotionCommand
 from services.runtime import security
 from services.runtime.bus import ZenohBus
 from services.launch.supervisor import Supervisor, free_port
+from tests.support.certs import make_certs
+from tests.support.paths import ROOT
+from tests.support.wait import wait_until
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MAKE_CERTS = os.path.join(ROOT, "deploy", "make-certs.sh")
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="deploy/make-certs.sh needs openssl")
-
-
-def make_certs(dest: str, *names: str) -> str:
-    subprocess.run(["bash", MAKE_CERTS, dest, *names], check=True, capture_output=True, timeout=60)
-    return dest
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +136,10 @@ def test_only_the_owner_of_a_command_may_publish_it(tls, sup):
             intruder.publish(cmd_vel, forged_vel)
             coordinator.publish(cmd_vel, forged_vel)  # the Coordinator does not drive the base itself
             time.sleep(0.05)
-        time.sleep(1.0)
+        # a session's samples keep their order: once a later allowed one from each forger is through,
+        # a forged one that got past the router would have arrived before it
+        _publish_until_seen(intruder, snap_req, b'{"probe": 4}', sink)
+        _publish_until_seen(coordinator, decision, _decision("coordinator", seq=1), sink)
         assert forged not in sink.payloads(decision)
         assert forged_vel not in sink.payloads(cmd_vel)
         assert sink.payloads(decision) == [p for p in sink.payloads(decision) if b'"coordinator"' in p]
@@ -186,28 +185,17 @@ def test_nothing_off_board_may_command_the_robot(tls, sup):
         for _ in range(10):
             fake.publish(decision, forged)
             time.sleep(0.05)
-        time.sleep(1.0)
+        # samples keep their order: once a later allowed one is through on both sides, the forged ones are too
+        marker = b'{"probe": 5}'
+        _publish_until_seen(fake, keys.key("r1", "coordinator", "status"), marker, on_sink)
+        wait_until(lambda: marker in off_sink.payloads(keys.key("r1", "coordinator", "status")), 8.0,
+                   "the marker reaching the off-board side")
         assert forged in off_sink.payloads(decision), "the off-board router accepts its own Coordinator identity"
         assert forged not in on_sink.payloads(decision), "the robot's router must refuse commands from off-board"
     finally:
         for b in buses:
             b.close()
     assert sup.poll() == {}
-
-
-def test_access_control_covers_every_topic_and_names_the_commands():
-    acl = security.access_control(trust=["robot-router"])
-    rules = {r["id"]: r for r in acl["rules"]}
-    published = set(rules["publish"]["key_exprs"])
-    cmds = security.command_keyexprs()
-    assert acl["default_permission"] == "deny"
-    assert not published & set(cmds)
-    assert len(published) + len(cmds) == len(keys.TOPICS)
-    assert cmds["qnav/*/coordinator/decision"] == "coordinator"
-    for owner in set(cmds.values()):
-        assert {"id": owner, "cert_common_names": [owner]} in acl["subjects"]
-    with pytest.raises(ValueError, match="trusted identity"):
-        security.access_control(trust=["bad name"])
 
 
 def test_bad_tls_settings_name_what_is_wrong(tls, tmp_path, monkeypatch):

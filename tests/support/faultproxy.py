@@ -1,6 +1,6 @@
 """A fault-injecting TCP proxy: delay and loss on a TCP link, for tests.
 
-    python tests/faultproxy.py --listen 127.0.0.1:17447 --upstream 10.77.0.1:7447 --delay 0.1 --loss 0.1
+    python tests/support/faultproxy.py --listen 127.0.0.1:17447 --upstream 10.77.0.1:7447 --delay 0.1 --loss 0.1
 
 Every connection accepted on ``--listen`` is joined to a new connection to
 ``--upstream``; both directions pass through the same fault model.  (tc's

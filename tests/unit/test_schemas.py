@@ -11,8 +11,7 @@ from schemas import keys
 from schemas.export import schemas
 from schemas.fuzzy import ALPHA_LEVELS, FuzzyMsg
 from schemas.messages import MODELS, Bid, CameraFrameHeader, Look, Move, Stop
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from tests.support.paths import ROOT
 
 
 def test_committed_json_schemas_are_current():

@@ -9,7 +9,7 @@ Visual Memory); the off-board namespace runs its router
 Manager, Target Tracker, Risk Manager, Rescuer).  Everything runs in real
 time as separate processes, as deployed.
 
-* With 100 ms one-way delay and 10 % loss (tests/faultproxy.py between the
+* With 100 ms one-way delay and 10 % loss (tests/support/faultproxy.py between the
   routers: tc netem is missing here) a class-3 trial still reaches the target.
 * When the link is cut for 3 s (``ip link set ... down``) the robot stops
   (the Navigation system's bids lapse, the Pilot stops commanding and the
@@ -25,7 +25,7 @@ runs: the robot circled an obstacle for the whole cut).  This test fails if
 the robot keeps moving through the cut.
 
 Needs root and ``ip netns``; skipped otherwise.  Run alone with
-``uv run pytest tests/test_link_faults.py -m link_faults -s`` (``-s`` prints
+``uv run pytest tests/system/test_link_faults.py -m link_faults -s`` (``-s`` prints
 the measured figures).
 """
 from __future__ import annotations
@@ -41,10 +41,10 @@ import time
 import pytest
 
 from services.launch.supervisor import Supervisor, qnav_cmd
+from tests.support.paths import ROOT
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENARIO = os.path.join(ROOT, "sim", "scenarios", "class3_landmarks.yaml")
-PROXY = os.path.join(ROOT, "tests", "faultproxy.py")
+PROXY = os.path.join(ROOT, "tests", "support", "faultproxy.py")
 ROBOT_CONF = os.path.join(ROOT, "deploy", "robot", "router.json5")
 OFFBOARD_CONF = os.path.join(ROOT, "deploy", "offboard", "router.json5")
 ONBOARD = ("coordinator", "pilot", "vision", "visual_memory")
@@ -201,6 +201,15 @@ class Split:
     def tap(self, name: str, keyexpr: str):
         return self.start(self.robot_ns, name, ["tap", keyexpr, "--json", "--connect", LOCAL], identity="operator")
 
+    def wait_tapping(self, name: str, timeout: float = 30.0) -> None:
+        """Until the tap ``name`` has subscribed (it says so on stderr, in its log)."""
+        end = time.monotonic() + timeout
+        while "qnav tap: " not in self.log_tail(name, 100_000):
+            self.assert_running(name)
+            if time.monotonic() > end:
+                raise AssertionError(f"{name} did not subscribe within {timeout} s: {self.log_tail(name)}")
+            time.sleep(0.05)
+
     def tapped(self, name: str) -> list[dict]:
         out = []
         path = os.path.join(self.logs, f"{name}.log")
@@ -283,7 +292,8 @@ def test_cut_link_stops_the_robot_and_it_resumes_when_the_link_returns(tmp_path)
         split.start_system(start=0)
         split.tap("tap-odom", "qnav/r1/base/odom")
         split.tap("tap-decision", "qnav/r1/coordinator/decision")
-        time.sleep(1.0)
+        split.wait_tapping("tap-odom")
+        split.wait_tapping("tap-decision")
         split.start_sim()
         # cut once the robot has been driving under the Navigation system for a second
         end = time.monotonic() + 60

@@ -1,4 +1,5 @@
-"""The agents' logic, with no transport: bidding functions and behaviours."""
+"""The agents' logic, with no transport: bidding functions and behaviours
+(each service driven by services/runtime/testing.py's Harness)."""
 from __future__ import annotations
 
 import math
@@ -18,35 +19,8 @@ from services.target_tracker import TargetTracker
 from services.visual_memory import VisualMemory
 from services.map_manager.topo import diverting_target
 from services.map_manager.triangulation import Triangulation
-from tests.test_diverting import FIG11, FIG11_REGIONS
-
-
-class Ctx:
-    """A bare context that records what a service publishes."""
-
-    def __init__(self, name="x"):
-        import numpy as np
-
-        self.name, self.robot, self.now, self.tick = name, "r1", 0.0, None
-        self.rng = np.random.default_rng(0)
-        self.out = []
-        self.rejected = []
-        import logging
-
-        self.log = logging.getLogger("test")
-
-    def publish(self, topic, model, payload=None, **fields):
-        msg = model(stamp=self.now, sender=self.name, **fields)
-        self.out.append((topic, msg))
-        return msg
-
-    def reject(self, *a):
-        self.rejected.append(a)
-
-    def take(self, topic):
-        got = [m for t, m in self.out if t == topic]
-        self.out = [(t, m) for t, m in self.out if t != topic]
-        return got
+from services.runtime.testing import Harness
+from tests.support.figures import FIG11, FIG11_REGIONS
 
 
 def sighting(code, d, h, spread_d=0.05, spread_h=0.02, source="vision"):
@@ -70,65 +44,65 @@ def test_target_tracker_bids_follow_equations_6_to_8():
 
 
 def test_target_tracker_in_view_then_remembered_then_lost():
-    ctx = Ctx("target_tracker")
     tt = TargetTracker({"location_timeout_s": 1.0, "beta": 1.0})  # eq. (6) with beta 1: eps itself
+    h = Harness(tt)
     kappa1 = tt.p.kappa1
-    tt.on_message(ctx, "rescuer/target", "rescuer",
-                  TargetAnnouncement(stamp=0, sender="rescuer", target=LandmarkTarget(code=7), goal=7), None)
-    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(7, 3.0, 0.4),)), None)
-    tt.on_tick(ctx)
-    st = ctx.take("tracking")[-1]
+    h.deliver("rescuer/target", "rescuer",
+              TargetAnnouncement(stamp=0, sender="rescuer", target=LandmarkTarget(code=7), goal=7))
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(7, 3.0, 0.4),)))
+    h.tick()
+    st = h.take("tracking")[-1]
     assert st.imprecision == 0.0 and st.heading == pytest.approx(0.4)
-    bids = ctx.take("nav_bid")
+    bids = h.take("nav_bid")
     move = [b for b in bids if b.resource == "motion"][0]
     assert move.value == pytest.approx(kappa1) and move.action.direction == pytest.approx(0.4)
     # later, only the memory knows it: eps is its heading's 70% cut
-    ctx.now = 0.5
-    tt.on_message(ctx, "visual_memory/sightings", "visual_memory",
-                  Sightings(stamp=0.5, sender="visual_memory", sightings=(sighting(7, 2.9, 0.5, spread_h=0.5, source="memory"),)), None)
-    tt.on_tick(ctx)
-    st = ctx.take("tracking")[-1]
+    h.now = 0.5
+    h.deliver("visual_memory/sightings", "visual_memory",
+              Sightings(stamp=0.5, sender="visual_memory", sightings=(sighting(7, 2.9, 0.5, spread_h=0.5, source="memory"),)))
+    h.tick()
+    st = h.take("tracking")[-1]
     assert st.imprecision == pytest.approx(2 * 0.5 * 0.3 / (2 * math.pi), rel=1e-3)
-    assert [b for b in ctx.take("nav_bid") if b.resource == "motion"][0].value < kappa1
-    ctx.now = 2.0  # nothing for longer than the time limit
-    tt.on_tick(ctx)
-    assert ctx.take("tracking")[-1].imprecision == 1.0
-    assert not [b for b in ctx.take("nav_bid") if b.resource == "motion"]
+    assert [b for b in h.take("nav_bid") if b.resource == "motion"][0].value < kappa1
+    h.now = 2.0  # nothing for longer than the time limit
+    h.tick()
+    assert h.take("tracking")[-1].imprecision == 1.0
+    assert not [b for b in h.take("nav_bid") if b.resource == "motion"]
 
 
 def test_target_tracker_at_target_and_edge_crossing():
-    ctx = Ctx("target_tracker")
     tt = TargetTracker({"target": 7, "delta": 1.2, "phi": 0.5})
+    h = Harness(tt)
     near = sighting(7, 0.55, 0.0, spread_d=0.1)  # 0.5-cut upper bound 0.6 < 1.2*0.5 + 0.15
-    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(near,)), None)
-    tt.on_tick(ctx)
-    assert ctx.take("tracking")[-1].at_target
-    assert any(b.action.kind == "stop" for b in ctx.take("nav_bid"))
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(near,)))
+    h.tick()
+    assert h.take("tracking")[-1].at_target
+    assert any(b.action.kind == "stop" for b in h.take("nav_bid"))
     # an edge: left landmark 1 ahead-left, right landmark 2 ahead-right: not crossed yet
-    tt.on_message(ctx, "rescuer/target", "rescuer", TargetAnnouncement(
-        stamp=0, sender="rescuer", target={"kind": "edge", "left": 1, "right": 2}, goal=7), None)
+    h.deliver("rescuer/target", "rescuer", TargetAnnouncement(
+        stamp=0, sender="rescuer", target={"kind": "edge", "left": 1, "right": 2}, goal=7))
     view = (sighting(1, 2.0, 0.5), sighting(2, 2.0, -0.5))
-    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view), None)
-    tt.on_tick(ctx)
-    st = ctx.take("tracking")[-1]
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view))
+    h.tick()
+    st = h.take("tracking")[-1]
     assert not st.at_target and st.heading == pytest.approx(0.0, abs=1e-9)
     # past the edge the landmarks are behind: the robot is left of the line 1 -> 2
     view = (sighting(1, 2.0, 2.6), sighting(2, 2.0, -2.6))
-    tt.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view), None)
-    tt.on_tick(ctx)
-    assert ctx.take("tracking")[-1].at_target
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view))
+    h.tick()
+    assert h.take("tracking")[-1].at_target
 
 
 # ------------------------------------------------------------ Visual Memory
 def test_visual_memory_keeps_a_landmark_out_of_view_until_too_imprecise():
-    ctx = Ctx("visual_memory")
     vm = VisualMemory({"forget_imprecision": 0.3})
-    vm.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+    h = Harness(vm)
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
     alive, imps = 0, []
     for k in range(400):  # the camera looks away; the robot turns on the spot
-        vm.on_message(ctx, "base/odom", "base", odom(dyaw=0.05, s=(0.002, 0.002, 0.004)), None)
-        vm.on_tick(ctx)
-        out = ctx.take("sightings")[-1].sightings
+        h.deliver("base/odom", "base", odom(dyaw=0.05, s=(0.002, 0.002, 0.004)))
+        h.tick()
+        out = h.take("sightings")[-1].sightings
         if not out:
             break
         alive += 1
@@ -138,20 +112,21 @@ def test_visual_memory_keeps_a_landmark_out_of_view_until_too_imprecise():
     assert imps == sorted(imps) and imps[-1] <= 0.3
     # the heading follows the turn: 0.05 rad a step to the right
     vm2 = VisualMemory()
-    vm2.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+    h2 = Harness(vm2)
+    h2.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
     for _ in range(4):
-        vm2.on_message(ctx, "base/odom", "base", odom(dyaw=0.05), None)
-    d, h = vm2.landmarks[4].polar()
-    assert h.mid == pytest.approx(-0.2, abs=1e-6) and d.mid == pytest.approx(2.0, abs=1e-6)
+        h2.deliver("base/odom", "base", odom(dyaw=0.05))
+    d, hd = vm2.landmarks[4].polar()
+    assert hd.mid == pytest.approx(-0.2, abs=1e-6) and d.mid == pytest.approx(2.0, abs=1e-6)
 
 
 def test_visual_memory_imprecision_grows_faster_when_turning():
     def after(dx, dyaw, s):
-        ctx = Ctx("visual_memory")
         vm = VisualMemory()
-        vm.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)), None)
+        h = Harness(vm)
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
         for _ in range(20):
-            vm.on_message(ctx, "base/odom", "base", odom(dx=dx, dyaw=dyaw, s=s), None)
+            h.deliver("base/odom", "base", odom(dx=dx, dyaw=dyaw, s=s))
         return imprecision(*vm.landmarks[4].polar())
     straight = after(0.02, 0.0, (0.001, 0.0005, 0.0005))
     turning = after(0.0, 0.05, (0.0005, 0.0005, 0.004))
@@ -159,12 +134,12 @@ def test_visual_memory_imprecision_grows_faster_when_turning():
 
 
 def test_visual_memory_remembers_bumps_once():
-    ctx = Ctx("visual_memory")
     vm = VisualMemory()
+    h = Harness(vm)
     for _ in range(5):
-        vm.on_message(ctx, "base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.1), None)
-    vm.on_tick(ctx)
-    assert len(ctx.take("obstacles")[-1].points) == 1
+        h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.1))
+    h.tick()
+    assert len(h.take("obstacles")[-1].points) == 1
 
 
 # ------------------------------------------------------------ Risk Manager
@@ -196,22 +171,23 @@ def test_grown_obstacle_is_passed_tangentially():
 
 
 def test_pilot_bids_to_avoid_below_one_and_nothing_when_safe():
-    ctx = Ctx("pilot")
     p = Pilot()
+    h = Harness(p)
     nav = Decision(stamp=0, sender="communicator", resource="motion", winner="target_tracker",
                    origin="target_tracker", action=Move(direction=0.0), value=0.7)
-    p.on_message(ctx, "communicator/decision", "communicator", nav, None)
-    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 0.0),)), None)
-    p.on_tick(ctx)
-    motion = [b for b in ctx.take("bid") if b.resource == "motion"]
+    h.deliver("communicator/decision", "communicator", nav)
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 0.0),)))
+    h.tick()
+    motion = [b for b in h.take("bid") if b.resource == "motion"]
     assert motion and motion[0].value == pytest.approx(0.95) and motion[0].value < 1.0
     assert abs(motion[0].action.direction) > 0.3
     # the landmark to the side: safe, no motion bid
     p2 = Pilot()
-    p2.on_message(ctx, "communicator/decision", "communicator", nav, None)
-    p2.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 1.5),)), None)
-    p2.on_tick(ctx)
-    assert not [b for b in ctx.take("bid") if b.resource == "motion"]
+    h2 = Harness(p2)
+    h2.deliver("communicator/decision", "communicator", nav)
+    h2.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(3, 0.9, 1.5),)))
+    h2.tick()
+    assert not [b for b in h2.take("bid") if b.resource == "motion"]
 
 
 def test_linear_obstacle_from_a_series_of_bumps_between_two_landmarks():
@@ -237,72 +213,72 @@ def _status(target, imp, at=False):
 
 
 def test_rescuer_scans_first_then_announces_the_target():
-    ctx = Ctx("rescuer")
     r = Rescuer({"target": 7, "scan_dwell_s": 0.5, "scan_pans_deg": (0, 90, -90)})
+    h = Harness(r)
     omega = r.p.omega
     pans = []
-    while ctx.now < 2.0:
-        r.on_tick(ctx)
-        bids = ctx.take("nav_bid")
-        assert not ctx.take("target") or ctx.now >= 1.5
+    while h.now < 2.0:
+        h.tick()
+        bids = h.take("nav_bid")
+        assert not h.take("target") or h.now >= 1.5
         pans += [b.action.pan for b in bids if b.resource == "camera"]
         assert all(b.value == pytest.approx(omega) for b in bids)
         assert all(b.action.kind == "stop" for b in bids if b.resource == "motion")
-        ctx.now += 0.1
+        h.advance(0.1)
     assert sorted(set(round(p, 3) for p in pans)) == sorted({0.0, round(math.pi / 2, 3), round(-math.pi / 2, 3)})
     assert r.current == LandmarkTarget(code=7) and r.state == "navigate"
 
 
 def test_rescuer_diverting_targets_direction_device_and_turn_around():
-    ctx = Ctx("rescuer")
     r = Rescuer({"target": 7})
+    h = Harness(r)
     r.state = "navigate"
     r.current = LandmarkTarget(code=7)
     from schemas.messages import BlockedEdge
 
-    r.on_message(ctx, "pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2), None)
-    req = ctx.take("map_request")[-1]
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    req = h.take("map_request")[-1]
     assert req.kind == "diverting_target" and req.target == 7
-    r.on_message(ctx, "map_manager/reply", "map_manager", MapReply(
+    h.deliver("map_manager/reply", "map_manager", MapReply(
         stamp=0, sender="map_manager", request_id=req.request_id, requester="rescuer", kind="diverting_target",
-        diverting=DivertingTarget(kind="direction", heading=1.0)), None)
-    ann = ctx.take("target")[-1]
+        diverting=DivertingTarget(kind="direction", heading=1.0)))
+    ann = h.take("target")[-1]
     assert ann.target == LandmarkTarget(code=NONEXISTENT) and ann.diverting == 1
-    r.on_tick(ctx)
-    move = [b for b in ctx.take("nav_bid") if b.resource == "motion"][0]
+    h.tick()
+    move = [b for b in h.take("nav_bid") if b.resource == "motion"][0]
     assert move.action.direction == pytest.approx(1.0)
     # the phantom target cannot be located: imprecision 1 wakes the Rescuer, which asks again
-    ctx.now = r.p.direction_time_s + 0.1
-    r.on_tick(ctx)
+    h.now = r.p.direction_time_s + 0.1
+    h.tick()
     for _ in range(15):
-        r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=NONEXISTENT), 1.0), None)
-        ctx.now += 0.1
-        r.on_tick(ctx)
-    req2 = ctx.take("map_request")[-1]
+        h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=NONEXISTENT), 1.0))
+        h.advance(0.1)
+        h.tick()
+    req2 = h.take("map_request")[-1]
     assert req2.target == 7
     # no diverting target: turn around by pi +- pi/6
-    r.on_message(ctx, "map_manager/reply", "map_manager", MapReply(
+    h.deliver("map_manager/reply", "map_manager", MapReply(
         stamp=0, sender="map_manager", request_id=req2.request_id, requester="rescuer", kind="diverting_target",
-        diverting=DivertingTarget(kind="none", reason="no map")), None)
+        diverting=DivertingTarget(kind="none", reason="no map")))
     assert r.state == "turn"
     assert abs(abs(r.turn_goal - r.yaw) - math.pi) <= math.pi / 6 + 1e-9 or \
         abs(abs(r.turn_goal - r.yaw) - math.pi) >= 2 * math.pi - math.pi / 6 - 1e-9
 
 
 def test_rescuer_stops_and_scans_when_the_target_is_lost():
-    ctx = Ctx("rescuer")
     r = Rescuer({"target": 7, "lost_hold_s": 0.3})
+    h = Harness(r)
     r.state, r.current = "navigate", LandmarkTarget(code=7)
     for _ in range(5):
-        r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.8), None)
-        r.on_tick(ctx)
-        ctx.now += 0.1
+        h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.8))
+        h.tick()
+        h.advance(0.1)
     assert r.state == "scan"
-    r.on_tick(ctx)
-    assert any(b.action.kind == "stop" for b in ctx.take("nav_bid"))
+    h.tick()
+    assert any(b.action.kind == "stop" for b in h.take("nav_bid"))
     # found again during the scan: back to navigating, same target
-    r.on_message(ctx, "target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.0), None)
-    r.on_tick(ctx)
+    h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.0))
+    h.tick()
     assert r.state == "navigate" and r.current == LandmarkTarget(code=7)
 
 
@@ -356,58 +332,58 @@ def test_bump_on_a_map_edge_is_judged_when_it_happens():
 
 
 def test_pilot_reports_a_wall_from_two_bumps_along_an_edge():
-    ctx = Ctx("pilot")
     p = Pilot()
+    h = Harness(p)
     from schemas.messages import MapSnapshot
 
-    p.on_message(ctx, "map_manager/snapshot", "map_manager", MapSnapshot(
+    h.deliver("map_manager/snapshot", "map_manager", MapSnapshot(
         stamp=0, sender="map_manager", regions=((3, 4, 5),), arcs=(), beta_units=(), blocked=(), located=(3, 4, 5),
-        refused=0), None)
-    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(
+        refused=0))
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(
         sighting(3, math.hypot(0.3, 1.0), math.atan2(-1.0, 0.3)), sighting(4, math.hypot(0.3, 1.0), math.atan2(1.0, 0.3)),
-        sighting(5, 2.0, 0.0))), None)
-    p.on_message(ctx, "base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.25, y=-0.25), None)
-    assert ctx.take("blocked_edge") == []
-    ctx.now = 3.0
-    p.on_message(ctx, "vision/sightings", "vision", Sightings(stamp=3, sender="vision", sightings=(
+        sighting(5, 2.0, 0.0))))
+    h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.25, y=-0.25))
+    assert h.take("blocked_edge") == []
+    h.now = 3.0
+    h.deliver("vision/sightings", "vision", Sightings(stamp=3, sender="vision", sightings=(
         sighting(3, math.hypot(0.3, 1.0), math.atan2(-1.0, 0.3)), sighting(4, math.hypot(0.3, 1.0), math.atan2(1.0, 0.3)),
-        sighting(5, 2.0, 0.0))), None)
-    p.on_message(ctx, "base/bumper", "base", BumperContact(stamp=3, sender="base", side="front", x=0.25, y=0.25), None)
-    got = ctx.take("blocked_edge")
+        sighting(5, 2.0, 0.0))))
+    h.deliver("base/bumper", "base", BumperContact(stamp=3, sender="base", side="front", x=0.25, y=0.25))
+    got = h.take("blocked_edge")
     assert [(b.a, b.b) for b in got] == [(3, 4)]
 
 
 def test_rescuer_follows_the_route_and_avoids_what_failed():
     from schemas.messages import BlockedEdge, EdgeTarget
 
-    ctx = Ctx("rescuer")
     r = Rescuer({"target": 7})
+    h = Harness(r)
     r.state, r.current = "navigate", LandmarkTarget(code=7)
-    r.on_message(ctx, "pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2), None)
-    req = ctx.take("map_request")[-1]
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    req = h.take("map_request")[-1]
     assert req.avoid == () and req.toward is None   # a reported wall is the map's to know
-    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)), None)
+    h.deliver("map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)))
     assert r.current == EdgeTarget(left=3, right=4)
     # crossed: linear obstacles are known, so the next diverting target is asked for
-    r.on_message(ctx, "target_tracker/tracking", "target_tracker",
-                 _status(EdgeTarget(left=3, right=4), 0.1).model_copy(update={"at_target": True}), None)
-    r.on_tick(ctx)
-    req = ctx.take("map_request")[-1]
+    h.deliver("target_tracker/tracking", "target_tracker",
+                 _status(EdgeTarget(left=3, right=4), 0.1).model_copy(update={"at_target": True}))
+    h.tick()
+    req = h.take("map_request")[-1]
     # the same edge again (the map has not changed): not taken twice, the goal instead
-    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)), None)
+    h.deliver("map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)))
     assert r.current == LandmarkTarget(code=7) and r.state == "navigate"
     # heading for the goal, the Pilot keeps avoiding: the way towards it is avoided
-    r.on_message(ctx, "target_tracker/tracking", "target_tracker",
-                 _status(LandmarkTarget(code=7), 0.1).model_copy(update={"heading": 0.4}), None)
-    r.ask(ctx)
-    req = ctx.take("map_request")[-1]
+    h.deliver("target_tracker/tracking", "target_tracker",
+                 _status(LandmarkTarget(code=7), 0.1).model_copy(update={"heading": 0.4}))
+    r.ask(h.ctx)
+    req = h.take("map_request")[-1]
     assert req.toward == pytest.approx(0.4)
-    r.on_message(ctx, "map_manager/reply", "map_manager", _reply(req, DivertingTarget(
-        kind="edge", left=5, right=6, avoided=((3, 9),))), None)
+    h.deliver("map_manager/reply", "map_manager", _reply(req, DivertingTarget(
+        kind="edge", left=5, right=6, avoided=((3, 9),))))
     assert r.current == EdgeTarget(left=5, right=6)
     # that edge cannot be crossed either: the next request avoids both
-    r.ask(ctx)
-    req = ctx.take("map_request")[-1]
+    r.ask(h.ctx)
+    req = h.take("map_request")[-1]
     assert set(req.avoid) == {(3, 9), (5, 6)}
 
 
@@ -428,13 +404,13 @@ def test_pilot_never_steers_by_its_own_avoidance_decision():
     """With the Navigation system's direction lapsed, the Pilot's own winning
     avoidance bid must not become the direction it keeps avoiding along (it
     would drive the robot on its own through a link cut)."""
-    ctx = Ctx("pilot")
     p = Pilot()
+    h = Harness(p)
     own = Decision(stamp=0, sender="coordinator", resource="motion", winner="pilot",
                    action=Move(direction=0.5, speed=0.6), value=0.95)
-    p.on_message(ctx, "coordinator/decision", "coordinator", own, None)
+    h.deliver("coordinator/decision", "coordinator", own)
     assert p.desired_direction(0.1) is None
     override = Decision(stamp=0, sender="coordinator", resource="motion", winner="teleop",
                         action=Move(direction=0.3, speed=1.0), value=1.0)
-    p.on_message(ctx, "coordinator/decision", "coordinator", override, None)
+    h.deliver("coordinator/decision", "coordinator", override)
     assert p.desired_direction(0.1) == pytest.approx(0.3)

@@ -1,4 +1,5 @@
-"""qnav ls, tap, hz, record and replay against a real router (and a real service)."""
+"""qnav ls, tap, hz, record, replay and rerun against a real router (and a real service); decoding
+and rendering without a bus: tests/unit/test_tools_render.py."""
 from __future__ import annotations
 
 import json
@@ -11,15 +12,16 @@ import time
 import pytest
 
 from schemas import keys
-from schemas.fuzzy import ALPHA_LEVELS, FuzzyMsg
-from schemas.messages import CameraFrameHeader, MotionCommand, Odometry
+from schemas.messages import Odometry
 from services.runtime.bus import ZenohBus
-from services.launch.supervisor import Supervisor, qnav_cmd
-from services.tools.live import decode_sample, render_fuzzy, render_line
-from services.launch.supervisor import free_port, wait_port
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BAD_BID = b'{"stamp": 0, "sender": "pilot", "bidder": "pilot"}'
+from services.launch.supervisor import Supervisor, free_port, qnav_cmd, wait_port
+from tests.support.paths import ROOT
+from tests.support.samples import BAD_BID
+from tests.support.samples import cmd as _cmd
+from tests.support.samples import frame as _frame
+from tests.support.samples import fuzzy as _fuzzy
+from tests.support.wait import wait_until
+from tests.support.zenoh import wait_matched
 
 
 @pytest.fixture(scope="module")
@@ -48,46 +50,6 @@ def _kill(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-
-
-def _fuzzy(c: float, w: float) -> FuzzyMsg:
-    return FuzzyMsg(lo=tuple(c - w * (1 - a) for a in ALPHA_LEVELS), hi=tuple(c + w * (1 - a) for a in ALPHA_LEVELS))
-
-
-def _frame(robot: str, seq: int, w: int = 8, h: int = 6) -> tuple[str, bytes, bytes]:
-    hdr = CameraFrameHeader(stamp=seq * 0.1, sender="base", seq=seq, width=w, height=h, pan=0.1, tilt=0.0, hfov=0.8)
-    pixels = bytes((seq + i) % 256 for i in range(w * h))
-    return keys.key(robot, "base", "frame"), pixels, hdr.model_dump_json().encode()
-
-
-def _cmd(robot: str, seq: int) -> tuple[str, bytes, None]:
-    m = MotionCommand(stamp=seq * 0.1, sender="pilot", seq=seq, v=0.25, w=-0.5)
-    return keys.key(robot, "pilot", "cmd_vel"), m.model_dump_json().encode(), None
-
-
-# ------------------------------------------------------------- in-process parts
-@pytest.mark.timeout(10)
-def test_decode_and_render_without_a_bus():
-    odo = Odometry(stamp=1.5, sender="base", seq=3, dx=_fuzzy(0.1, 0.02), dy=_fuzzy(0.0, 0.0), dyaw=_fuzzy(0.0, 0.01),
-                   dt=0.05)
-    d = decode_sample("qnav/r1/base/odom", odo.model_dump_json().encode(), None)
-    assert d.ok and d.sender == "base"
-    line = render_line(d, time.time())
-    assert "qnav/r1/base/odom base #3 t=1.500" in line
-    assert "dx=[0.08 (0.1) 0.12]" in line and "dy=0 " in line
-    assert render_fuzzy(_fuzzy(2.0, 0.5)) == "[1.5 (2) 2.5]"
-    bad = decode_sample("qnav/r1/pilot/bid", BAD_BID, None)
-    assert not bad.ok and bad.reason == "missing"
-    assert "REJECTED qnav/r1/pilot/bid from pilot: missing" in render_line(bad, time.time())
-    wrong = decode_sample("qnav/r1/vision/cmd_vel", _cmd("r1", 0)[1], None)
-    assert wrong.reason == "unknown_topic"
-    spoof = decode_sample("qnav/r1/vision/bid", b"{}", None)
-    assert not spoof.ok
-    k, px, hdr = _frame("r1", 1)
-    assert decode_sample(k, px, None).reason == "missing_header"
-    f = decode_sample(k, px, hdr)
-    assert f.ok and "<48 bytes>" in render_line(f, time.time())
-    assert decode_sample("qnav/r1/pilot/cmd_vel", b"not json", None).reason == "json_invalid"
 
 
 # ----------------------------------------------------------------------- ls
@@ -216,16 +178,22 @@ def test_record_then_replay_round_trips_every_message(router, tmp_path):
         else:
             sent.append(_cmd("recbot", i))
     gap = 0.05
-    rec = _popen("record", path, "qnav/recbot/**", "--connect", router)
     bus = ZenohBus(connect=[router])
-    replay = None
+    # a second session sees what the router forwards: every 4-chunk key of recbot (not the recorder's
+    # probe key below), and later what the replay publishes
+    got: list[tuple[float, str, bytes, bytes | None]] = []
+    watch = ZenohBus(connect=[router])
+    watch.subscribe("qnav/recbot/*/*", lambda k, p, a: got.append((time.monotonic(), k, p, a)))
+    rec = replay = None
     try:
+        wait_matched(bus, "qnav/recbot/pilot/cmd_vel")  # only the watch subscribes so far
+        rec = _popen("record", path, "qnav/recbot/**", "--connect", router)
         assert "qnav record:" in rec.stderr.readline()
-        time.sleep(1.0)  # the recorder's subscription reaches the router
+        wait_matched(bus, "qnav/recbot/probe/only/the/recorder")  # the recorder's subscription reached the router
         for k, p, a in sent:
             bus.publish(k, p, a)
             time.sleep(gap)
-        time.sleep(0.5)
+        wait_until(lambda: len(got) >= len(sent), 10, "the router forwarding every message")
         rec.send_signal(signal.SIGINT)
         _, err = rec.communicate(timeout=15)
         assert rec.returncode == 0, err
@@ -256,10 +224,8 @@ def test_record_then_replay_round_trips_every_message(router, tmp_path):
             assert times == sorted(times)
             assert abs((times[-1] - times[0]) / 1e9 - 29 * gap) < 1.0
 
-        # back onto the bus, at twice the speed
-        got: list[tuple[float, str, bytes, bytes | None]] = []
-        bus.subscribe("qnav/recbot/**", lambda k, p, a: got.append((time.monotonic(), k, p, a)))
-        time.sleep(0.5)
+        # back onto the bus, at twice the speed (the watch's subscription is known to the router)
+        got.clear()
         replay = _popen("replay", path, "--connect", router, "--speed", "2")
         _, err = replay.communicate(timeout=30)
         assert replay.returncode == 0, err
@@ -281,7 +247,9 @@ def test_record_then_replay_round_trips_every_message(router, tmp_path):
         assert [(k, p, a) for _, k, p, a in got] == [s for s in sent if s[0].endswith("/base/frame")]
     finally:
         bus.close()
-        _kill(rec)
+        watch.close()
+        if rec is not None:
+            _kill(rec)
         if replay is not None:
             _kill(replay)
 
@@ -310,7 +278,7 @@ def test_the_rerun_bridge_writes_map_camera_and_bids_to_an_rrd_file(router, tmp_
     try:
         while not (line := proc.stderr.readline()).startswith("qnav rerun: qnav/rrbot/**"):
             assert line, "the bridge ended before it subscribed"
-        time.sleep(1.0)
+        wait_matched(bus, "qnav/rrbot/base/odom")  # the bridge's subscription reached the router
 
         def seen(code: int, d: float, h: float, source: str = "vision") -> LandmarkSighting:
             return LandmarkSighting(code=code, distance=_fuzzy(d, 0.3), heading=_fuzzy(h, 0.05), source=source)

@@ -9,21 +9,18 @@ the caps' order: the Pilot's avoidance bid (0.95) is above every navigation
 cap, so near an obstacle the Pilot knows of the Communicator's forwarded bid
 loses.  A control run with the Pilot's avoidance bid set below the selfish cap
 shows the robot then does hit the box.
+
+The Communicator refusing a bid over its cap, on a local bus: tests/unit/test_selfish_cap.py.
 """
 from __future__ import annotations
 
-import logging
-import time
 from collections import Counter
 
 import pytest
 
-from schemas import keys
 from schemas.messages import Bid, Decision, Move, ServiceStatus
 from services.launch import registry
-from services.communicator import Communicator, CommunicatorParams
-from services.runtime.bus import LocalBus
-from services.runtime.node import Node
+from services.communicator import CommunicatorParams
 from services.runtime.service import Service
 from services.launch.trial import run_trial
 
@@ -142,26 +139,3 @@ def test_a_bid_above_the_cap_never_wins_and_is_counted(tmp_path, monkeypatch):
     rec, _, status = _run(tmp_path, monkeypatch, "landmark", agent=Greedy, max_time=8.0)
     assert "selfish" not in rec["winning_bids"]["motion"]
     assert status and status[-1].rejects_by_reason.get("over_cap", 0) >= 50, status[-1]
-
-
-def test_over_cap_bid_is_refused_logged_and_counted_in_the_status(caplog):
-    bus = LocalBus()
-    c = Communicator({"caps": {"target_tracker": 0.8, "selfish": SELFISH_CAP}})
-    node = Node(c, bus, clock="realtime")
-    node.open()
-    st: list[ServiceStatus] = []
-    bus.subscribe("qnav/r1/communicator/status", lambda k, p, a: st.append(ServiceStatus.model_validate_json(p)))
-
-    def bid(value):
-        b = Bid(stamp=time.time(), sender="selfish", bidder="selfish", resource="motion", action=Move(direction=0.0), value=value)
-        bus.publish(keys.key("r1", "selfish", "nav_bid"), b.model_dump_json().encode())
-
-    with caplog.at_level(logging.WARNING):
-        bid(0.95)
-    lines = [r.getMessage() for r in caplog.records if "reason=over_cap" in r.getMessage()]
-    assert len(lines) == 1 and "sender=selfish" in lines[0] and "value=0.95" in lines[0]
-    assert c.arbiter.winner(node.ctx.now, "motion") == (None, 0)
-    bid(SELFISH_CAP)  # at the cap: accepted
-    assert c.arbiter.winner(node.ctx.now, "motion")[0].bid.value == SELFISH_CAP
-    node.publish_status()
-    assert st[-1].rejects == 1 and st[-1].rejects_by_reason == {"over_cap": 1} and st[-1].bids == 1

@@ -1,0 +1,108 @@
+"""services/runtime/testing.py: the harness checks what the node checks."""
+from __future__ import annotations
+
+import pytest
+from pydantic import ValidationError
+
+from schemas.messages import Bid, LandmarkSighting, MapRequest, MapSnapshot, MotionCommand, Move, Sightings
+from services.coordinator import Coordinator
+from services.core.fuzzy import Fuzzy
+from services.map_manager.service import MapManager
+from services.runtime.service import Service, service_rng
+from services.runtime.testing import Harness
+
+
+class Echo(Service):
+    """Publishes one command per tick and rejects bids above 0.9."""
+    name = "pilot"
+    inputs = ("*/bid",)
+    outputs = ("cmd_vel",)
+
+    def on_message(self, ctx, topic, sender, msg, payload):
+        if msg.value > 0.9:
+            ctx.reject(f"qnav/{ctx.robot}/{topic}", sender, "too_high")
+            return False
+        self.last = (topic, sender, msg.value)
+        return True
+
+    def on_tick(self, ctx):
+        ctx.publish("cmd_vel", MotionCommand, v=0.1, w=0.0)
+
+
+def _bid(sender, value):
+    return Bid(stamp=0, sender=sender, bidder=sender, resource="motion", action=Move(direction=0.0), value=value)
+
+
+def test_publications_are_built_like_the_node_builds_them():
+    h = Harness(Echo(), seed=4)
+    h.tick()
+    h.advance(0.25)
+    h.tick()
+    msgs = h.messages("cmd_vel")
+    assert [(m.stamp, m.sender, m.seq) for m in msgs] == [(0.0, "pilot", 0), (0.25, "pilot", 1)]
+    assert h.last("cmd_vel") is msgs[-1] and h.last("status") is None
+    assert h.take("cmd_vel") == msgs and h.take("cmd_vel") == [] and h.messages("cmd_vel") == msgs
+    # the service's own generator, from the seed and the name
+    assert h.ctx.rng.random() == service_rng(4, "pilot").random()
+
+
+def test_undeclared_topics_wrong_models_and_invalid_fields_are_refused():
+    h = Harness(Echo())
+    with pytest.raises(ValueError, match="not among its declared outputs"):
+        h.ctx.publish("decision", MotionCommand, v=0.0, w=0.0)
+    with pytest.raises(TypeError, match="carries MotionCommand"):
+        h.ctx.publish("cmd_vel", Bid, bidder="pilot", resource="motion", action=Move(direction=0.0), value=0.5)
+    with pytest.raises(ValidationError):
+        h.ctx.publish("cmd_vel", MotionCommand, v=99.0, w=0.0)
+
+    class Bad(Service):
+        name = "pilot"
+        outputs = ("status",)
+    with pytest.raises(ValueError, match="runtime's"):
+        Harness(Bad())
+
+
+def test_delivery_follows_the_inputs_and_the_header():
+    h = Harness(Echo())
+    assert h.deliver("teleop/bid", "teleop", _bid("teleop", 0.5)) is True
+    assert h.service.last == ("teleop/bid", "teleop", 0.5)
+    assert h.deliver("teleop/bid", "teleop", _bid("teleop", 0.95)) is False
+    assert [(r.reason, r.sender) for r in h.rejects] == [("too_high", "teleop")]
+    assert h.deliver("teleop/bid", "teleop", _bid("intruder", 0.5)) is False       # the node checks the sender
+    assert h.rejects[-1].reason == "sender_mismatch" and h.service.last[2] == 0.5
+    with pytest.raises(ValueError, match="does not subscribe"):
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision"))
+    with pytest.raises(TypeError, match="carries Bid"):
+        h.deliver("teleop/bid", "teleop", Sightings(stamp=0, sender="teleop"))
+    with pytest.raises(ValueError, match="no topic"):
+        h.deliver("teleop/nothing", "teleop", _bid("teleop", 0.5))
+
+
+def test_lockstep_clock_moves_by_whole_ticks():
+    h = Harness(Echo(), lockstep=True, dt=0.05)
+    assert (h.tick_no, h.now) == (0, 0.0)
+    h.advance(0.1)
+    assert (h.tick_no, h.now) == (2, pytest.approx(0.1))
+    h.tick_no = 7
+    assert h.now == pytest.approx(0.35)
+
+
+def test_queries_and_parameters():
+    h = Harness(MapManager())
+    assert h.query("snapshot") is None                       # no map yet
+    view = tuple(LandmarkSighting(code=c, distance=Fuzzy.around(d, 0.05).to_msg(),
+                                  heading=Fuzzy.around(a, 0.02).to_msg(), source="vision")
+                 for c, d, a in [(1, 2.0, 0.6), (2, 2.5, -0.4), (3, 3.5, 0.2), (4, 1.5, -1.2)])
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view))
+    h.tick()
+    snap = h.query("snapshot")
+    assert isinstance(snap, MapSnapshot) and snap.sender == "map_manager"
+    rep = h.query("map_request", MapRequest(stamp=0, sender="risk_manager", request_id=3, kind="quality", codes=(1, 2, 3)))
+    assert rep.request_id == 3 and rep.requester == "risk_manager" and 0.0 < rep.quality <= 1.0
+    with pytest.raises(ValueError, match="no query"):
+        h.query("nothing")
+    with pytest.raises(TypeError):
+        h.query("snapshot", MapRequest(stamp=0, sender="x", request_id=1, kind="quality"))
+    c = Harness(Coordinator())
+    assert c.set_param("caps.teleop", 0.5) == "caps"
+    assert c.service.arbiter.caps["teleop"] == 0.5            # on_params_changed ran

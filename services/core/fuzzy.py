@@ -142,16 +142,6 @@ class Fuzzy:
         lo, hi = self.cut(alpha)
         return lo - 1e-12 <= x <= hi + 1e-12
 
-    def membership(self, x: float) -> float:
-        """Membership degree of x (piecewise linear between the levels)."""
-        if x < self.lo[0] or x > self.hi[0]:
-            return 0.0
-        if x < self.lo[-1]:
-            return float(np.interp(x, self.lo, LEVELS)) if self.lo[-1] > self.lo[0] else 1.0
-        if x > self.hi[-1]:
-            return float(np.interp(-x, -self.hi, LEVELS)) if self.hi[0] > self.hi[-1] else 1.0
-        return 1.0
-
     # ------------------------------------------------------------- arithmetic
     @staticmethod
     def _lift(x: Number) -> "Fuzzy":
@@ -193,11 +183,6 @@ class Fuzzy:
     def __rtruediv__(self, o: Number) -> "Fuzzy":
         return self._lift(o) * self.reciprocal()
 
-    def scale_spread(self, k: float) -> "Fuzzy":
-        """Widen (k > 1) or sharpen (k < 1) every cut about the core midpoint."""
-        m = self.mid
-        return Fuzzy(m + (self.lo - m) * k, m + (self.hi - m) * k, check=False)
-
     def widen(self, d: float) -> "Fuzzy":
         """Add d to both sides of every cut below the core (d >= 0)."""
         grow = d * (1.0 - LEVELS)
@@ -227,10 +212,6 @@ def normalize_angle(a: Fuzzy) -> Fuzzy:
         lo = np.where(full, c - math.pi, lo)
         hi = np.where(full, c + math.pi, hi)
     return Fuzzy(lo, hi, check=False)
-
-
-def angle_add(a: Fuzzy, b: Number) -> Fuzzy:
-    return normalize_angle(a + b)
 
 
 def angle_width(a: Fuzzy, alpha: float = 0.7) -> float:

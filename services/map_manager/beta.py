@@ -475,10 +475,6 @@ def _imprecision_cut(loc1: np.ndarray, lam: float, beta: float) -> np.ndarray:
     return lam * np.tanh(beta * i_d) + (1.0 - lam) * i_h / TWO_PI
 
 
-def _sort_key(code) -> tuple:
-    return (type(code).__name__, code) if isinstance(code, (int, float, str)) else (type(code).__name__, repr(code))
-
-
 SIGHTED = -1
 UNLOCATED = -2
 

@@ -386,10 +386,6 @@ class Triangulation:
         return int(ids[h]), (t[e], t[(e + 1) % 3])
 
     # ---------------------------------------------------------- optimisation
-    def _col(self, a, b, c) -> float:
-        pa, pb, pc = self.pos[a], self.pos[b], self.pos[c]
-        return float(collinearity(np.array(pa), np.array(pb), np.array(pc)))
-
     def _flip_gain(self, a, b) -> tuple[float, tuple | None]:
         """Gain of flipping edge ab (max Col before - after) and the new diagonal."""
         t1 = self.half.get((a, b))

@@ -514,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("arena_height", _range, "arena height range LO,HI m (default 6,12)"),
             ("starts", _irange, "starts per scenario LO,HI (default 3)"),
             ("start_heading", _range, "start heading range, degrees (default -180,180)"),
-            ("target_scales", _scales, "target label scales drawn from (default 1,2)"),
+            ("target_scales", _scales, "target label scales drawn from (default 2: the paper's double-size target)"),
             ("target_label_z", _range, "target label centre height range, m (default 0.2,1.2)"),
             ("landmarks", _irange, "classes 3-4: landmarks besides the target LO,HI (default 6,14)"),
             ("landmark_scales", _scales, "other landmarks' scales drawn from (default 1,1,1,2)"),

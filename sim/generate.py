@@ -68,7 +68,9 @@ class GenOptions:
     min_start_distance: float = 3.0         # m, start to the target's centre at least
     start_spread: float = 3.0               # m, every start within this of the first one
     min_start_gap: float = 1.0              # m, between two starts
-    target_scales: tuple[float, ...] = (1.0, 2.0)       # drawn uniformly (repeat one to weight it)
+    # the paper's target is the double-size landmark, seen from 8 m (a standard one only from 3 m: a
+    # scale-1 target far off is a search problem the paper's agents do not address); (1.0, 2.0) for both
+    target_scales: tuple[float, ...] = (2.0,)          # drawn uniformly (repeat one to weight it)
     target_label_z: Range = (0.2, 1.2)      # m, height of the target label's centre (never below its half sheet)
     landmarks: tuple[int, int] = (6, 14)    # classes 3-4: landmarks besides the target
     landmark_scales: tuple[float, ...] = (1.0, 1.0, 1.0, 2.0)

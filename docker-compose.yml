@@ -16,16 +16,17 @@
 # routers run the shipped access control (deploy/robot/router.json5,
 # deploy/offboard/router.json5): a container publishes only on keys of its
 # own certificate's name, and only the operator role may teleoperate, set
-# parameters or swap.  The `certs` container makes the CA and one
-# certificate per identity at start (deploy/make-certs.sh) into the `tls`
-# volume, which every other container mounts read-only; it keeps what the
-# volume already holds.  On two machines, copy each side's certificates of
-# one CA into its volume first (deploy/README.md, "Containers on two machines").
+# parameters or swap.  Each router container first makes its side's
+# certificates (deploy/make-certs.sh, one at a time under a lock) into the
+# `tls` volume, which every other container mounts read-only, and keeps
+# what the volume already holds; the others start once their router
+# listens.  On two machines, copy each side's certificates of one CA into
+# its volume first (deploy/README.md, "Containers on two machines").
 x-qnav: &qnav
   image: ${QNAV_IMAGE:-qnav:latest}
   init: true
   stop_grace_period: 10s
-  environment:
+  environment: &env
     OPENBLAS_NUM_THREADS: "1"
     QNAV_LOG: ${QNAV_LOG:-WARNING}
     QNAV_TLS_DIR: /tls
@@ -35,28 +36,37 @@ x-qnav: &qnav
 x-onboard: &onboard
   <<: *qnav
   profiles: [onboard]
-  depends_on: [router]
+  depends_on:
+    router:
+      condition: service_healthy
 
 x-offboard: &offboard
   <<: *qnav
   profiles: [offboard]
-  depends_on: [router-offboard]
+  depends_on:
+    router-offboard:
+      condition: service_healthy
+
+# a router container: its side's certificates first ($CERTS), then `qnav router`; healthy once it listens
+x-router: &router
+  <<: *qnav
+  entrypoint: [bash, -c, 'flock /tls/.lock bash /opt/qnav/deploy/make-certs.sh /tls --san DNS:router
+                          --san DNS:router-offboard $$CERTS >&2 && exec qnav "$$@"', router]
+  volumes:
+    - tls:/tls
+  healthcheck:
+    test: [CMD, grep, -q, ":1D17 00000000:0000 0A", /proc/net/tcp]
+    interval: 1s
+    timeout: 2s
+    retries: 120
 
 services:
-  certs:
-    <<: *qnav
-    profiles: [onboard, offboard]
-    entrypoint: [bash, /opt/qnav/deploy/make-certs.sh]
-    # the routers' certificates name the hosts the other containers reach them by
-    command: [/tls, --san, "DNS:router", --san, "DNS:router-offboard"]
-    volumes:
-      - tls:/tls
   router:
-    <<: *qnav
+    <<: *router
     profiles: [onboard]
-    depends_on:
-      certs:
-        condition: service_completed_successfully
+    environment:
+      <<: *env
+      CERTS: robot-router base coordinator pilot vision visual_memory supervisor teleop operator
     command: [router, --zenoh-config, /opt/qnav/deploy/robot/router.json5, --tls-name, robot-router]
   sim:
     <<: *onboard
@@ -76,11 +86,11 @@ services:
     command: [service, visual_memory, --connect, tls/router:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
 
   router-offboard:
-    <<: *qnav
+    <<: *router
     profiles: [offboard]
-    depends_on:
-      certs:
-        condition: service_completed_successfully
+    environment:
+      <<: *env
+      CERTS: offboard-router communicator map_manager target_tracker risk_manager rescuer teleop operator
     command: [router, --zenoh-config, /opt/qnav/deploy/offboard/router.json5, --tls-name, offboard-router,
               --connect, "${QNAV_ROBOT_ROUTER:-tls/router:7447}"]
   communicator:

@@ -93,9 +93,10 @@ def cmd_param(a) -> int:
     if a.op == "get" and a.value is not None:
         print("qnav param get SERVICE NAME takes no value", file=sys.stderr)
         return 2
-    bus = _operator(a).open("qnav param")
+    opts = _operator(a)
+    bus = opts.open("qnav param")
     try:
-        rep = param_request(bus, a.robot, a.service, a.op, a.name, a.value, timeout=a.timeout)
+        rep = param_request(bus, a.robot, a.service, a.op, a.name, a.value, timeout=a.timeout, sender=opts.identity)
     finally:
         bus.close()
     if a.json:
@@ -145,9 +146,10 @@ def cmd_up(a) -> int:
 def cmd_swap(a) -> int:
     from services.launch.swap import request_swap
 
-    bus = _operator(a).open("qnav swap")
+    opts = _operator(a)
+    bus = opts.open("qnav swap")
     try:
-        rep = request_swap(bus, a.name, robot=a.robot, timeout=a.timeout)
+        rep = request_swap(bus, a.name, robot=a.robot, timeout=a.timeout, sender=opts.identity)
     finally:
         bus.close()
     if rep is None:
@@ -427,11 +429,11 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--tls-dir", help="directory of deploy/make-certs.sh: mutual TLS (default: $QNAV_TLS_DIR)")
     ro.add_argument("--tls-name", help="the certificate (identity) to present (default: $QNAV_TLS_NAME)")
     ro.add_argument("--acl", action="store_true",
-                    help="access control: only the Coordinator's (pilot's, vision's) certificate may publish its "
-                         "commands; needs --tls-dir (see services/runtime/security.py)")
-    ro.add_argument("--trust", action="append", default=None, metavar="NAME",
-                    help="with --acl: accept commands forwarded by this identity (the off-board router trusts "
-                         "robot-router)")
+                    help="access control: a certificate publishes only on keys of its own name, operator actions "
+                         "need the operator role ($QNAV_OPERATORS); needs --tls-dir (see services/runtime/security.py)")
+    ro.add_argument("--trust", action="append", default=None, metavar="NAME[=ID,...]",
+                    help="with --acl: a peer router whose forwarded messages of these identities are accepted "
+                         "(robot-router, offboard-router: their side's; and the operators)")
     ro.add_argument("--print-config", action="store_true", help="print the zenoh configuration and exit")
     ro.set_defaults(func=cmd_router)
 

@@ -152,11 +152,13 @@ def test_only_the_owner_of_a_command_may_publish_it(tls, sup):
 @pytest.mark.timeout(120)
 def test_nothing_off_board_may_command_the_robot(tls, sup):
     """The robot's router listens; the off-board router connects to it over
-    mutual TLS.  The robot's router accepts commands from the on-board owners
-    only (a Coordinator certificate used off-board arrives through the
-    off-board router's link and is refused); the off-board router trusts the
-    robot's, so the agents still hear the decisions."""
-    robot = sup.start_router(name="robot-router", tls_dir=tls, acl=True)
+    mutual TLS.  Each trusts the other only for the other side's identities:
+    the robot's router accepts the off-board agents' messages, but nothing an
+    on-board identity publishes off board (a Coordinator certificate used
+    off board arrives through the off-board router's link and is refused);
+    the off-board router trusts the robot's for the on-board identities, so
+    the agents still hear the decisions."""
+    robot = sup.start_router(name="robot-router", tls_dir=tls, acl=True, trust=["offboard-router"])
     offboard = sup.start_router(name="offboard-router", tls_dir=tls, acl=True, trust=["robot-router"],
                                 connect=[robot])
     buses: list[ZenohBus] = []
@@ -181,17 +183,17 @@ def test_nothing_off_board_may_command_the_robot(tls, sup):
         # a Coordinator certificate off-board: its "decisions" stop at the robot's router
         fake = client(offboard, "coordinator")
         forged = _decision("coordinator", seq=999)
-        _publish_until_seen(fake, keys.key("r1", "coordinator", "status"), b'{"probe": 2}', on_sink)
+        _publish_until_seen(fake, keys.key("r1", "coordinator", "status"), b'{"probe": 2}', off_sink)
         for _ in range(10):
             fake.publish(decision, forged)
             time.sleep(0.05)
-        # samples keep their order: once a later allowed one is through on both sides, the forged ones are too
-        marker = b'{"probe": 5}'
-        _publish_until_seen(fake, keys.key("r1", "coordinator", "status"), marker, on_sink)
-        wait_until(lambda: marker in off_sink.payloads(keys.key("r1", "coordinator", "status")), 8.0,
-                   "the marker reaching the off-board side")
-        assert forged in off_sink.payloads(decision), "the off-board router accepts its own Coordinator identity"
+        wait_until(lambda: forged in off_sink.payloads(decision), 8.0, "the forged decision on the off-board side")
+        # the off-board router forwards in order on its one link: once a later allowed sample is through to the
+        # robot, the robot's router has judged the forged ones
+        _publish_until_seen(off, target, b'{"probe": 5}', on_sink)
         assert forged not in on_sink.payloads(decision), "the robot's router must refuse commands from off-board"
+        assert b'{"probe": 2}' not in on_sink.payloads(keys.key("r1", "coordinator", "status")), (
+            "the robot's router must refuse anything an on-board identity publishes off board")
     finally:
         for b in buses:
             b.close()

@@ -20,14 +20,14 @@ from services.runtime.service import Service
 from services.target_tracker import TargetTracker, TargetTrackerParams
 
 
-def _req(op, service, name, value=None, sender="tester", seq=0):
+def _req(op, service, name, value=None, sender="operator", seq=0):
     return ParamRequest(stamp=0, sender=sender, seq=seq, op=op, service=service, name=name, value=value)
 
 
 class _Client:
     """Publishes parameter requests on a local bus and collects the replies."""
 
-    def __init__(self, bus, robot="r1", sender="tester"):
+    def __init__(self, bus, robot="r1", sender="operator"):  # a set needs the operator role
         self.bus, self.robot, self.sender, self.seq = bus, robot, sender, 0
         self.replies: list[ParamReply] = []
         bus.subscribe(f"qnav/{robot}/*/param_reply", lambda k, p, a: self.replies.append(ParamReply.model_validate_json(p)))
@@ -55,7 +55,7 @@ def test_get_set_over_a_local_bus_and_caps_take_effect(caplog):
     node.open()
     cl = _Client(bus)
     r = cl.ask("get", "coordinator", "caps")
-    assert r.ok and r.requester == "tester" and r.request_seq == 0 and r.sender == "coordinator"
+    assert r.ok and r.requester == "operator" and r.request_seq == 0 and r.sender == "coordinator"
     assert json.loads(r.value) == {"pilot": 0.95, "communicator": 0.9, "teleop": 1.0}
     assert cl.ask("get", "coordinator", "caps.pilot").value == 0.95
     allp = cl.ask("get", "coordinator", "*")
@@ -117,7 +117,7 @@ def test_requests_for_another_service_or_robot_are_not_answered():
     assert _Client(bus).ask("get", "communicator", "caps") is None
     assert _Client(bus, robot="r2").ask("get", "coordinator", "caps") is None
     # a malformed request is dropped and counted like any bad message
-    bus.publish("qnav/r1/tester/param", b'{"stamp": 0, "sender": "tester", "op": "delete"}')
+    bus.publish("qnav/r1/operator/param", b'{"stamp": 0, "sender": "operator", "op": "delete"}')
     assert node.rejects == 1
 
 
@@ -131,7 +131,8 @@ class _Tuner(Service):
             ctx.publish("param", ParamRequest, op="set", service="coordinator", name="caps.teleop", value=0.25)
 
 
-def test_a_set_during_a_lockstep_run_applies_and_does_not_stall_the_clock():
+def test_a_set_during_a_lockstep_run_applies_and_does_not_stall_the_clock(monkeypatch):
+    monkeypatch.setenv("QNAV_OPERATORS", "operator,teleop,tuner")  # the tuner sets parameters: an operator
     bus = LocalBus()
     c = Coordinator()
     replies = []

@@ -10,13 +10,17 @@ from services.runtime import security
 
 
 def test_access_control_covers_every_topic_and_names_the_commands():
+    """Every topic of the contract can be published by some known identity,
+    and a command by its owner only (the full shape: tests/unit/test_identity_acl.py)."""
     acl = security.access_control(trust=["robot-router"])
-    rules = {r["id"]: r for r in acl["rules"]}
-    published = set(rules["publish"]["key_exprs"])
-    cmds = security.command_keyexprs()
     assert acl["default_permission"] == "deny"
-    assert not published & set(cmds)
-    assert len(published) + len(cmds) == len(keys.TOPICS)
+    puts = {cn: set(security.publish_keyexprs(cn, cn in security.DEFAULT_OPERATORS)) for cn in security.KNOWN}
+    cmds = security.command_keyexprs()
+    for path, t in keys.TOPICS.items():  # a topic any service may publish: under the publisher's own name
+        assert any(keys.keyexpr_matches(e, keys.key("r1", cn if t.service == "*" else t.service, t.name))
+                   for cn, ps in puts.items() for e in ps), path
+    for expr, owner in cmds.items():
+        assert [cn for cn, ps in puts.items() if expr in ps] == [owner], expr
     assert cmds["qnav/*/coordinator/decision"] == "coordinator"
     for owner in set(cmds.values()):
         assert {"id": owner, "cert_common_names": [owner]} in acl["subjects"]

@@ -36,9 +36,8 @@ from services.launch.supervisor import Supervisor, qnav_cmd
 from services.runtime import params as P
 from services.runtime.bus import LocalBus, ZenohBus
 from services.runtime.node import Node
-
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-DEPLOY = os.path.join(ROOT, "deploy")
+from tests.support.certs import make_certs
+from tests.support.paths import DEPLOY, ROOT
 
 needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="deploy/make-certs.sh needs openssl")
 
@@ -48,9 +47,7 @@ needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="depl
 def tls(tmp_path_factory) -> str:
     if shutil.which("openssl") is None:
         pytest.skip("deploy/make-certs.sh needs openssl")
-    d = str(tmp_path_factory.mktemp("tls"))
-    subprocess.run(["bash", os.path.join(DEPLOY, "make-certs.sh"), d], check=True, capture_output=True, timeout=60)
-    return d
+    return make_certs(str(tmp_path_factory.mktemp("tls")))
 
 
 @pytest.fixture

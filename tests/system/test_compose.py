@@ -56,4 +56,4 @@ def test_compose_up_runs_class1_to_the_target_and_everything_stops_cleanly():
         assert len(statuses) == 12, statuses
         assert all("Exited (0)" in line for line in statuses), statuses
     finally:
-        subprocess.run([*base, "down", "--remove-orphans"], capture_output=True, timeout=120, env=env, cwd=ROOT)
+        subprocess.run([*base, "down", "-v", "--remove-orphans"], capture_output=True, timeout=120, env=env, cwd=ROOT)

@@ -12,7 +12,8 @@ def schemas() -> dict[str, dict]:
     out = {m.__name__: m.model_json_schema() for m in MODELS}
     out["topics"] = {
         "description": "qnav key expressions: qnav/<robot>/<service>/<topic>; '*' is any service",
-        "topics": {path: {"model": t.model.__name__, "binary_payload": t.binary, "doc": t.doc}
+        "topics": {path: {"model": t.model.__name__, "binary_payload": t.binary, "doc": t.doc,
+                          "max_bytes": t.max_bytes}
                    for path, t in sorted(TOPICS.items())},
     }
     return out

@@ -9,6 +9,14 @@ Vision system of all robots.  Liveliness tokens live under
 :data:`TOPICS` maps each ``<service>/<topic>`` (or ``*/<topic>`` for a topic
 any service may publish, such as a bid) to the pydantic model it carries;
 nothing else in the code base defines what travels on a key.
+
+Sizes: every topic has a largest payload (``Topic.max_bytes``: JSON bytes,
+or the pixels of a binary topic, whose JSON header travels as an attachment
+of at most :data:`MAX_HEADER_BYTES`).  A subscriber drops a bigger sample
+before parsing it, and a router refuses any message above
+:data:`MAX_SAMPLE_BYTES` (see ``services/runtime/bus.py``).  The default,
+:data:`MAX_JSON_BYTES`, is four times the largest message a full 30-landmark
+map gives (about 18 KB of sightings); the topics above it carry longer lists.
 """
 from __future__ import annotations
 
@@ -20,6 +28,10 @@ from pydantic import BaseModel
 from schemas import messages as m
 
 ROOT = "qnav"
+
+MAX_JSON_BYTES = 64 * 1024
+MAX_HEADER_BYTES = 4096
+MAX_SAMPLE_BYTES = m.MAX_FRAME_PIXELS + MAX_JSON_BYTES   # the largest sample of any topic, with its header
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
@@ -54,6 +66,7 @@ class Topic:
     model: type[BaseModel]
     binary: bool = False  # payload is raw bytes, the model travels as the attachment
     doc: str = ""
+    max_bytes: int = MAX_JSON_BYTES  # the largest payload (a binary topic's: its raw bytes)
 
     @property
     def path(self) -> str:
@@ -69,14 +82,16 @@ _TOPICS = [
     Topic("base", "odom", m.Odometry, doc="fuzzy wheel odometry since the previous message"),
     Topic("base", "bumper", m.BumperContact, doc="a bumper touched something"),
     Topic("base", "camera_state", m.CameraState, doc="pan and tilt of the camera head"),
-    Topic("base", "frame", m.CameraFrameHeader, binary=True, doc="grayscale camera frame"),
+    Topic("base", "frame", m.CameraFrameHeader, binary=True, doc="grayscale camera frame",
+          max_bytes=m.MAX_FRAME_PIXELS),
     Topic("referee", "trial", m.TrialEvent, doc="start and end of a simulated trial"),
     # executive systems
     Topic("pilot", "cmd_vel", m.MotionCommand, doc="velocity command to the robot base"),
     Topic("vision", "camera_cmd", m.CameraCommand, doc="pan and tilt command to the camera head"),
     Topic("vision", "sightings", m.Sightings, doc="landmarks recognised in the last frames"),
     Topic("visual_memory", "sightings", m.Sightings, doc="landmarks remembered, moved by odometry"),
-    Topic("visual_memory", "obstacles", m.Obstacles, doc="bumped obstacles remembered"),
+    Topic("visual_memory", "obstacles", m.Obstacles, doc="bumped obstacles remembered",
+          max_bytes=192 * 1024),  # 256 points of about 550 bytes
     # bidding
     Topic("*", "bid", m.Bid, doc="robot-level bid (Pilot, Navigation, teleop) to the Coordinator"),
     Topic("*", "nav_bid", m.Bid, doc="navigation agent bid to the Communicator"),
@@ -86,14 +101,16 @@ _TOPICS = [
     Topic("target_tracker", "tracking", m.TargetStatus, doc="target location imprecision and at-target"),
     Topic("rescuer", "target", m.TargetAnnouncement, doc="the target to be reached"),
     Topic("map_manager", "locations", m.Sightings, doc="located landmarks, seen or computed"),
-    Topic("map_manager", "snapshot", m.MapSnapshot, doc="topological map snapshot"),
+    Topic("map_manager", "snapshot", m.MapSnapshot, doc="topological map snapshot",
+          max_bytes=256 * 1024),  # 4096 beta-units of at most 17 bytes, and the rest
     Topic("pilot", "blocked_edge", m.BlockedEdge, doc="a linear obstacle between two landmarks"),
     Topic("*", "map_request", m.MapRequest, doc="a question to the Map Manager"),
     Topic("map_manager", "reply", m.MapReply, doc="the Map Manager's answers"),
     # every service
     Topic("*", "status", m.ServiceStatus, doc="service health and counters"),
     Topic("*", "param", m.ParamRequest, doc="run-time parameter request"),
-    Topic("*", "param_reply", m.ParamReply, doc="a service's answer to a parameter request"),
+    Topic("*", "param_reply", m.ParamReply, doc="a service's answer to a parameter request",
+          max_bytes=128 * 1024),  # a value and an error of 16384 characters, escaped
     # lockstep clock
     Topic("clock", "tick", m.Tick, doc="lockstep tick with the manifest of the previous tick"),
     Topic("*", "done", m.TickDone, doc="a participant finished a lockstep tick"),

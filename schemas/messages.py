@@ -9,6 +9,29 @@ the clock the run uses: simulator time in lockstep, wall time on a robot),
 Units: metres, seconds, radians.  Egocentric frame: x forward, y left,
 angles counter-clockwise with 0 straight ahead.  Pan positive is left.
 NaN and infinity are refused everywhere.
+
+Limits.  Every list, mapping and string has a maximum length, chosen from
+what the system can produce (so that one valid message can never block a
+service), and :mod:`schemas.keys` gives every topic a maximum payload size,
+checked before a payload is parsed:
+
+* a landmark code is one of the printed ones (``label.MIN_CODE`` to
+  ``label.MAX_CODE``, 1 to 30), and a list of sightings (a viewframe) holds
+  each code at most once, so at most :data:`MAX_LANDMARKS` (30) sightings;
+* a map over those 30 landmarks: at most 2n-5 = 55 regions and 3n-6 = 84 arcs
+  (a planar triangulation), n(n-1)/2 = 435 blocked edges, 30 located
+  landmarks; beta-units accumulate over the map's edge flips, so their bound
+  (:data:`MAX_BETA_UNITS`) is far above the 42 of a whole class-4 trial;
+* remembered obstacle points: :data:`MAX_OBSTACLE_POINTS` (the Visual
+  Memory's ``max_obstacles`` is 200);
+* a camera frame of at most :data:`MAX_FRAME_PIXELS` pixels (1920 x 1080 fits;
+  the simulated camera's 640 x 480 is 307,200);
+* a lockstep manifest of at most :data:`MAX_MANIFEST_KEYS` keys, each with at
+  most :data:`MAX_PER_TICK` messages (a whole trial publishes at most 2 a key
+  a tick, and 28 keys);
+* free text (a reason, an error, a parameter's string value) of
+  :data:`MAX_TEXT` characters, :data:`MAX_PARAM_TEXT` for a parameter value
+  (``qnav param get SERVICE '*'`` returns every parameter as one JSON string).
 """
 from __future__ import annotations
 
@@ -17,11 +40,34 @@ from typing import Annotated, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from schemas import label
 from schemas.fuzzy import FuzzyMsg
 
 PI = math.pi
 Angle = Annotated[float, Field(ge=-2 * PI, le=2 * PI)]
 Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_\-]+$")]
+
+# ------------------------------------------------------------------ limits
+MAX_LANDMARKS = label.MAX_CODE - label.MIN_CODE + 1   # 30: the codes there are
+MAX_REGIONS = 2 * MAX_LANDMARKS - 5                   # 55: triangles of a triangulation of 30 points
+MAX_ARCS = 3 * MAX_LANDMARKS - 6                      # 84: its edges (an upper bound on its adjacent pairs)
+MAX_EDGES = MAX_LANDMARKS * (MAX_LANDMARKS - 1) // 2  # 435: every pair of landmarks
+MAX_BETA_UNITS = 4096
+MAX_OBSTACLE_POINTS = 256
+MAX_AVOID = 64
+MAX_FRAME_SIDE = 4096
+MAX_FRAME_PIXELS = 1920 * 1080
+MAX_PER_TICK = 16        # messages a participant may publish on one key in one lockstep tick
+MAX_MANIFEST_KEYS = 256    # keys in a manifest (a trial has 28)
+MAX_KEY = 160            # characters of a key: qnav/<robot>/<service>/<topic>, names of at most 64
+MAX_REASONS = 64         # entries of a status's rejects_by_reason and counters
+MAX_TEXT = 2048
+MAX_PARAM_TEXT = 16384
+
+Code = Annotated[int, Field(ge=label.MIN_CODE, le=label.MAX_CODE)]
+Text = Annotated[str, Field(max_length=MAX_TEXT)]
+KeyText = Annotated[str, Field(min_length=1, max_length=MAX_KEY)]
+PerTick = Annotated[int, Field(ge=0, le=MAX_PER_TICK)]
 
 
 class Msg(BaseModel):
@@ -57,21 +103,27 @@ class CameraState(Msg):
 class CameraFrameHeader(Msg):
     """Header of a camera frame; the payload is ``height*width`` bytes, mono8."""
 
-    width: int = Field(gt=0, le=8192)
-    height: int = Field(gt=0, le=8192)
+    width: int = Field(gt=0, le=MAX_FRAME_SIDE)
+    height: int = Field(gt=0, le=MAX_FRAME_SIDE)
     encoding: Literal["mono8"] = "mono8"
     pan: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="pan when the frame was taken")
     tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
     hfov: float = Field(gt=0.0, lt=PI, description="horizontal field of view")
 
+    @model_validator(mode="after")
+    def _frame_size(self) -> "CameraFrameHeader":
+        if self.width * self.height > MAX_FRAME_PIXELS:
+            raise ValueError(f"a frame has at most {MAX_FRAME_PIXELS} pixels, not {self.width}x{self.height}")
+        return self
+
 
 class TrialEvent(Msg):
     event: Literal["start", "end"]
-    scenario: str
+    scenario: str = Field(max_length=128)
     start: int = Field(ge=0)
     seed: int
     reached: bool | None = None
-    failure: str | None = None
+    failure: str | None = Field(default=None, max_length=64)
 
 
 # --------------------------------------------------------- executive commands
@@ -89,7 +141,7 @@ class CameraCommand(Msg):
 class LandmarkSighting(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
 
-    code: int = Field(ge=0, le=10_000_000)
+    code: Code
     distance: FuzzyMsg
     heading: FuzzyMsg
     source: Literal["vision", "memory", "map"] = "vision"
@@ -101,9 +153,17 @@ class LandmarkSighting(BaseModel):
 class Sightings(Msg):
     """Landmarks at fuzzy egocentric polar locations (distance, heading)."""
 
-    sightings: tuple[LandmarkSighting, ...] = ()
+    sightings: tuple[LandmarkSighting, ...] = Field(default=(), max_length=MAX_LANDMARKS,
+                                                    description="each landmark code at most once")
     pan: float | None = Field(default=None, ge=-PI, le=PI, description="camera pan of the view, if a view")
     tilt: float | None = Field(default=None, ge=-PI / 2, le=PI / 2)
+
+    @model_validator(mode="after")
+    def _one_per_code(self) -> "Sightings":
+        codes = [s.code for s in self.sightings]
+        if len(set(codes)) != len(codes):
+            raise ValueError("a landmark code appears more than once")
+        return self
 
 
 class ObstaclePoint(BaseModel):
@@ -114,7 +174,7 @@ class ObstaclePoint(BaseModel):
 
 
 class Obstacles(Msg):
-    points: tuple[ObstaclePoint, ...] = ()
+    points: tuple[ObstaclePoint, ...] = Field(default=(), max_length=MAX_OBSTACLE_POINTS)
 
 
 # ------------------------------------------------------------------- bidding
@@ -207,9 +267,9 @@ class Arc(BaseModel):
     """An arc of the topological map: regions a and b share ``edge``."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
-    a: tuple[int, int, int]
-    b: tuple[int, int, int]
-    edge: tuple[int, int]
+    a: tuple[Code, Code, Code]
+    b: tuple[Code, Code, Code]
+    edge: tuple[Code, Code]
     cost: float | None = Field(description="None is an infinite cost (blocked)")
 
 
@@ -217,19 +277,19 @@ class MapSnapshot(Msg):
     """The Map Manager's map: regions (landmark triples), arcs with costs,
     beta-units (A, B, C, D: ABC/D), blocked edges, located landmarks."""
 
-    regions: tuple[tuple[int, int, int], ...] = ()
-    arcs: tuple[Arc, ...] = ()
-    beta_units: tuple[tuple[int, int, int, int], ...] = ()
-    blocked: tuple[tuple[int, int], ...] = ()
-    located: tuple[int, ...] = ()
+    regions: tuple[tuple[Code, Code, Code], ...] = Field(default=(), max_length=MAX_REGIONS)
+    arcs: tuple[Arc, ...] = Field(default=(), max_length=MAX_ARCS)
+    beta_units: tuple[tuple[Code, Code, Code, Code], ...] = Field(default=(), max_length=MAX_BETA_UNITS)
+    blocked: tuple[tuple[Code, Code], ...] = Field(default=(), max_length=MAX_EDGES)
+    located: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS)
     refused: int = Field(default=0, ge=0, description="configurations refused so far (singular fuzzy matrix)")
 
 
 class BlockedEdge(Msg):
     """A linear obstacle found along the line between landmarks a and b."""
 
-    a: int = Field(ge=0)
-    b: int = Field(ge=0)
+    a: Code
+    b: Code
 
 
 class MapRequest(Msg):
@@ -238,8 +298,9 @@ class MapRequest(Msg):
     request_id: int = Field(ge=0)
     kind: Literal["diverting_target", "quality"]
     target: int | None = Field(default=None, ge=0, description="for a diverting target: the landmark to reach")
-    codes: tuple[int, ...] = Field(default=(), description="for a quality: the landmarks of the set")
-    avoid: tuple[tuple[int, int], ...] = Field(default=(), max_length=64,
+    codes: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS,
+                                    description="for a quality: the landmarks of the set")
+    avoid: tuple[tuple[Code, Code], ...] = Field(default=(), max_length=MAX_AVOID,
                                                description="for a diverting target: edges the robot failed to cross "
                                                "lately, not to be used for this answer")
     toward: float | None = Field(default=None, ge=-PI, le=PI,
@@ -257,8 +318,8 @@ class DivertingTarget(BaseModel):
     right: int | None = Field(default=None, ge=0)
     heading: float | None = Field(default=None, ge=-PI, le=PI)
     code: int | None = Field(default=None, ge=0)
-    reason: str = ""
-    avoided: tuple[tuple[int, int], ...] = Field(default=(), description="edges treated as blocked for this answer "
+    reason: Text = ""
+    avoided: tuple[tuple[Code, Code], ...] = Field(default=(), max_length=MAX_AVOID + 1, description="edges treated as blocked for this answer "
                                                  "(the request's avoid, and its toward's edge)")
 
 
@@ -273,10 +334,10 @@ class MapReply(Msg):
 class ParamReply(Msg):
     request_seq: int = Field(ge=0)
     requester: Name
-    name: str
-    value: float | int | bool | str | None = None
+    name: str = Field(max_length=MAX_KEY)
+    value: float | int | bool | Annotated[str, Field(max_length=MAX_PARAM_TEXT)] | None = None
     ok: bool
-    error: str | None = None
+    error: str | None = Field(default=None, max_length=MAX_PARAM_TEXT)
 
 
 # ---------------------------------------------------------------- operations
@@ -288,9 +349,11 @@ class ServiceStatus(Msg):
     msgs_in: int = Field(ge=0)
     msgs_out: int = Field(ge=0)
     rejects: int = Field(ge=0)
-    rejects_by_reason: dict[str, int] = Field(default_factory=dict)
+    rejects_by_reason: dict[Name, Annotated[int, Field(ge=0)]] = Field(
+        default_factory=dict, max_length=MAX_REASONS,
+        description="messages dropped, by reason: a validation error's type, or queue_full, rate_limited, too_large")
     bids: int = Field(default=0, ge=0)
-    counters: dict[Name, int] = Field(default_factory=dict, max_length=64,
+    counters: dict[Name, int] = Field(default_factory=dict, max_length=MAX_REASONS,
                                       description="the service's own counters (bids, answered, ...)")
     uptime_s: float = Field(ge=0.0)
 
@@ -301,7 +364,7 @@ class ParamRequest(Msg):
     op: Literal["get", "set"]
     service: Name
     name: str = Field(min_length=1, max_length=64)
-    value: float | int | bool | str | None = None
+    value: float | int | bool | Annotated[str, Field(max_length=MAX_PARAM_TEXT)] | None = None
 
 
 class SwapRequest(Msg):
@@ -316,7 +379,7 @@ class SwapReply(Msg):
     ok: bool
     old_pid: int | None = Field(default=None, ge=0)
     new_pid: int | None = Field(default=None, ge=0)
-    error: str | None = None
+    error: str | None = Field(default=None, max_length=MAX_TEXT)
 
 
 # ---------------------------------------------------------------- lockstep
@@ -325,13 +388,15 @@ class Tick(Msg):
 
     tick: int = Field(ge=0)
     dt: float = Field(gt=0.0, le=1.0)
-    manifest: dict[str, int] = Field(default_factory=dict, description="key -> messages published at tick-1")
+    manifest: dict[KeyText, PerTick] = Field(default_factory=dict, max_length=MAX_MANIFEST_KEYS,
+                                             description="key -> messages published at tick-1")
     stop: bool = False
 
 
 class TickDone(Msg):
     tick: int = Field(ge=0)
-    published: dict[str, int] = Field(default_factory=dict, description="key -> messages published this tick")
+    published: dict[KeyText, PerTick] = Field(default_factory=dict, max_length=MAX_MANIFEST_KEYS,
+                                              description="key -> messages published this tick")
 
 
 MODELS: tuple[type[Msg], ...] = (

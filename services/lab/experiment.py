@@ -134,7 +134,8 @@ def record_key(rec: dict) -> tuple[str, int, int]:
 def _error_record(job: Job, mode: str, wall: float, err: str) -> dict:
     return {"scenario": job.scenario, "class": job.scenario_class, "start": job.start, "seed": job.seed,
             "mode": mode, "reached": False, "failure": "error", "sim_time_s": 0.0, "wall_time_s": round(wall, 3),
-            "path_length_m": 0.0, "final_distance_m": None, "collisions": 0, "diverting_targets": 0,
+            "path_length_m": 0.0, "final_distance_m": None, "collisions": 0, "target_bumps": 0,
+            "diverting_targets": 0, "optimal_path_m": None, "path_ratio": None,
             "winning_bids": {"motion": {}, "camera": {}}, "trajectory_sha256": None, "error": err}
 
 
@@ -307,6 +308,18 @@ def summarise_records(records: list[dict]) -> dict:
         "sim_time_s": _median([r.get("sim_time_s") for r in records]),
         "sim_time_s_reached": _median([r.get("sim_time_s") for r in records if r.get("reached")]),
         "path_length_m": _median([r.get("path_length_m") for r in records]),
+        # efficiency, from the referee's truth (issue 12): path over the shortest free path, bumps
+        "optimal_path_m": _median([r.get("optimal_path_m") for r in records]),
+        "path_ratio": _median([r.get("path_ratio") for r in records]),
+        "path_ratio_reached": _median([r.get("path_ratio") for r in records if r.get("reached")]),
+        "collisions": _median([r.get("collisions") for r in records]),
+        "other_bumps": _median([None if r.get("collisions") is None or r.get("target_bumps") is None
+                                else r["collisions"] - r["target_bumps"] for r in records]),
+        "target_bumps": _median([r.get("target_bumps") for r in records]),
+        "median_diverting_targets": _median([r.get("diverting_targets") for r in records]),
+        "timeouts_within_1m": sum(1 for r in records if r.get("failure") == "timeout"
+                                  and r.get("final_distance_m") is not None and r["final_distance_m"] <= 1.0),
+        "false_arrivals": sum(1 for r in records if r.get("failure") == "false_arrival"),
         "realtime_factor": _median(factors),
     }
 
@@ -422,7 +435,27 @@ def explain_class(c: str, e: dict, threshold: float = 10.0) -> str:
     return " ".join(s)
 
 
-def render_table(summary: dict, config: dict | None = None, plots: list[str] | None = None) -> str:
+MAX_FAILURE_ROWS = 200  # table.md lists at most this many failed trials (summary.json counts them all)
+
+
+def _num(x) -> str:
+    return "-" if x is None else f"{x:g}" if isinstance(x, (int, float)) else str(x)
+
+
+def _plots_by_trial(plots: list[str]) -> dict[tuple[str, int, int], list[str]]:
+    """Plot files by (scenario, start, seed), from their names (see plots.plot_trial)."""
+    from services.lab.plots import trial_of_plot
+
+    out: dict[tuple[str, int, int], list[str]] = {}
+    for p in plots:
+        key = trial_of_plot(p)
+        if key is not None:
+            out.setdefault(key, []).append(p)
+    return out
+
+
+def render_table(summary: dict, config: dict | None = None, plots: list[str] | None = None,
+                 failures: list[dict] | None = None) -> str:
     lines = ["# Measured Table 1", ""]
     if config:
         lines += [f"Scenarios: {', '.join(config.get('scenario_names', []))}; {config.get('trials')} trials per start, "
@@ -439,6 +472,35 @@ def render_table(summary: dict, config: dict | None = None, plots: list[str] | N
               "Winning bids are the share (%) of arbitration rounds each agent won, over all trials, for motion "
               "and for the camera (TT Target Tracker, RE Rescuer, PS Pilot, RM Risk Manager).", ""]
     lines += table_rows(summary)
+    lines += ["", "## Efficiency", "", "Medians per class, from the truth: the path over the shortest collision-free "
+              "path of the robot's footprint into the success region (`path_ratio`), bumps into anything but the "
+              "target and into the target's box, diverting targets; and the counts of timeouts within 1 m of the "
+              "target and of false arrivals.", "",
+              "| class | trials | path ratio | path ratio (reached) | other bumps | target bumps | diverting targets "
+              "| timeouts within 1 m | false arrivals |", "|---|---|---|---|---|---|---|---|---|"]
+    for c, e in summary.get("classes", {}).items():
+        lines.append(f"| {c} | {e['trials']} | {_num(e.get('path_ratio'))} | {_num(e.get('path_ratio_reached'))} | "
+                     f"{_num(e.get('other_bumps'))} | {_num(e.get('target_bumps'))} | "
+                     f"{_num(e.get('median_diverting_targets'))} | {e.get('timeouts_within_1m', '-')} | "
+                     f"{e.get('false_arrivals', '-')} |")
+    failed = sorted((failures or []), key=lambda r: (class_name(r), r["scenario"], r["start"], r.get("trial", 0)))
+    lines += ["", "## Failures", ""]
+    if not failed:
+        lines += ["No trial failed.", ""]
+    else:
+        plot_of = _plots_by_trial(plots or [])
+        lines += [f"{len(failed)} trials failed; the first {min(len(failed), MAX_FAILURE_ROWS)} are listed, with their "
+                  "plots where they were drawn (failures are plotted first).", "",
+                  "| scenario | class | start | seed | failure | sim time (s) | final distance (m) | bumps | "
+                  "diverting targets | plots |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in failed[:MAX_FAILURE_ROWS]:
+            files = plot_of.get((r["scenario"], int(r["start"]), int(r["seed"])), [])
+            links = " ".join(f"[{os.path.basename(p).rsplit('_', 1)[-1].removesuffix('.png')}]"
+                             f"({os.path.relpath(p, config.get('out', '.')) if config else p})" for p in files) or "-"
+            lines.append(f"| {r['scenario']} | {r.get('class')} | {r['start']} | {r['seed']} | {r.get('failure')} | "
+                         f"{r.get('sim_time_s')} | {_num(r.get('final_distance_m'))} | {r.get('collisions')} | "
+                         f"{r.get('diverting_targets')} | {links} |")
+        lines.append("")
     lines += ["", "## Where the measurement differs from the paper", ""]
     for c, e in summary.get("classes", {}).items():
         lines += [f"**Class {c}.** " + explain_class(c, e), ""]
@@ -459,15 +521,19 @@ def render_table(summary: dict, config: dict | None = None, plots: list[str] | N
 
 # ----------------------------------------------------------------- the lot
 def sample_for_plots(records: list[dict], k: int, seed: int) -> list[dict]:
-    """``k`` trials to plot: one per class in turn, chosen at random (seeded)."""
+    """``k`` trials to plot: every failed trial first (by class, then scenario),
+    then a sample of the others, one per class in turn, chosen at random (seeded),
+    so that a researcher looks at what went wrong before anything else."""
     rng = random.Random(seed)
+    ordered = sorted(records, key=lambda r: (class_name(r), r["scenario"], r["start"], r.get("trial", 0)))
+    failed = [r for r in ordered if not r.get("reached") and r.get("failure") != "error"]
+    out: list[dict] = failed[:k]
     pools: dict[str, list[dict]] = {}
-    for r in sorted(records, key=lambda r: (class_name(r), r["scenario"], r["start"], r.get("trial", 0))):
-        if r.get("failure") != "error":
+    for r in ordered:
+        if r.get("failure") != "error" and r.get("reached"):
             pools.setdefault(class_name(r), []).append(r)
     for p in pools.values():
         rng.shuffle(p)
-    out: list[dict] = []
     while len(out) < k and any(pools.values()):
         for c in sorted(pools):
             if pools[c] and len(out) < k:
@@ -541,7 +607,8 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
         chosen = sample_for_plots(records, plots, seed)
         args = [(by_name[r["scenario"]], r, max_time, params, pdir) for r in chosen]
         if not quiet:
-            sys.stderr.write(f"plotting {len(args)} sampled trials (re-run in-process) ...\n")
+            n_failed = sum(1 for r in chosen if not r.get("reached"))
+            sys.stderr.write(f"plotting {len(args)} trials, {n_failed} failed ones first (re-run in-process) ...\n")
         w = max(1, min(workers or os.cpu_count() or 1, len(args)))
         pctx = mp.get_context("spawn")
         stop = pctx.Event()
@@ -553,7 +620,7 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
                 stop.set()
                 raise
     with open(os.path.join(out, "table.md"), "w") as f:
-        f.write(render_table(summary, config, plot_files))
+        f.write(render_table(summary, config, plot_files, failures=[r for r in records if not r.get("reached")]))
     return summary
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -280,6 +281,15 @@ def plot_bids(data: TrialData, path: str) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+_PLOT_NAME = re.compile(r"^(?P<scenario>.+)_s(?P<start>\d+)_(?P<seed>\d+)_(?:map|target|bids)\.png$")
+
+
+def trial_of_plot(path: str) -> tuple[str, int, int] | None:
+    """The (scenario, start, seed) a plot file of :func:`plot_trial` shows, from its name."""
+    m = _PLOT_NAME.match(os.path.basename(path))
+    return None if m is None else (m["scenario"], int(m["start"]), int(m["seed"]))
 
 
 def plot_trial(scenario, start: int, seed: int, out_dir: str, max_time: float = 120.0,

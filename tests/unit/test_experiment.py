@@ -80,3 +80,35 @@ def test_sim_bench_is_registered():
 
     mod, _, fn = BENCHES["sim"].partition(":")
     assert callable(getattr(importlib.import_module(mod), fn))
+
+
+def _trial(name, start, seed, reached, cls=2, **kw):
+    r = {"scenario": name, "class": cls, "start": start, "seed": seed, "trial": 0, "reached": reached,
+         "failure": None if reached else "timeout", "sim_time_s": 30.0 if reached else 300.0, "wall_time_s": 3.0,
+         "path_length_m": 5.0, "final_distance_m": 0.3 if reached else 0.8, "collisions": 3, "target_bumps": 1,
+         "diverting_targets": 0, "optimal_path_m": 4.0, "path_ratio": 1.25,
+         "winning_bids": {"motion": {"target_tracker": 5}, "camera": {"risk_manager": 5}}}
+    r.update(kw)
+    return r
+
+
+def test_failed_trials_are_plotted_first_then_a_sample():
+    recs = [_trial(f"s{i}", 0, i, reached=i % 3 != 0) for i in range(12)]
+    chosen = ex.sample_for_plots(recs, 6, seed=1)
+    failed = sorted(r["scenario"] for r in recs if not r["reached"])
+    assert [r["scenario"] for r in chosen[:4]] == failed              # every failure, before anything else
+    assert all(r["reached"] for r in chosen[4:]) and len(chosen) == 6
+    assert [r["scenario"] for r in ex.sample_for_plots(recs, 2, seed=1)] == failed[:2]
+
+
+def test_table_lists_failures_with_their_plots_and_the_efficiency_medians(tmp_path):
+    recs = [_trial("a", 0, 11, True), _trial("b", 1, 22, False), _trial("c", 0, 33, True, path_ratio=2.0)]
+    summary = ex.summarise(recs)
+    e = summary["classes"]["2"]
+    assert e["path_ratio"] == 1.25 and e["path_ratio_reached"] == 1.625
+    assert e["other_bumps"] == 2 and e["target_bumps"] == 1 and e["timeouts_within_1m"] == 1
+    plots = [str(tmp_path / "plots" / f"b_s1_22_{k}.png") for k in ("map", "target", "bids")]
+    table = ex.render_table(summary, {"out": str(tmp_path)}, plots, failures=[r for r in recs if not r["reached"]])
+    assert "## Failures" in table and "| b | 2 | 1 | 22 | timeout |" in table
+    assert "[map](plots/b_s1_22_map.png)" in table
+    assert "| 2 | 3 | 1.25 | 1.625 | 2 | 1 | 0 | 1 | 0 |" in table

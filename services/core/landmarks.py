@@ -12,8 +12,9 @@ that fuses the streams (the Pilot, the Target Tracker, the Map Manager and
 the Risk Manager):
 
 * **freshness**: a sighting counts while its age (now minus the time it
-  came) is at most its stream's window (``fresh``: stream -> seconds, a
-  parameter of each service; a stream not named there is not taken);
+  came) is at most its stream's window (``fresh``: stream -> seconds, or
+  the name of the service's parameter that holds them, read at each use so
+  that a run-time change applies at once; a stream not named is not taken);
 * **precedence** (:meth:`Landmarks.best`): a fresh sighting from the camera
   supersedes the others; else the least imprecise (equation 3) of the
   other fresh ones, a tie going to the stream first in :data:`PRECEDENCE`.
@@ -25,14 +26,15 @@ Two options say what differs between the services (each keeps what it did):
   Without it, a sighting stays until it is stale (the others).
 * ``hold_s``: one location per landmark instead of one per stream, chosen
   as the sightings come: a sighting replaces the held one unless that came
-  from a more precise stream less than ``hold_s`` ago (the Pilot).  With
-  ``hold_s=0`` the held one is the latest from any stream (the Risk Manager).
+  from a more precise stream less than ``hold_s`` ago (the Pilot; seconds,
+  or a parameter's name).  With ``hold_s=0`` the held one is the latest
+  from any stream (the Risk Manager).
   Precedence then is this choice, not :meth:`best`'s rule.
 """
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Iterable, Mapping
+from typing import TYPE_CHECKING, Any, Iterable, Mapping, Union
 
 from services.core.fuzzy import Fuzzy, imprecision, mid
 
@@ -45,6 +47,8 @@ STREAMS: dict[str, str] = {"vision/sightings": "vision", "visual_memory/sighting
 # most precise first
 PRECEDENCE: tuple[str, ...] = ("vision", "memory", "map")
 _RANK = {s: i for i, s in enumerate(PRECEDENCE)}
+
+Seconds = Union[float, str]  # seconds, or the name of the parameter that holds them
 
 
 class Sighted:
@@ -95,23 +99,28 @@ class Sighted:
 class Landmarks:
     """The landmarks' locations from the sighting streams (see the module doc)."""
 
-    def __init__(self, fresh: Mapping[str, float], *, frames: bool = False, hold_s: float | None = None) -> None:
+    def __init__(self, fresh: Mapping[str, Seconds], *, params: Any = None, frames: bool = False,
+                 hold_s: Seconds | None = None) -> None:
         unknown = set(fresh) - set(PRECEDENCE)
         if unknown:
             raise ValueError(f"unknown sighting streams {sorted(unknown)}; known: {', '.join(PRECEDENCE)}")
         if frames and hold_s is not None:
             raise ValueError("frames and hold_s do not go together: a held location is not a stream's view")
-        self.fresh_s: dict[str, float] = {}
-        self.set_fresh(fresh)
+        self.params = params  # where windows given by name are read
+        self.fresh_s = dict(fresh)
         self.streams = tuple(s for s in PRECEDENCE if s in fresh)
         self.frames = frames
+        self.hold = hold_s is not None
         self.hold_s = hold_s
         self._by_stream: dict[str, dict[int, Sighted]] = {s: {} for s in self.streams}
         self._held: dict[int, Sighted] = {}
 
-    def set_fresh(self, fresh: Mapping[str, float]) -> None:
-        """New freshness windows (a run-time parameter change)."""
-        self.fresh_s.update(fresh)
+    def _seconds(self, v: Seconds) -> float:
+        return getattr(self.params, v) if isinstance(v, str) else v
+
+    def window(self, stream: str) -> float:
+        """How long a sighting of ``stream`` stays fresh, s."""
+        return self._seconds(self.fresh_s[stream])
 
     def stream_of(self, topic: str) -> str | None:
         """The stream a topic (``<service>/<topic>``) carries, if it is taken."""
@@ -124,12 +133,11 @@ class Landmarks:
         stream = self.stream_of(topic)
         if stream is None:
             return None
-        if self.hold_s is not None:
-            rank = _RANK[stream]
+        if self.hold:
+            rank, hold_s = _RANK[stream], self._seconds(self.hold_s)
             for sg in sightings:
                 old = self._held.get(sg.code)
-                if old is not None and self.hold_s > 0.0 and _RANK[old.stream] < rank \
-                        and now - old.time < self.hold_s:
+                if old is not None and hold_s > 0.0 and _RANK[old.stream] < rank and now - old.time < hold_s:
                     continue  # keep the more precise stream's while it is recent
                 self._held[sg.code] = Sighted(stream, now, sg)
             return stream
@@ -142,11 +150,11 @@ class Landmarks:
 
     # ------------------------------------------------------------ out
     def is_fresh(self, s: Sighted, now: float) -> bool:
-        return now - s.time <= self.fresh_s[s.stream]
+        return now - s.time <= self.window(s.stream)
 
     def fresh(self, now: float, code: int) -> list[Sighted]:
         """Every fresh sighting of a landmark, in precedence order."""
-        if self.hold_s is not None:
+        if self.hold:
             s = self._held.get(code)
             return [s] if s is not None and self.is_fresh(s, now) else []
         out = []
@@ -174,7 +182,7 @@ class Landmarks:
         streams' messages, least precise stream first (a landmark first sighted
         by a more precise stream comes after); held locations in the order
         their landmarks were first sighted."""
-        if self.hold_s is not None:
+        if self.hold:
             return {c: s for c, s in self._held.items() if self.is_fresh(s, now)}
         codes: dict[int, None] = {}
         for stream in reversed(self.streams):

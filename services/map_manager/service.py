@@ -42,18 +42,11 @@ class MapManager(Service):
         super().__init__(params)
         self.core = MapCore(self.p.core)
         # each message is a whole viewframe of its stream
-        self.landmarks = Landmarks(self._fresh(), frames=True)
+        self.landmarks = Landmarks({"vision": "vision_fresh_s", "memory": "memory_fresh_s"}, params=self.p, frames=True)
         self.requests: list[tuple[str, MapRequest]] = []
         self._last_snapshot: MapSnapshot | None = None
         self._snapshot_due = 0.0
         self.answered = 0
-
-    def _fresh(self) -> dict[str, float]:
-        return {"vision": self.p.vision_fresh_s, "memory": self.p.memory_fresh_s}
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        if name in ("vision_fresh_s", "memory_fresh_s"):
-            self.landmarks.set_fresh(self._fresh())
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):

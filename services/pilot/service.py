@@ -86,7 +86,8 @@ class Pilot(Service):
         self.bids = 0
         self.nav: Decision | None = None
         self.nav_expires = -1.0
-        self.landmarks = Landmarks(self._fresh(), hold_s=self.p.precise_hold_s)
+        self.landmarks = Landmarks(dict.fromkeys(("vision", "memory", "map"), "landmark_fresh_s"), params=self.p,
+                                   hold_s="precise_hold_s")
         self.points: list[tuple[float, float]] = []
         self.points_changed = False
         self.blocked: set[tuple[int, int]] = set()
@@ -99,15 +100,6 @@ class Pilot(Service):
         self.backoff_until = -1.0
         self.backoff_dir = 0.0
         self.edge_evidence = EdgeEvidence(self.p.edge_episodes, self.p.edge_spread, self.p.edge_memory_s)
-
-    def _fresh(self) -> dict[str, float]:
-        return dict.fromkeys(("vision", "memory", "map"), self.p.landmark_fresh_s)
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        if name == "landmark_fresh_s":
-            self.landmarks.set_fresh(self._fresh())
-        elif name == "precise_hold_s":
-            self.landmarks.hold_s = self.p.precise_hold_s
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Decision) and topic == "communicator/decision":

@@ -54,7 +54,8 @@ class RiskManager(Service):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
-        self.known = Landmarks(self._fresh(), hold_s=0.0)  # the latest location of each, from any stream
+        # the latest location of each landmark, from any stream
+        self.known = Landmarks(dict.fromkeys(("vision", "memory", "map"), "fresh_s"), params=self.p, hold_s=0.0)
         self.motion_dir = 0.0
         self.q = {"ahead": 0.0, "around": 0.0}
         self.req = {"ahead": 0, "around": 0}  # id of the newest answer taken, per set
@@ -65,13 +66,6 @@ class RiskManager(Service):
         self.look_until = -1.0
         self.risk = 1.0
         self.bids = 0
-
-    def _fresh(self) -> dict[str, float]:
-        return dict.fromkeys(("vision", "memory", "map"), self.p.fresh_s)
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        if name == "fresh_s":
-            self.known.set_fresh(self._fresh())
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):

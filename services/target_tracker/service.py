@@ -68,19 +68,12 @@ class TargetTracker(Service):
     def __init__(self, params=None) -> None:
         super().__init__(params)
         self.target = LandmarkTarget(code=self.p.target) if self.p.target is not None else None
-        self.landmarks = Landmarks(self._fresh())
+        self.landmarks = Landmarks({"vision": "in_view_s", "memory": "location_timeout_s", "map": "location_timeout_s"},
+                                   params=self.p)
         self.imprecision = 1.0
         self.at_target = False
         self.bids = 0
         self.label_heights: dict[int, float] = {}  # code -> label centre over the camera, m
-
-    def _fresh(self) -> dict[str, float]:
-        t = self.p.location_timeout_s
-        return {"vision": self.p.in_view_s, "memory": t, "map": t}
-
-    def on_params_changed(self, ctx: Context, name: str) -> None:
-        if name in ("in_view_s", "location_timeout_s"):
-            self.landmarks.set_fresh(self._fresh())
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:

@@ -40,6 +40,7 @@ from typing import Any, NamedTuple
 
 from schemas import keys
 from schemas.messages import Msg
+from services.core.robot import STEP_S
 from services.runtime import params as P
 from services.runtime.service import RUNTIME_OUTPUTS, Context, Service, check_declarations
 
@@ -67,13 +68,14 @@ class Rejected:
 class Harness:
     """One service with a real context, a settable clock and captured output.
 
-    ``now`` is the context's time in seconds; ``tick`` its lockstep tick
-    (None: a real-time clock, the default).  With ``lockstep=True`` the tick
-    starts at 0 and :meth:`advance` keeps ``now == tick * dt``.
+    ``now`` is the context's time in seconds; ``tick_no`` its lockstep tick
+    (``ctx.tick``; None: a real-time clock, the default).  With
+    ``lockstep=True`` the tick starts at 0 and :meth:`advance` moves by whole
+    steps, keeping ``now == tick_no * dt``.
     """
 
     def __init__(self, service: Service, *, robot: str = "r1", seed: int = 0, name: str | None = None,
-                 now: float = 0.0, lockstep: bool = False, dt: float = 0.05, start: bool = True) -> None:
+                 now: float = 0.0, lockstep: bool = False, dt: float = STEP_S, start: bool = True) -> None:
         problems = check_declarations(type(service))
         if problems:
             raise ValueError("; ".join(problems))

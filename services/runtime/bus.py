@@ -14,7 +14,7 @@ import threading
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
-from schemas.keys import keyexpr_matches
+from schemas.keys import MAX_SAMPLE_BYTES, keyexpr_matches
 from services.runtime.errors import QnavError
 
 log = logging.getLogger("qnav.bus")
@@ -130,14 +130,25 @@ class LocalBus:
 # takes four lost keep-alives in a row to cut a lossy wireless link.
 DEFAULT_LEASE_MS = int(os.environ.get("QNAV_ZENOH_LEASE_MS", "1000"))
 
+# Every session (routers above all) refuses a message larger than the largest
+# sample of any topic (schemas.keys.MAX_SAMPLE_BYTES, a full-size camera frame
+# with its header), plus room for zenoh's own framing: zenoh drops a message
+# whose fragments add up to more than transport/link/rx/max_message_size
+# (default 1 GiB) and keeps the link.  Zenoh's shared memory is turned off: a
+# sample in shared memory reaches the router as a reference, not as bytes, so
+# the router could not refuse it (measured: a 2 MB sample passed a 1 MiB limit).
+MAX_MESSAGE_BYTES = MAX_SAMPLE_BYTES + 64 * 1024
+_ZENOH_DEFAULT_MAX_MESSAGE = 1 << 30
+
 
 def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen: list[str] | None = None,
                  config_file: str | None = None, lease_ms: int | None = None, tls_dir: str | None = None,
                  identity: str | None = None, acl: bool = False, trust: list[str] | None = None):
     """A Zenoh config: a JSON5 file (``config_file``, else ``$QNAV_ZENOH_CONFIG``)
     as the base, then multicast scouting off, the mode and explicit endpoints,
-    and a short lease (:data:`DEFAULT_LEASE_MS`, unless the file or ``lease_ms``
-    sets one).  ``tls_dir`` (else ``$QNAV_TLS_DIR``) adds mutual TLS as
+    a short lease (:data:`DEFAULT_LEASE_MS`, unless the file or ``lease_ms``
+    sets one), messages of at most :data:`MAX_MESSAGE_BYTES` (unless the file
+    sets fewer) and no shared memory.  ``tls_dir`` (else ``$QNAV_TLS_DIR``) adds mutual TLS as
     ``identity`` (else ``$QNAV_TLS_NAME``); ``acl`` adds the access control of
     :func:`services.runtime.security.access_control` (routers).  Bad settings raise
     ValueError naming the setting."""
@@ -165,6 +176,9 @@ def zenoh_config(mode: str = "client", connect: list[str] | None = None, listen:
         lease_ms = DEFAULT_LEASE_MS  # a file that leaves zenoh's default gets ours
     if lease_ms:
         conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    if json.loads(conf.get_json("transport/link/rx/max_message_size")) > MAX_MESSAGE_BYTES:
+        conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))  # a file's lower one stays
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     tls_dir = tls_dir or os.environ.get("QNAV_TLS_DIR") or None
     if tls_dir and _has_tls_endpoint(conf):  # plain tcp/ endpoints need no certificate
         identity = identity or os.environ.get("QNAV_TLS_NAME") or None

@@ -26,12 +26,35 @@ set it calls the service's ``on_params_changed(ctx, name)``.
 Declarations: a node refuses to start a service whose ``inputs`` or
 ``outputs`` do not fit :data:`schemas.keys.TOPICS`, and refuses to publish a
 topic the service did not declare (see :func:`check_declarations`).
+
+Bounds (issue 14): nothing a sender does grows a node without limit.
+
+* A sample larger than its topic's ``max_bytes`` (or a header larger than
+  ``keys.MAX_HEADER_BYTES``) is dropped before it is parsed (``too_large``).
+* Between the bus's threads and the loop, the host holds at most
+  ``queue_per_key`` samples a key (real time; the oldest is dropped,
+  ``queue_full``), and a sender (a key's service chunk) gets at most
+  ``rate_per_sender_hz`` samples a second after a burst of ``rate_burst``
+  (``rate_limited``); see :class:`services.runtime.host.SampleQueue`.
+* In lockstep nothing valid may be dropped, so the bounds are ones valid
+  traffic cannot reach: a participant publishes at most
+  ``messages.MAX_PER_TICK`` messages a key a tick (a service that tries more
+  gets an error), a node holds messages stamped only for the tick it waits
+  for and the next one (``late``, ``early``), at most ``MAX_PER_TICK`` of
+  them a key (``too_many``), and only the tick it waits for and the next
+  (``unexpected_tick``); the host's queue holds :data:`LOCKSTEP_QUEUE_PER_KEY`
+  samples a key, more than two ticks of any key can carry.
+* Every drop is counted in the status (``rejects``, ``rejects_by_reason``),
+  exactly; the log gets the first reject of a key in full and then one
+  summary line per key per ``reject_log_period_s`` (:class:`RejectLog`).
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
+import re
+import threading
 import time
 from collections import Counter, defaultdict
 from typing import Any, Callable
@@ -39,7 +62,7 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas import keys
-from schemas.messages import Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
+from schemas.messages import MAX_PER_TICK, MAX_REASONS, Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
 from services.core.robot import STEP_S
 from services.runtime import params as P
 from services.runtime import security
@@ -49,6 +72,15 @@ from .service import RUNTIME_OUTPUTS, Context, Service, check_declarations
 
 log = logging.getLogger("qnav.node")
 
+# Lockstep: a key carries at most MAX_PER_TICK messages a tick, and a node's
+# queue never holds more than two ticks of a key: at tick t it still waits
+# for the messages stamped t-1, and the others may already publish those
+# stamped t, but none stamped t+1 (the conductor needs this node's done(t)
+# first).  Two ticks' worth, and the ticks themselves, is the bound.
+LOCKSTEP_QUEUE_PER_KEY = 2 * MAX_PER_TICK + 2
+LOCKSTEP_QUEUE_KEYS = 4096
+_CACHE_KEYS = 4096  # per-key caches (topic lookups) are emptied past this many keys
+_REASON = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
 class NodeParams(BaseModel):
@@ -62,6 +94,84 @@ class NodeParams(BaseModel):
     stall_report_s: float = Field(default=10.0, gt=0,
                                   description="lockstep: log what a tick still waits for after this many wall "
                                               "seconds, and again every as many")
+    queue_per_key: int = Field(default=32, ge=1, le=LOCKSTEP_QUEUE_PER_KEY * 64,
+                               description="real time: samples of one key waiting for the loop; past it the "
+                                           "oldest is dropped (queue_full). 32 is 1.6 s of the fastest topic")
+    queue_bytes_per_key: int = Field(default=8 << 20, ge=keys.MAX_SAMPLE_BYTES,
+                                     description="real time: bytes of one key waiting for the loop (4 frames)")
+    queue_keys: int = Field(default=1024, ge=1, description="real time: keys with samples waiting; a sample of "
+                                                            "one more key is dropped (queue_full)")
+    queue_bytes: int = Field(default=64 << 20, ge=keys.MAX_SAMPLE_BYTES,
+                             description="real time: bytes waiting for the loop over all keys; past it the oldest "
+                                         "sample of the longest queue is dropped (queue_full)")
+    rate_per_sender_hz: float = Field(default=500.0, gt=0,
+                                      description="real time: samples a second from one sender (a key's service "
+                                                  "chunk) after its burst; more are dropped (rate_limited). The "
+                                                  "busiest sender, the base, sends about 40")
+    rate_burst: int = Field(default=500, ge=1, description="real time: samples a sender may send at once")
+    reject_log_period_s: float = Field(default=1.0, gt=0,
+                                       description="rejects of one key are logged in one line per this many "
+                                                   "seconds (the first in full); counts in the status stay exact")
+
+
+class RejectLog:
+    """The log of dropped messages: the first drop of a key in a period is
+    logged in full, the others in that period are counted and logged as one
+    summary line when the period is over (at the next drop of that key,
+    :meth:`flush`, or :meth:`close`).  At most ``max_keys`` keys get lines
+    of their own in a period; the rest share one (``key=*``).  Thread-safe:
+    the host's queue drops samples on the bus's threads."""
+
+    def __init__(self, name: str, period_s: float = 1.0, max_keys: int = 16) -> None:
+        self.name = name
+        self.period_s = period_s
+        self.max_keys = max_keys
+        self._lock = threading.Lock()
+        self._open: dict[str, list] = {}   # key -> [period end, more, Counter(reason)]
+        self._next_flush = 0.0
+
+    def note(self, key: str, sender: str, reason: str, detail: str = "") -> None:
+        now = time.monotonic()
+        first = None
+        with self._lock:
+            w = self._open.get(key)
+            if w is None and len(self._open) >= self.max_keys:
+                key = "*"
+                w = self._open.get(key)
+            if w is not None and now >= w[0]:
+                self._summary(key, w)
+                del self._open[key]
+                w = None
+            if w is None:
+                self._open[key] = [now + self.period_s, 0, Counter()]
+                self._next_flush = min(self._next_flush or math.inf, now + self.period_s)
+                first = (key, sender, reason, detail)
+            else:
+                w[1] += 1
+                w[2][reason] += 1
+        if first is not None:
+            log.warning("%s: dropped message key=%s sender=%s reason=%s %s", self.name, *first)
+
+    def _summary(self, key: str, w: list) -> None:
+        if w[1]:
+            why = ", ".join(f"{r} {n}" for r, n in w[2].most_common())
+            log.warning("%s: dropped %d more messages key=%s in the last %.1f s (%s)", self.name, w[1], key,
+                        self.period_s, why)
+
+    def flush(self, force: bool = False) -> None:
+        """Log the summaries of the periods that are over (every one if ``force``)."""
+        now = time.monotonic()
+        if not force and now < self._next_flush:
+            return
+        with self._lock:
+            nxt = math.inf
+            for key, w in list(self._open.items()):
+                if force or now >= w[0]:
+                    self._summary(key, w)
+                    del self._open[key]
+                else:
+                    nxt = min(nxt, w[0])
+            self._next_flush = 0.0 if nxt == math.inf else nxt
 
 
 class Node:
@@ -88,7 +198,8 @@ class Node:
         self._outputs = frozenset(service.outputs) | RUNTIME_OUTPUTS
         # the host's loop: samples from the bus and calls (queries) to run on its thread
         self._enqueue = enqueue or (lambda node, k, p, a: node.handle(k, p, a))
-        self._enqueue_call: Callable[[Callable[[], None]], None] = lambda fn: fn()
+        # (the call, what releases it unanswered, its key)
+        self._enqueue_call: Callable[..., None] = lambda fn, cancel=None, key=None: fn()
         self._seq: Counter[str] = Counter()
         self._published_tick: Counter[str] = Counter()
         self._wants_cache: dict[str, bool] = {}
@@ -108,6 +219,8 @@ class Node:
         self.msgs_out = 0
         self.rejects = 0
         self.rejects_by_reason: Counter[str] = Counter()
+        self._reject_lock = threading.Lock()  # the host's queue drops on the bus's threads
+        self._rejlog = RejectLog(self.name, self.options.reject_log_period_s)
         self._started_wall = time.monotonic()
         self._next_status = 0.0
         self._next_tick_rt = 0.0
@@ -121,8 +234,9 @@ class Node:
         self.bus.subscribe(self.prefix + "*/param", lambda k, p, a: self._enqueue(self, k, p, a))
         for qname in self.service.queries:
             q = keys.QUERIES[f"{self.service.name}/{qname}"]
-            self.bus.declare_queryable(keys.query_key(self.robot, self.name, qname),
-                                       lambda query, q=q: self._enqueue_call(lambda: self.answer(q, query)))
+            qkey = keys.query_key(self.robot, self.name, qname)
+            self.bus.declare_queryable(qkey, lambda query, q=q, qkey=qkey: self._enqueue_call(
+                lambda: self.answer(q, query), query.done, qkey))
         self.ctx.now = self._clock.start_time()
         self.service.start(self.ctx)
         self.bus.declare_alive(keys.alive_key(self.robot, self.name))
@@ -134,6 +248,7 @@ class Node:
                 self.service.stop(self.ctx)
             except Exception:
                 log.exception("%s: stop failed", self.name)
+            self._rejlog.flush(force=True)
 
     def answer(self, q, query) -> None:
         """Answer one query with the service's reply, validated like a message."""
@@ -171,6 +286,7 @@ class Node:
         stamp = self.ctx.now
         msg = model(stamp=stamp, sender=self.name, seq=seq, **fields)
         data = msg.model_dump_json().encode()
+        self._clock.published(k, topic)  # counts it in the tick, or refuses it (lockstep: MAX_PER_TICK)
         if self._carry:
             data = Encoded.of(data, msg)
         if payload is not None:
@@ -178,18 +294,39 @@ class Node:
         else:
             self.bus.publish(k, data)
         self.msgs_out += 1
-        self._clock.published(k, topic)
         return msg
 
     # ------------------------------------------------------------ receiving
     def reject(self, key: str, sender: str, reason: str, detail: str = "") -> None:
-        self.rejects += 1
-        self.rejects_by_reason[reason] += 1
-        log.warning("%s: dropped message key=%s sender=%s reason=%s %s", self.name, key, sender, reason, detail)
+        """Count one dropped message (thread-safe) and log it (:class:`RejectLog`)."""
+        with self._reject_lock:
+            self.rejects += 1
+            by = self.rejects_by_reason
+            if reason not in by and (len(by) >= MAX_REASONS - 1 or not _REASON.match(reason)):
+                reason = "other"  # the status has room for MAX_REASONS names
+            by[reason] += 1
+        self._rejlog.note(key, sender, reason, detail)
+
+    def too_large(self, key: str, payload: bytes, attachment: bytes | None) -> bool:
+        """Drop (and count) a sample bigger than its topic allows; True if it was dropped.
+        Called by the host on the bus's thread before a sample is queued, and by :meth:`decode`."""
+        sender, topic, _ = self._info(key)
+        if topic is None:
+            return False  # decode refuses it (unknown_topic)
+        n = len(payload)
+        if n > topic.max_bytes:
+            self.reject(key, sender, "too_large", f"{n} bytes, at most {topic.max_bytes}")
+            return True
+        if attachment is not None and len(attachment) > keys.MAX_HEADER_BYTES:
+            self.reject(key, sender, "too_large", f"header of {len(attachment)} bytes, at most {keys.MAX_HEADER_BYTES}")
+            return True
+        return False
 
     def _info(self, key: str) -> tuple:
         info = self._key_info.get(key)
         if info is None:
+            if len(self._key_info) >= _CACHE_KEYS:
+                self._key_info = {}  # keys invented by a sender must not grow it without end
             parsed = keys.parse_key(key)
             sender = parsed[1] if parsed else "?"
             topic = keys.topic_for_key(key)
@@ -205,6 +342,8 @@ class Node:
         sender, topic, path = self._info(key)
         if topic is None:
             self.reject(key, sender, "unknown_topic")
+            return None
+        if type(payload) is not Encoded and self.too_large(key, payload, attachment):
             return None
         try:
             if topic.binary:
@@ -291,6 +430,8 @@ class Node:
         w = self._wants_cache.get(key)
         if w is None:
             w = any(keys.keyexpr_matches(e, key) for e in self.input_exprs)
+            if len(self._wants_cache) >= _CACHE_KEYS:
+                self._wants_cache.clear()
             self._wants_cache[key] = w
         return w
 
@@ -356,7 +497,9 @@ class Node:
     # ------------------------------------------------------------- realtime
     def poll(self, now: float) -> float:
         """Run what is due at ``now`` (wall seconds) on a real-time clock; return the
-        next due time (a lockstep node has nothing due: it runs on ticks)."""
+        next due time (a lockstep node has nothing due: it runs on ticks).  Either
+        clock logs the reject summaries that are due."""
+        self._rejlog.flush()
         return self._clock.poll(now)
 
     def _poll_realtime(self, now: float) -> float:
@@ -375,11 +518,14 @@ class Node:
     # --------------------------------------------------------------- status
     def status_fields(self, state: str = "running") -> dict[str, Any]:
         extra = {k: int(v) for k, v in self.service.status_extra().items()}
+        with self._reject_lock:
+            rejects, by_reason = self.rejects, dict(self.rejects_by_reason)
         return dict(service=self.name, state=state, pid=os.getpid(), clock=self.clock, msgs_in=self.msgs_in,
-                    msgs_out=self.msgs_out, rejects=self.rejects, rejects_by_reason=dict(self.rejects_by_reason),
+                    msgs_out=self.msgs_out, rejects=rejects, rejects_by_reason=by_reason,
                     bids=extra.get("bids", 0), counters=extra, uptime_s=time.monotonic() - self._started_wall)
 
     def publish_status(self, state: str = "running") -> None:
+        self._rejlog.flush()
         self.ctx.publish("status", ServiceStatus, **self.status_fields(state))
 
 
@@ -403,10 +549,16 @@ class _Lockstep:
     def handle_clock(self, key: str, payload: bytes, attachment) -> bool:
         if not key.endswith("/clock/tick"):
             return False
-        dec = self.node.decode(key, payload, attachment)
+        n = self.node
+        dec = n.decode(key, payload, attachment)
         if dec is not None:
             tick = dec[2]
-            self.node._ticks[tick.tick] = tick
+            # the conductor sends tick t once this node is done with t-1: only the tick it waits for is valid
+            # (one more is allowed); no other is kept
+            if not n.next_tick <= tick.tick <= n.next_tick + 1:
+                n.reject(key, dec[1], "unexpected_tick", f"tick {tick.tick}, waiting for {n.next_tick}")
+            else:
+                n._ticks[tick.tick] = tick
         return True
 
     def received(self, key: str, topic: str, sender: str, msg: Msg, raw: bytes | None) -> None:
@@ -415,12 +567,25 @@ class _Lockstep:
         if t < n.next_tick - 1:
             n.reject(key, sender, "late", f"stamp tick {t} < {n.next_tick - 1}")
             return
+        # valid messages are stamped next_tick - 1 or next_tick (see LOCKSTEP_QUEUE_PER_KEY); one more is allowed
+        if t > n.next_tick + 1:
+            n.reject(key, sender, "early", f"stamp tick {t} > {n.next_tick + 1}")
+            return
+        got = n._recv[t]
+        if got[key] >= MAX_PER_TICK:
+            n.reject(key, sender, "too_many", f"more than {MAX_PER_TICK} messages stamped tick {t}")
+            return
         n._buf[t].append((key, msg.seq, topic, sender, msg, raw))
-        n._recv[t][key] += 1
+        got[key] += 1
 
     def published(self, key: str, topic: str) -> None:
         if topic not in ("done", "param_reply"):
-            self.node._published_tick[key] += 1
+            pub = self.node._published_tick
+            if pub[key] >= MAX_PER_TICK:
+                raise ValueError(f"{self.node.name}: more than {MAX_PER_TICK} messages on {key} in tick "
+                                 f"{self.node.ctx.tick}: a lockstep participant publishes at most that many a key "
+                                 "a tick (schemas.messages.MAX_PER_TICK)")
+            pub[key] += 1
 
     def advance(self) -> None:
         self.node.try_advance()

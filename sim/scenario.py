@@ -20,10 +20,16 @@ Every problem (unknown key, wrong type, value out of range, inconsistency
 between entries) raises :class:`ScenarioError`, whose message names the file,
 the line where known, the key path (``landmarks[2].code``) and the reason.
 
+Files are read safely (``services/runtime/files.py``): at most 1 MiB, YAML
+without aliases, at most 20,000 nodes nested at most 32 deep, and at most
+30 landmarks (one per code), 200 obstacles and 50 starts, so that any file,
+however made, is answered within a second.
+
 Only the simulator may read a scenario: it is the ground truth.
 """
 from __future__ import annotations
 
+from services.runtime import files
 from services.runtime.errors import QnavError
 
 import math
@@ -54,6 +60,8 @@ MIN_CODE, MAX_CODE = 1, 30  # codes 0 and 31 are not used (section 6.2)
 # radius, so it never touches the boxes (the gap left is far narrower than
 # the robot).
 BETWEEN_CLEARANCE = 0.02    # m
+MAX_OBSTACLES = 200         # the checks below compare every start with every obstacle and landmark
+MAX_STARTS = 50
 
 Point = tuple[float, float]
 
@@ -184,13 +192,13 @@ class WallSegment:
 
 
 class Scenario(_Strict):
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=128)
     class_: int | None = Field(default=None, alias="class", ge=1, le=4)
     arena: Arena
     target: int = Field(ge=MIN_CODE, le=MAX_CODE)
-    landmarks: list[Landmark] = Field(min_length=1)
-    obstacles: list[Obstacle] = Field(default_factory=list)
-    starts: list[Start] = Field(min_length=1)
+    landmarks: list[Landmark] = Field(min_length=1, max_length=MAX_CODE - MIN_CODE + 1)
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=MAX_OBSTACLES)
+    starts: list[Start] = Field(min_length=1, max_length=MAX_STARTS)
 
     _path: str = PrivateAttr(default="<string>")
     _walls: tuple[WallSegment, ...] = PrivateAttr(default=())
@@ -309,8 +317,8 @@ def _inside_arena(points: Iterable[Point], arena: Arena, tol: float = 1e-9) -> b
 
 
 # --- YAML -------------------------------------------------------------------
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that refuses duplicate keys and reads ``1e3`` as a float."""
+class _Loader(files.SafeLoaderBase):
+    """SafeLoader (libyaml's where PyYAML has it) that refuses duplicate keys and reads ``1e3`` as a float."""
 
 
 def _construct_mapping(loader: _Loader, node: yaml.MappingNode) -> dict:
@@ -351,12 +359,14 @@ def _line_map(node: Any, path: tuple = (), out: dict | None = None) -> dict:
 
 
 def _parse_yaml(text: str, source: str) -> tuple[Any, dict]:
-    loader = _Loader(text)
+    loader = None
     try:
-        node = loader.get_single_node()
+        loader, node = files.compose_yaml(text, _Loader)
         if node is None:
             raise ScenarioError(source, [("", "the file is empty", None)])
         data = loader.construct_document(node)
+    except files.FileProblem as e:
+        raise ScenarioError(source, [("", e.reason, e.line)]) from None
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         line = mark.line + 1 if mark else None
@@ -366,7 +376,8 @@ def _parse_yaml(text: str, source: str) -> tuple[Any, dict]:
     except yaml.YAMLError as e:  # pragma: no cover - unmarked errors are rare
         raise ScenarioError(source, [("", f"YAML error: {e}", None)]) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     return data, _line_map(node)
 
 
@@ -546,6 +557,8 @@ def parse_scenario(data: Any, source: str | Path = "<string>") -> Scenario:
     source = str(source)
     lines: dict | None = None
     if isinstance(data, (str, bytes)):
+        if len(data) > files.MAX_FILE_BYTES:
+            raise ScenarioError(source, [("", f"more than the limit of {files.MAX_FILE_BYTES} bytes", None)])
         text = data.decode("utf-8") if isinstance(data, bytes) else data
         data, lines = _parse_yaml(text, source)
     if not isinstance(data, dict):
@@ -569,12 +582,12 @@ def parse_scenario(data: Any, source: str | Path = "<string>") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (YAML or JSON)."""
+    """Read and validate a scenario file (YAML or JSON) of at most 1 MiB."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(str(p), [("", f"cannot read the file: {e}", None)]) from None
+        text = files.read_text(p)
+    except files.FileProblem as e:
+        raise ScenarioError(str(p), [("", e.reason, e.line)]) from None
     return parse_scenario(text, source=str(p))
 
 

@@ -7,6 +7,12 @@ value}}``), a JSON object (``--params-json``), ``QNAV_<SERVICE>_<PARAM>``
 environment variables and ``--set NAME=VALUE`` flags.  Every bad layer
 raises :class:`~services.runtime.params.ParamError` with one line naming the
 file, the service or the variable and what was wrong.
+
+A parameters file is read like a scenario (``services/runtime/files.py``: at
+most 1 MiB, YAML without aliases, bounded nodes and nesting), and
+:func:`check_params` validates every service's values against its model
+before a run starts: an unknown service, an unknown name or a refused value
+is one line, not a failure halfway through.
 """
 from __future__ import annotations
 
@@ -15,8 +21,12 @@ import os
 from typing import Any
 
 from services.launch import registry
+from services.runtime import files
 from services.runtime.params import ParamError, env_params, merge_start_params
 from sim.scenario import Scenario, load_scenario
+
+# what a parameters file may name besides the services: the simulated base (sim/driver.py's DriverParams)
+SIM_PARAMS = ("base",)
 
 
 def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
@@ -44,10 +54,13 @@ def load_params_file(path: str | None) -> dict[str, dict[str, Any]]:
     import yaml
 
     try:
-        with open(path) as f:
-            data = yaml.safe_load(f) or {}
-    except OSError as e:
-        raise ParamError(f"{path}: cannot read parameters: {e.strerror}") from None
+        data = files.load_yaml(files.read_text(path)) or {}
+    except files.FileProblem as e:
+        raise ParamError(f"{path}{f':{e.line}' if e.line else ''}: cannot read parameters: {e.reason}") from None
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        where = f"{path}:{mark.line + 1}" if mark else path
+        raise ParamError(f"{where}: not valid YAML: {e.problem or e.context}") from None
     except yaml.YAMLError as e:
         raise ParamError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
@@ -55,12 +68,57 @@ def load_params_file(path: str | None) -> dict[str, dict[str, Any]]:
     return data
 
 
+def params_model(service: str):
+    """The parameters model of a service a parameters file may name (ParamError for any other)."""
+    if service == "base":
+        from sim.driver import DriverParams
+
+        return DriverParams
+    if service not in registry.SERVICES:
+        known = ", ".join(sorted([*registry.SERVICES, *SIM_PARAMS]))
+        raise ParamError(f"unknown service {service!r} (known: {known})")
+    return registry.load(service).Params
+
+
+def check_values(service: str, values: dict[str, Any], source: str) -> None:
+    """Validate ``{name: value}`` of one service against its model; ParamError naming ``source`` otherwise."""
+    from pydantic import ValidationError
+
+    try:
+        Params = params_model(service)
+    except ParamError as e:
+        raise ParamError(f"{source}: {e}") from None
+    for name in values:
+        if name not in Params.model_fields:
+            raise ParamError(f"{source}: {service}: unknown parameter {name!r} "
+                             f"(known: {', '.join(sorted(Params.model_fields))})")
+    try:
+        Params(**values)
+    except ValidationError as e:
+        err = e.errors()[0]
+        loc = ".".join(str(x) for x in err.get("loc", ())) or "?"
+        raise ParamError(f"{source}: {service}: bad parameter {loc}: {err.get('msg', 'invalid')}") from None
+
+
+def check_params(params: dict[str, dict[str, Any]], source: str = "parameters") -> None:
+    """Validate every service's values of ``params`` (:func:`check_values`)."""
+    for service, values in params.items():
+        check_values(service, values, source)
+
+
 def file_and_env_params(path: str | None, services: tuple[str, ...] = registry.DEFAULT_SERVICES) -> dict:
-    """Parameters of every trial service from a file, overridden by ``QNAV_<SERVICE>_<PARAM>`` variables."""
+    """Parameters of every trial service from a file, overridden by ``QNAV_<SERVICE>_<PARAM>`` variables;
+    every value is validated (:func:`check_params`), so a bad one is a ParamError before anything runs."""
     params = load_params_file(path)
+    check_params(params, path or "parameters")
     for s in services:
         if any(k.startswith(f"QNAV_{s.upper()}_") for k in os.environ):
-            params.setdefault(s, {}).update(env_params(s, registry.load(s).Params))
+            env = env_params(s, registry.load(s).Params)
+            for name, value in env.items():
+                var = f"QNAV_{s.upper()}_{name.upper()}"
+                check_values(s, {name: value}, f"environment variable {var}={os.environ.get(var, '')!r}")
+            params.setdefault(s, {}).update(env)
+            check_values(s, params[s], f"{path or 'parameters'} and the environment")
     return params
 
 

@@ -29,16 +29,15 @@ def look_bid(imp: float, kappa2: float) -> float:
     return kappa2 * math.sin(math.pi * imp)
 
 
-def approach_look_bid(distance: Fuzzy, kappa2: float, phi: float, slow_distance: float, width: float) -> float:
+def approach_look_bid(distance: Fuzzy, top: float, slow_distance: float) -> float:
     """Eq. (6) counts only the heading's imprecision, but arriving needs the
-    distance.  Near the target (its distance's core within ``slow_distance``),
-    a look bid in proportion to the width of the phi-cut of its distance
-    (kappa2 from ``width`` up), so that Vision refreshes the distance before
-    the label is too close to read."""
+    distance.  Near the target (its distance's core within ``slow_distance``)
+    a look bid of ``top``, above the Risk Manager's random looks, so that
+    Vision keeps the label framed (and tilted to it) and refreshes the
+    distance until the label is too close to read."""
     if distance.mid > slow_distance:
         return 0.0
-    lo, hi = distance.cut(phi)
-    return kappa2 * min(1.0, max(0.0, (hi - lo) / width))
+    return top
 
 
 def edge_crossing(left_distance: Fuzzy, left_heading: Fuzzy, right_distance: Fuzzy,

@@ -21,7 +21,7 @@ import math
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import Bid, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
+from schemas.messages import Bid, BumperContact, LandmarkTarget, Look, Move, Sightings, Stop, TargetAnnouncement, TargetStatus
 from services.core.fuzzy import TWO_PI, Fuzzy, angle_width, mid, wrap_angle
 from services.core.landmarks import Landmarks, Sighted
 from services.core.robot import ROBOT_SIDE_M, clip_pan, half_side, label_scales_field
@@ -46,9 +46,15 @@ class TargetTrackerParams(BaseModel):
     location_timeout_s: float = Field(default=1.5, gt=0, description="no location for this long: I = 1")
     slow_distance: float = Field(default=2.0, gt=0, description="slow down within this distance of the target")
     min_speed: float = Field(default=0.25, gt=0, le=1, description="speed fraction near the target")
-    approach_look_width: float = Field(default=0.5, gt=0, description="beyond the paper: within slow_distance, "
-                                       "bid to look at the target in proportion to the width of the phi-cut of "
-                                       "its distance, kappa2 from this width up")
+    approach_look_max: float = Field(default=0.65, ge=0, le=1, description="beyond the paper: the approach look "
+                                     "bid within slow_distance of the target: above the Risk Manager's random looks "
+                                     "(gamma_r), so the camera keeps the target framed on the last metres, where "
+                                     "arriving is decided")
+    touch_arrival: bool = Field(default=True, description="beyond the paper: a front bump on the target's box is "
+                                "arriving (touching it, the robot's centre is within its half diagonal of the box)")
+    touch_tolerance: float = Field(default=0.2, ge=0, description="a bump is on the target's box when the contact "
+                                   "point is within the box's half diagonal plus this of the estimated centre, m")
+    touch_window_s: float = Field(default=0.3, gt=0, description="a bump this recent counts for touch arrival, s")
     eps_alpha: float = Field(default=0.7, ge=0, le=1, description="eq. (6): out of view, eps is the width of "
                              "this alpha-cut of the target's heading")
     tilt_min_distance: float = Field(default=0.3, gt=0, description="the tilt to look at a landmark is computed "
@@ -60,7 +66,7 @@ class TargetTrackerParams(BaseModel):
 
 class TargetTracker(Service):
     name = "target_tracker"
-    inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target")
+    inputs = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "rescuer/target", "base/bumper")
     outputs = ("tracking", "nav_bid")
     period = 0.1
     Params = TargetTrackerParams
@@ -74,9 +80,15 @@ class TargetTracker(Service):
         self.at_target = False
         self.bids = 0
         self.label_heights: dict[int, float] = {}  # code -> label centre over the camera, m
+        self.contact: tuple[float, float, float] | None = None  # (time, x, y) of the latest front bump, egocentric
+        self.touches = 0
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
+        if isinstance(msg, BumperContact):
+            if msg.side == "front":
+                self.contact = (ctx.now, msg.x, msg.y)
+            return None
         if isinstance(msg, TargetAnnouncement):
             if msg.target != self.target:
                 self.target = msg.target
@@ -118,6 +130,21 @@ class TargetTracker(Service):
             best = min(best, loc.distance.cut(self.p.phi)[1])
         return best
 
+    def touching(self, now: float, code: int, loc: Sighted) -> bool:
+        """Beyond the paper: is the latest front bump on the target's own box?
+        The camera cannot frame a label on the last half metre (a double-size
+        label fills the 45-degree view at 0.72 m), so the estimate there is the
+        Visual Memory's, widened by odometry; a bump whose contact point lies on
+        the box as estimated settles it (the referee's 0.6 m is then met with
+        room to spare: touching, the robot's centre is within its half
+        diagonal, 0.35 m, of the box)."""
+        if not self.p.touch_arrival or self.contact is None or now - self.contact[0] > self.p.touch_window_s:
+            return False
+        d, h = loc.distance.mid, loc.heading.mid
+        cx, cy = d * math.cos(h), d * math.sin(h)
+        reach = math.sqrt(2.0) * half_side(code, self.p.label_scales) + self.p.touch_tolerance
+        return math.hypot(self.contact[1] - cx, self.contact[2] - cy) <= reach
+
     def arrival_distance(self, code: int) -> float:
         """delta times the robot's size from the box's surface, as a distance to its centre."""
         return self.p.delta * self.p.robot_size + half_side(code, self.p.label_scales)
@@ -147,8 +174,7 @@ class TargetTracker(Service):
 
     def approach_look_bid(self, distance: Fuzzy) -> float:
         """Beyond the paper (see :func:`.equations.approach_look_bid`)."""
-        return eq.approach_look_bid(distance, self.p.kappa2, self.p.phi, self.p.slow_distance,
-                                    self.p.approach_look_width)
+        return eq.approach_look_bid(distance, self.p.approach_look_max, self.p.slow_distance)
 
     def on_tick(self, ctx: Context) -> None:
         tgt = self.target
@@ -167,6 +193,9 @@ class TargetTracker(Service):
                 look_at = heading
                 tilt = self.tilt_for(tgt.code, loc)
                 self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
+                if not self.at_target and self.touching(ctx.now, tgt.code, loc):
+                    self.at_target = True
+                    self.touches += 1
         else:  # edge target: cross between left and right
             (ll, el), (lr, er) = self.locate(ctx.now, tgt.left), self.locate(ctx.now, tgt.right)
             il, ir = self.imprecision_of(el), self.imprecision_of(er)
@@ -206,4 +235,4 @@ class TargetTracker(Service):
         self.bids += 1
 
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids}
+        return {"bids": self.bids, "touch_arrivals": self.touches}

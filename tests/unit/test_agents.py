@@ -93,6 +93,59 @@ def test_target_tracker_at_target_and_edge_crossing():
     assert h.take("tracking")[-1].at_target
 
 
+
+def test_target_tracker_arrives_by_touching_the_target_box_only():
+    """Beyond the paper: a front bump on the target's box, as estimated, is arriving; a bump on
+    anything else (a box beside the target, a bump behind) is not, and nor is an old bump."""
+    from schemas.messages import BumperContact
+
+    tt = TargetTracker({"target": 7, "label_scales": {"7": 2.0}})
+    h = Harness(tt)
+    # remembered 0.75 m ahead (the centre of a double-size box, half side 0.3): too loose to judge by distance
+    far = sighting(7, 0.75, 0.0, spread_d=0.4, source="memory")
+
+    def tracking_after(contact=None, age=0.0):
+        h.deliver("visual_memory/sightings", "visual_memory",
+                  Sightings(stamp=h.ctx.now, sender="visual_memory", sightings=(far,)))
+        if contact is not None:
+            h.deliver("base/bumper", "base", BumperContact(stamp=h.ctx.now, sender="base", side=contact[0],
+                                                         x=contact[1], y=contact[2]))
+            h.advance(age)
+        h.tick()
+        return h.take("tracking")[-1]
+
+    assert not tracking_after().at_target                             # the distance alone does not say
+    assert not tracking_after(("front", 0.25, 0.9)).at_target        # a box 0.9 m to the left: not the target
+    assert not tracking_after(("rear", -0.25, 0.0)).at_target        # behind
+    assert not tracking_after(("front", 0.25, 0.0), age=0.5).at_target  # too old
+    st = tracking_after(("front", 0.25, 0.05))                        # on the box: arrived
+    assert st.at_target and tt.status_extra()["touch_arrivals"] == 1
+    assert any(b.action.kind == "stop" for b in h.take("nav_bid"))
+    off = TargetTracker({"target": 7, "label_scales": {"7": 2.0}, "touch_arrival": False})
+    h = Harness(off)
+    assert not tracking_after(("front", 0.25, 0.05)).at_target
+
+
+def test_target_tracker_keeps_the_camera_on_a_near_target():
+    """Beyond the paper: within slow_distance the Target Tracker's look bid is approach_look_max,
+    above the Risk Manager's random looks (gamma_r), and tilted to the label it measured."""
+    import math as _m
+
+    from services.risk_manager import RiskManagerParams
+
+    tt = TargetTracker({"target": 7})
+    h = Harness(tt)
+    for d, want in ((3.0, False), (1.5, True)):
+        s = LandmarkSighting(code=7, distance=Fuzzy.around(d, 0.05).to_msg(), heading=Fuzzy.around(0.2, 0.02).to_msg(),
+                             source="vision", elevation=_m.atan2(0.6, d))
+        h.deliver("vision/sightings", "vision", Sightings(stamp=h.ctx.now, sender="vision", sightings=(s,)))
+        h.tick()
+        looks = [b for b in h.take("nav_bid") if b.resource == "camera"]
+        high = bool(looks) and looks[-1].value >= tt.p.approach_look_max > RiskManagerParams().gamma_r
+        assert high is want, (d, looks)
+    assert looks[-1].action.tilt == pytest.approx(_m.atan2(0.6, 1.5), abs=1e-6)
+
+
 # ------------------------------------------------------------ Visual Memory
 def test_visual_memory_keeps_a_landmark_out_of_view_until_too_imprecise():
     vm = VisualMemory({"forget_imprecision": 0.3})

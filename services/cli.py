@@ -22,6 +22,84 @@ def _setup_logging(verbose: int) -> None:
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+# ------------------------------------------------------------------ argument checks
+class _Parser(argparse.ArgumentParser):
+    """An argument error is one line (``qnav run: argument --seed: ...``) and exit status 2, no usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
+def _count(text: str) -> int:
+    """A whole number, 0 or more (an index, a seed)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be 0 or more")
+    return n
+
+
+def _positive_int(text: str) -> int:
+    n = _count(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be 1 or more")
+    return n
+
+
+def _seconds(text: str) -> float:
+    """A finite number of seconds above 0 (not nan, inf, 0 or negative)."""
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number of seconds above 0")
+    return v
+
+
+def _port(text: str) -> int:
+    n = _count(text)
+    if not 1 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: a TCP port is 1 to 65535")
+    return n
+
+
+def _check_out(path: str | None, flag: str = "--out") -> None:
+    """``--out`` must be a directory this process can write in: made if missing and tried with a
+    scratch file, before any work, so that a result is never lost at the end."""
+    import tempfile
+
+    from services.runtime.errors import QnavError
+
+    if not path:
+        return
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise QnavError(f"{flag} {path}: exists and is not a directory")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as e:
+        raise QnavError(f"{flag} {path}: not a directory that can be written ({e.strerror or e})") from None
+
+
+def _check_start(scenario, start: int) -> None:
+    from services.launch.trial import check_trial_args
+
+    check_trial_args(scenario, start, 0, 1.0)
+
+
+def _check_params(path: str | None) -> dict:
+    """The --params file and the QNAV_<SERVICE>_<PARAM> variables, every value validated (one line otherwise)."""
+    from services.launch.config import file_and_env_params
+
+    return file_and_env_params(path)
+
+
 # ------------------------------------------------------------------ the bus
 def _add_bus_args(p: argparse.ArgumentParser, identity: str | None) -> None:
     """The one set of bus options every command that talks to the bus takes."""
@@ -51,14 +129,16 @@ def _operator(a):
 
 # ------------------------------------------------------------------ commands
 def cmd_run(a) -> int:
-    from services.launch.config import file_and_env_params
     from services.launch.trial import run_trial
     from sim.scenario import load_scenario
 
+    _check_out(a.out)
     scenario = load_scenario(a.scenario)
+    _check_start(scenario, a.start)
+    params = _check_params(a.params)
     log_dir = os.path.join(a.out, "logs") if a.out else None
     rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
-                    params=file_and_env_params(a.params), log_dir=log_dir)
+                    params=params, log_dir=log_dir)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "trial.json"), "w") as f:
@@ -126,15 +206,25 @@ def cmd_sim(a) -> int:
     from services.launch.trial import run_sim_process
     from sim.scenario import load_scenario
 
-    rec = run_sim_process(load_scenario(a.scenario), a.start, a.seed, _bus(a, identity="base"), clock=a.clock,
-                          max_time=a.max_time, params=load_params_file(a.params), record_path=a.record)
+    from services.launch.config import check_params
+
+    scenario = load_scenario(a.scenario)
+    _check_start(scenario, a.start)
+    params = load_params_file(a.params)
+    check_params(params, a.params or "parameters")
+    rec = run_sim_process(scenario, a.start, a.seed, _bus(a, identity="base"), clock=a.clock,
+                          max_time=a.max_time, params=params, record_path=a.record)
     print(json.dumps(rec), flush=True)
     return 0 if rec["reached"] else 1
 
 
 def cmd_up(a) -> int:
     from services.launch.up import up
+    from sim.scenario import load_scenario
 
+    _check_out(a.out)
+    _check_start(load_scenario(a.scenario), a.start)
+    _check_params(a.params)
     rc, rec = up(a.scenario, start=a.start, seed=a.seed, port=a.port, max_time=a.max_time, params_path=a.params,
                  out=a.out)
     if rec is not None:
@@ -282,6 +372,7 @@ def cmd_experiment(a) -> int:
 
     if a.trials < 1:
         raise QnavError("qnav experiment: --trials must be at least 1")
+    _check_out(a.out)
     params = file_and_env_params(a.params)
     try:
         summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
@@ -304,6 +395,7 @@ def cmd_experiment(a) -> int:
 def cmd_tune(a) -> int:
     from services.lab.tune import read_jsonl, run_tune
 
+    _check_out(a.out)
     try:
         r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
                      workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
@@ -342,16 +434,16 @@ def _tool(module: str, name: str):
 def build_parser() -> argparse.ArgumentParser:
     from services.core.robot import STEP_S
 
-    p = argparse.ArgumentParser(prog="qnav", description="qualitative landmark-based robot navigation")
+    p = _Parser(prog="qnav", description="qualitative landmark-based robot navigation")
     p.add_argument("-v", "--verbose", action="count", default=0)
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="run one trial to its end")
     r.add_argument("scenario")
-    r.add_argument("--start", type=int, default=0)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--start", type=_count, default=0)
+    r.add_argument("--seed", type=_count, default=0)
     r.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    r.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before the trial fails")
+    r.add_argument("--max-time", type=_seconds, default=300.0, help="simulated seconds before the trial fails")
     r.add_argument("--out", help="directory for the trial record and service logs")
     r.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     r.add_argument("--json", action="store_true", help="print the trial record as JSON on the last line")
@@ -363,8 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--instance", help="instance name (default: the service's name)")
     _add_bus_args(s, "the instance's name")
     s.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--dt", type=float, default=STEP_S, help=f"lockstep step, simulated seconds (default {STEP_S:g})")
+    s.add_argument("--seed", type=_count, default=0)
+    s.add_argument("--dt", type=_seconds, default=STEP_S, help=f"lockstep step, simulated seconds (default {STEP_S:g})")
     s.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     s.add_argument("--params-json", help="this service's parameters as a JSON object")
     s.add_argument("--scenario", help="take the target and the label sizes from this scenario file")
@@ -380,7 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     pa.add_argument("value", nargs="?", help="for set: the new value (JSON when it parses, else a string)")
     pa.add_argument("--robot", default="r1")
     _add_bus_args(pa, "$QNAV_TLS_NAME, else operator")
-    pa.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the service's answer")
+    pa.add_argument("--timeout", type=_seconds, default=5.0, help="seconds to wait for the service's answer")
     pa.add_argument("--json", action="store_true", help="print the whole reply as JSON")
     pa.set_defaults(func=cmd_param)
 
@@ -395,21 +487,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     sm = sub.add_parser("sim", help="run the simulated robot as its own process over Zenoh")
     sm.add_argument("scenario")
-    sm.add_argument("--start", type=int, default=0)
-    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--start", type=_count, default=0)
+    sm.add_argument("--seed", type=_count, default=0)
     _add_bus_args(sm, "base")
     sm.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    sm.add_argument("--max-time", type=float, default=300.0)
+    sm.add_argument("--max-time", type=_seconds, default=300.0)
     sm.add_argument("--params")
     sm.add_argument("--record", help="write the trial record here")
     sm.set_defaults(func=cmd_sim)
 
     up = sub.add_parser("up", help="start router, simulator and every service as processes, in real time")
     up.add_argument("scenario")
-    up.add_argument("--start", type=int, default=0)
-    up.add_argument("--seed", type=int, default=0)
-    up.add_argument("--port", type=int, help="router port (default: a free one)")
-    up.add_argument("--max-time", type=float, default=300.0)
+    up.add_argument("--start", type=_count, default=0)
+    up.add_argument("--seed", type=_count, default=0)
+    up.add_argument("--port", type=_port, help="router port (default: a free one)")
+    up.add_argument("--max-time", type=_seconds, default=300.0)
     up.add_argument("--params")
     up.add_argument("--out", help="directory for logs and the trial record")
     up.set_defaults(func=cmd_up)
@@ -417,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("swap", help="replace a service's process in a running `qnav up` (new one first)")
     sw.add_argument("name")
     sw.add_argument("--robot", default="r1")
-    sw.add_argument("--timeout", type=float, default=30.0)
+    sw.add_argument("--timeout", type=_seconds, default=30.0)
     _add_bus_args(sw, "$QNAV_TLS_NAME, else operator")
     sw.set_defaults(func=cmd_swap)
 
@@ -453,12 +545,12 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("experiment", help="run many trials and write the paper's Table 1, a summary and plots")
     e.add_argument("scenarios", nargs="+", metavar="SCENARIO", help="scenario files")
     e.add_argument("--trials", type=int, default=20, help="trials from every start of every scenario (default 20)")
-    e.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
-    e.add_argument("--seed", type=int, default=0, help="experiment seed; every trial's seed derives from it")
+    e.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: every core)")
+    e.add_argument("--seed", type=_count, default=0, help="experiment seed; every trial's seed derives from it")
     e.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
     e.add_argument("--out", default="experiment", help="output directory (default ./experiment)")
-    e.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
-    e.add_argument("--trial-timeout", type=float, default=None,
+    e.add_argument("--max-time", type=_seconds, default=300.0, help="simulated seconds before a trial fails")
+    e.add_argument("--trial-timeout", type=_seconds, default=None,
                    help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
     e.add_argument("--resume", action="store_true", help="finish the experiment in --out, skipping recorded trials")
     e.add_argument("--overwrite", action="store_true", help="discard the trials already in --out")
@@ -475,11 +567,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="tune", metavar="DIR", help="output and state directory (default ./tune)")
     t.add_argument("--holdout", nargs="+", metavar="SCENARIO", help="scenarios to report the best on, never trained on")
     t.add_argument("--trials", type=int, default=1, metavar="K", help="trials from every start per evaluation (default 1)")
-    t.add_argument("--workers", type=int, default=None, help="worker processes (default: every core)")
-    t.add_argument("--seed", type=int, default=0, help="seeds the trials and the optimiser")
+    t.add_argument("--workers", type=_positive_int, default=None, help="worker processes (default: every core)")
+    t.add_argument("--seed", type=_count, default=0, help="seeds the trials and the optimiser")
     t.add_argument("--mode", choices=("inproc", "zenoh"), default="inproc")
-    t.add_argument("--max-time", type=float, default=300.0, help="simulated seconds before a trial fails")
-    t.add_argument("--trial-timeout", type=float, default=None,
+    t.add_argument("--max-time", type=_seconds, default=300.0, help="simulated seconds before a trial fails")
+    t.add_argument("--trial-timeout", type=_seconds, default=None,
                    help="wall seconds before a trial is aborted (default 60 + 10 x max-time)")
     t.add_argument("--popsize", type=int, default=None, help="CMA-ES population (default: cma's, 11 here)")
     t.add_argument("--sigma0", type=float, default=0.25, help="CMA-ES initial step, in normalised units (default 0.25)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from typing import Any, Callable
 
@@ -18,6 +19,7 @@ from services.core.robot import STEP_S
 from services.launch import registry
 from services.launch.config import merge_params, scenario_params
 from services.runtime.bus import BusOptions, LocalBus, ZenohBus
+from services.runtime.errors import QnavError
 from services.runtime.host import Host
 from services.runtime.lockstep import Conductor
 from services.runtime.node import Node
@@ -30,6 +32,36 @@ DT = STEP_S
 # a lockstep run ends on its own stop tick: these bound what happens when it does not
 EXTRA_TICKS = 10  # ticks the conductor may run past max_time (the stop tick, then the services' leaving)
 LEAVE_S = 10.0  # wall seconds a distributed run waits for its service processes to leave by themselves
+MODES = ("inproc", "zenoh")
+
+
+class TrialError(QnavError, ValueError):
+    """A trial that cannot start as asked (a start that does not exist, a bad time limit, seed or mode)."""
+
+
+def check_trial_args(scenario: Scenario, start: int, seed: int, max_time: float, mode: str | None = None) -> None:
+    """Refuse, naming it, an argument no trial can run with (:class:`TrialError`)."""
+    n = len(scenario.starts)
+    if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start < n:
+        raise TrialError(f"start {start!r}: {scenario.path} has start{'s 0 to ' + str(n - 1) if n > 1 else ' 0'}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise TrialError(f"seed {seed!r}: a seed is a whole number, 0 or more")
+    if isinstance(max_time, bool) or not isinstance(max_time, (int, float)) or not math.isfinite(max_time) \
+            or max_time <= 0:
+        raise TrialError(f"max time {max_time!r}: simulated seconds, a finite number above 0")
+    if mode is not None and mode not in MODES:
+        raise TrialError(f"mode must be 'inproc' or 'zenoh', not {mode!r}")
+
+
+def _record(referee, ref_node: Node, mode: str, wall_s: float, ok: bool = True) -> dict:
+    """The trial record; one that ended without the referee's end (aborted) says the simulated time it reached."""
+    rec = referee.record(mode, wall_s)
+    if not referee.ended:
+        rec["sim_time_s"] = round(max(0.0, ref_node.ctx.now - referee.t0), 3)
+    if not ok and rec["failure"] in (None, "aborted"):
+        rec["failure"] = "aborted"
+        rec["reached"] = False
+    return rec
 
 
 def build_sim(scenario: Scenario, start: int, seed: int, max_time: float, bus, on_end, clock: str = "lockstep",
@@ -60,8 +92,7 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
     the simulator's truth, for experiments that compare beliefs with it."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
-    if not 0 <= start < len(scenario.starts):
-        raise ValueError(f"{scenario.path}: start {start} does not exist (it has {len(scenario.starts)})")
+    check_trial_args(scenario, start, seed, max_time, mode)
     services = tuple(services or registry.DEFAULT_SERVICES)
     params = merge_params(scenario_params(scenario), params)
     max_ticks = int(round(max_time / DT)) + EXTRA_TICKS
@@ -77,15 +108,10 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
             on_build(referee)
         nodes = [Node(registry.load(s)(params.get(s)), bus, seed=seed, clock="lockstep", dt=DT) for s in services]
         ok = Host(bus, sim_nodes + nodes, conductor, local=True).run(timeout=timeout)
-    elif mode == "zenoh":
-        ok, referee = _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout)
     else:
-        raise ValueError(f"mode must be 'inproc' or 'zenoh', not {mode!r}")
-    rec = referee.record(mode, time.monotonic() - wall0)
-    if not ok and rec["failure"] in (None, "aborted"):
-        rec["failure"] = "aborted"
-        rec["reached"] = False
-    return rec
+        ok, referee, sim_nodes = _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir,
+                                            timeout)
+    return _record(referee, sim_nodes[1], mode, time.monotonic() - wall0, ok)
 
 
 def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log_dir, timeout):
@@ -107,7 +133,7 @@ def _run_zenoh(scenario, start, seed, max_time, params, services, max_ticks, log
         end = time.monotonic() + LEAVE_S
         while time.monotonic() < end and len(sup.poll()) < len(services):
             time.sleep(0.02)
-        return ok, referee
+        return ok, referee, sim_nodes
     finally:
         sup.stop_all()
 
@@ -118,6 +144,7 @@ def run_sim_process(scenario: Scenario, start: int, seed: int, bus_opts: BusOpti
     """The simulator as its own process (``qnav sim``): the base and the
     referee on a Zenoh bus.  In real time it runs until the trial ends or it
     is stopped; in lockstep it also conducts the clock for ``participants``."""
+    check_trial_args(scenario, start, seed, max_time)
     params = merge_params(scenario_params(scenario), params)
     bus = bus_opts.open("qnav sim")
     wall0 = time.monotonic()
@@ -137,7 +164,7 @@ def run_sim_process(scenario: Scenario, start: int, seed: int, bus_opts: BusOpti
                                driver_params=params.get("base"))
     host = holder["host"] = Host(bus, nodes, conductor)
     host.run()
-    rec = referee.record(f"zenoh-{clock}", time.monotonic() - wall0)
+    rec = _record(referee, nodes[1], f"zenoh-{clock}", time.monotonic() - wall0)
     if record_path:
         with open(record_path, "w") as f:
             json.dump(rec, f, indent=2)

@@ -9,6 +9,8 @@
   every service process.
 * ``vision`` - see :mod:`services.lab.bench_vision`.
 * ``map`` - see :mod:`services.lab.bench_map`.
+* ``flood`` - see :mod:`services.lab.bench_flood`: 50,000 garbage messages on
+  one key against a running class-3 trial.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ BENCHES: dict[str, str] = {
     "vision": "services.lab.bench_vision:run_bench",
     "map": "services.lab.bench:bench_map",
     "sim": "services.lab.experiment:bench_sim",
+    "flood": "services.lab.bench_flood:bench_flood",
 }
 
 

@@ -27,8 +27,8 @@ class DriverParams(BaseModel):
     camera_rate_hz: float = Field(default=10.0, gt=0, le=100, description="frames per second")
     pan_speed_dps: float = Field(default=120.0, gt=0, description="pan speed of the head, deg/s")
     tilt_speed_dps: float = Field(default=90.0, gt=0, description="tilt speed of the head, deg/s")
-    pan_limit_deg: float = Field(default=150.0, gt=0, le=180)
-    tilt_limit_deg: float = Field(default=90.0, gt=0, le=90)
+    pan_limit_deg: float = Field(default=L.PAN_LIMIT_DEG, gt=0, le=180, description="the head pans within +-this")
+    tilt_limit_deg: float = Field(default=L.TILT_LIMIT_DEG, gt=0, le=90, description="... and tilts within +-this")
     light_amplitude: float = Field(default=0.15, ge=0, le=0.6, description="slow variation of the room light")
     light_period_s: float = Field(default=45.0, gt=0)
 

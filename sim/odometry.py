@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.core.fuzzy import wrap_atan2
+
 
 @dataclass(frozen=True)
 class OdometryParams:
@@ -97,7 +99,7 @@ def compose(pose: tuple[float, float, float], motion: tuple[float, float, float]
     x, y, a = pose
     dx, dy, da = motion[:3]
     c, s = math.cos(a), math.sin(a)
-    yaw = math.atan2(math.sin(a + da), math.cos(a + da))
+    yaw = wrap_atan2(a + da)
     return (x + c * dx - s * dy, y + s * dx + c * dy, yaw)
 
 
@@ -108,5 +110,5 @@ def relative_motion(pose0: tuple[float, float, float], pose1: tuple[float, float
     x1, y1, a1 = pose1
     c, s = math.cos(a0), math.sin(a0)
     dx, dy = x1 - x0, y1 - y0
-    da = math.atan2(math.sin(a1 - a0), math.cos(a1 - a0))
+    da = wrap_atan2(a1 - a0)
     return (c * dx + s * dy, -s * dx + c * dy, da)

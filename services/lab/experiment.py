@@ -31,6 +31,7 @@ import sys
 import time
 import traceback
 from collections import Counter
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Iterable, TextIO
 
@@ -252,19 +253,35 @@ def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers:
     args = [(j, mode, max_time, params, timeout) for j in jobs]
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
-    with open(out_path, "a") as f, ctx.Pool(workers, initializer=_worker_init, initargs=(stop,)) as pool:
-        try:
-            for rec in pool.imap_unordered(_worker, args):
-                f.write(json.dumps(rec) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-                new.append(rec)
-                if progress is not None:
-                    progress.update(rec)
-        except BaseException:
-            stop.set()  # then the pool's terminate: workers leave, Zenoh trials stop their processes first
-            raise
+    with open(out_path, "a") as f, _pool(ctx, workers, stop) as pool:
+        for rec in pool.imap_unordered(_worker, args):
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+            new.append(rec)
+            if progress is not None:
+                progress.update(rec)
     return new
+
+
+@contextmanager
+def _pool(ctx, workers: int, stop):
+    """A pool of spawned workers that, when the work is done, is closed and
+    joined (the workers leave by themselves); only on an error or Ctrl-C is it
+    terminated, after ``stop`` tells Zenoh trials to stop their processes.
+    (``with Pool()`` terminates on every exit: a worker signalled while it
+    was leaving could hang the experiment at its very end.)"""
+    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(stop,))
+    try:
+        yield pool
+    except BaseException:
+        stop.set()
+        pool.terminate()
+        raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
 
 
 # ------------------------------------------------------------------ summary
@@ -612,13 +629,9 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
         w = max(1, min(workers or os.cpu_count() or 1, len(args)))
         pctx = mp.get_context("spawn")
         stop = pctx.Event()
-        with pctx.Pool(w, initializer=_worker_init, initargs=(stop,)) as pool:
-            try:
-                for files in pool.imap(_plot_worker, args):
-                    plot_files.extend(files)
-            except BaseException:
-                stop.set()
-                raise
+        with _pool(pctx, w, stop) as pool:
+            for files in pool.imap(_plot_worker, args):
+                plot_files.extend(files)
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(render_table(summary, config, plot_files, failures=[r for r in records if not r.get("reached")]))
     return summary

@@ -26,6 +26,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from services.core.robot import STEP_S
+
 AGENT_COLORS = {"target_tracker": "tab:blue", "risk_manager": "tab:green", "rescuer": "tab:red",
                 "pilot": "tab:orange", "teleop": "tab:purple"}
 ABBREV = {"target_tracker": "TT", "rescuer": "RE", "pilot": "PS", "risk_manager": "RM"}
@@ -195,7 +197,7 @@ def plot_map(data: TrialData, path: str) -> str:
     return path
 
 
-def plot_target(data: TrialData, path: str, dt: float = 0.05) -> str:
+def plot_target(data: TrialData, path: str, dt: float = STEP_S) -> str:
     plt = _plt()
 
     traj = data.trajectory
@@ -267,7 +269,7 @@ def plot_bids(data: TrialData, path: str) -> str:
         for j, d in enumerate(decs):
             if d["winner"] is None:
                 continue
-            t1 = decs[j + 1]["t"] if j + 1 < len(decs) else d["t"] + 0.05
+            t1 = decs[j + 1]["t"] if j + 1 < len(decs) else d["t"] + STEP_S
             spans.setdefault(d["winner"], []).append((d["t"], max(1e-3, t1 - d["t"])))
         for agent, sp in spans.items():
             aw.broken_barh(sp, (0, 1), color=AGENT_COLORS.get(agent, "gray"))

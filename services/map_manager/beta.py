@@ -33,7 +33,7 @@ boxes (the extension principle):
   whose offsets are the samples' support function, widened by a safety margin
   ``margin`` (relative to the width in that direction) that covers the
   curvature between samples.  The margin was measured, not proven: see
-  ``bench.run_bench`` (containment) and ``tests/test_beta.py``.
+  ``bench.run_bench`` (containment) and ``tests/unit/test_beta.py``.
   The determinant det X (twice the signed area of ABC) is bounded on the
   same grid with a rigorous margin (:func:`det_margin`); a configuration
   whose determinant range holds 0 cannot be inverted and is refused with

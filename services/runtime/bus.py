@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Callable, Protocol
 
 from schemas.keys import MAX_SAMPLE_BYTES, keyexpr_matches
-from services.runtime.errors import QnavError
+from services.runtime.errors import NoAnswer, QnavError
 
 log = logging.getLogger("qnav.bus")
 
@@ -309,7 +309,13 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 class BusError(QnavError):
-    """No Zenoh session could be opened: a bad setting, or no router answers."""
+    """No Zenoh session could be opened because of a bad setting (exit status 2)."""
+
+
+class NoRouter(BusError, NoAnswer):
+    """No Zenoh session could be opened: no router answers (exit status 3)."""
+
+    exit_code = 3
 
 
 @dataclass(frozen=True)
@@ -342,5 +348,5 @@ class BusOptions:
         except ValueError as e:  # a bad setting (config file, TLS directory or identity)
             raise BusError(f"{what}: {e}") from None
         except Exception as e:
-            raise BusError(f"{what}: cannot open a Zenoh session ({', '.join(eps) or 'from the config file'}): "
+            raise NoRouter(f"{what}: cannot open a Zenoh session ({', '.join(eps) or 'from the config file'}): "
                            f"{str(e).split(' at ')[0]}") from None

@@ -42,6 +42,8 @@ import shutil
 import sys
 import tempfile
 
+from services.core.fuzzy import mid
+
 
 from .live import decode_sample, stop_event, until_stopped
 
@@ -83,7 +85,7 @@ def sector(d_lo: float, d_hi: float, h_lo: float, h_hi: float, n: int = 8) -> li
 
 
 def _core(f) -> float:
-    return 0.5 * (f.lo[-1] + f.hi[-1])
+    return mid(f)
 
 
 class Bridge:

@@ -260,7 +260,7 @@ def test_the_tools_say_so_in_one_line_when_no_router_answers(tmp_path):
     path = tmp_path / "never.mcap"
     for args in (("ls",), ("tap",), ("hz",), ("record", str(path))):
         r = _run(*args, "--connect", ep)
-        assert r.returncode == 1 and "cannot open a Zenoh session" in r.stderr and "Traceback" not in r.stderr, r
+        assert r.returncode == 3 and "cannot open a Zenoh session" in r.stderr and "Traceback" not in r.stderr, r
     assert not path.exists()
 
 

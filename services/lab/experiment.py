@@ -108,10 +108,10 @@ def plan(paths: Iterable[str], trials: int, seed: int) -> list[Job]:
 
 
 # ----------------------------------------------------------------- records
-def read_records(path: str) -> list[dict]:
-    """The records of a trials.jsonl; a torn last line (an interrupted
-    write) is skipped."""
-    out = []
+def read_jsonl(path: str) -> list[dict]:
+    """The objects of a JSON-lines file ([] when there is none); a torn last
+    line (an interrupted write) is skipped."""
+    out: list[dict] = []
     if not os.path.exists(path):
         return out
     with open(path) as f:
@@ -120,12 +120,17 @@ def read_records(path: str) -> list[dict]:
             if not line:
                 continue
             try:
-                rec = json.loads(line)
+                obj = json.loads(line)
             except json.JSONDecodeError:
                 continue
-            if isinstance(rec, dict) and {"scenario", "start", "seed"} <= rec.keys():
-                out.append(rec)
+            if isinstance(obj, dict):
+                out.append(obj)
     return out
+
+
+def read_records(path: str) -> list[dict]:
+    """The trial records of a trials.jsonl (see :func:`read_jsonl`)."""
+    return [r for r in read_jsonl(path) if {"scenario", "start", "seed"} <= r.keys()]
 
 
 def record_key(rec: dict) -> tuple[str, int, int]:

@@ -280,23 +280,7 @@ def evaluate_records(records: list[dict], max_time: float, time_weight: float) -
 
 
 # --------------------------------------------------------------- files
-def read_jsonl(path: str) -> list[dict]:
-    """The objects of a JSON-lines file; a torn last line is skipped."""
-    out: list[dict] = []
-    if not os.path.exists(path):
-        return out
-    with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(obj, dict):
-                out.append(obj)
-    return out
+read_jsonl = ex.read_jsonl
 
 
 def _append(path: str, obj: dict) -> None:

@@ -66,6 +66,9 @@ class GenOptions:
     starts: tuple[int, int] = (3, 3)        # starts per scenario
     start_heading: Range = (-180.0, 180.0)  # degrees, any heading
     min_start_distance: float = 3.0         # m, start to the target's centre at least
+    # classes 1-2 (the paper's): the target is in sight from every start, within the double-size label's
+    # 8 m range; beyond it, finding the target is a search the paper's agents do not make (None: no limit)
+    max_sighted_distance: float | None = 7.5
     start_spread: float = 3.0               # m, every start within this of the first one
     min_start_gap: float = 1.0              # m, between two starts
     # the paper's target is the double-size landmark, seen from 8 m (a standard one only from 3 m: a
@@ -237,6 +240,9 @@ class _Layout:
                 if k and math.dist((x, y), (self.starts[0]["x"], self.starts[0]["y"])) > opt.start_spread:
                     continue
                 if math.dist((x, y), (tx, ty)) < opt.min_start_distance:
+                    continue
+                if self.cls in (1, 2) and opt.max_sighted_distance is not None \
+                        and math.dist((x, y), (tx, ty)) > opt.max_sighted_distance:
                     continue
                 if target.distance(Point(x, y)) < self.clear:
                     continue

@@ -363,3 +363,18 @@ def test_each_start_and_the_shipped_scenarios():
             t = s.target_landmark
             straight = Polygon(t.corners()).distance(Point(s.starts[i].x, s.starts[i].y)) - SUCCESS_DISTANCE_M
             assert L_ >= straight - 1e-3
+
+
+def test_classes_1_and_2_keep_the_target_in_sight_from_every_start():
+    """The paper's classes 1-2 start with the double-size target within its 8 m range."""
+    opt = GenOptions(arena_width=(11.5, 12.0), arena_height=(11.5, 12.0))
+    for cls in (1, 2):
+        for data in generate(cls, 6, seed=3, options=opt):
+            t = next(lm for lm in data["landmarks"] if lm["code"] == data["target"])
+            for st in data["starts"]:
+                assert math.dist((st["x"], st["y"]), (t["x"], t["y"])) <= opt.max_sighted_distance + 1e-9
+    far = GenOptions(arena_width=(11.5, 12.0), arena_height=(11.5, 12.0), max_sighted_distance=None)
+    dists = [math.dist((st["x"], st["y"]), (t["x"], t["y"]))
+             for data in generate(1, 12, seed=3, options=far)
+             for t in [next(lm for lm in data["landmarks"] if lm["code"] == data["target"])] for st in data["starts"]]
+    assert max(dists) > 7.5  # the limit is what keeps them in sight

@@ -135,8 +135,8 @@ class Fuzzy:
 
     @property
     def mid(self) -> float:
-        """Midpoint of the core: the crisp value the number stands for."""
-        return mid(self)
+        """Midpoint of the core: the crisp value the number stands for (:func:`mid`, inlined: a hot path)."""
+        return 0.5 * float(self.lo[-1] + self.hi[-1])
 
     def contains(self, x: float, alpha: float = 0.0) -> bool:
         lo, hi = self.cut(alpha)

@@ -191,6 +191,10 @@ class Node:
         self.clock = clock
         self.options = options or NodeParams()
         self._clock = CLOCKS[clock](self)
+        # the clock's per-sample steps, bound once (a sample is the hot path of every run)
+        self._clock_sample = self._clock.handle_clock
+        self._clock_received = self._clock.received
+        self.after_sample = self._clock.advance  # the host calls it after each sample
         self.dt = dt
         self.ctx = Context(self.name, robot, seed, self._publish, rejecter=self.reject)
         self.prefix = f"{keys.ROOT}/{robot}/"
@@ -375,16 +379,17 @@ class Node:
         if key.endswith("/param"):
             self.handle_param(key, payload, attachment)
             return
-        if self._clock.handle_clock(key, payload, attachment):
+        if self._clock_sample(key, payload, attachment):
             return
         dec = self.decode(key, payload, attachment)
         if dec is None:
             return
         self.msgs_in += 1
-        self._clock.received(key, *dec)
+        self._clock_received(key, *dec)
 
     def after_sample(self) -> None:
-        """The host calls this after each sample: a lockstep node runs the ticks now complete."""
+        """The host calls this after each sample: a lockstep node runs the ticks
+        now complete (bound to the clock's step in ``__init__``)."""
         self._clock.advance()
 
     def handle_param(self, key: str, payload: bytes, attachment: bytes | None) -> None:
@@ -536,6 +541,7 @@ class _Lockstep:
 
     def __init__(self, node: Node) -> None:
         self.node = node
+        self.advance = node.try_advance  # after each sample, run the ticks now complete (one call less)
 
     def extra_inputs(self) -> list[str]:
         return [keys.TOPICS["clock/tick"].key(self.node.robot)]
@@ -586,9 +592,6 @@ class _Lockstep:
                                  f"{self.node.ctx.tick}: a lockstep participant publishes at most that many a key "
                                  "a tick (schemas.messages.MAX_PER_TICK)")
             pub[key] += 1
-
-    def advance(self) -> None:
-        self.node.try_advance()
 
     def poll(self, now: float) -> float:
         return math.inf

@@ -379,10 +379,8 @@ def cmd_experiment(a) -> int:
                                  out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
                                  plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet)
     except KeyboardInterrupt:
-        done = len(read_records(os.path.join(a.out, "trials.jsonl")))
-        print(f"\ninterrupted: {done} trials are kept in {os.path.join(a.out, 'trials.jsonl')}; "
-              f"the same command with --resume finishes the experiment", file=sys.stderr)
-        return 130
+        return _interrupted(os.path.join(a.out, "trials.jsonl"), len(read_records(os.path.join(a.out, "trials.jsonl"))),
+                            "trials", "finishes the experiment")
     if a.json:
         print(json.dumps(summary))
     else:
@@ -390,6 +388,13 @@ def cmd_experiment(a) -> int:
         print(f"\nwrote {os.path.join(a.out, 'trials.jsonl')}, summary.json, table.md"
               + (" and plots/" if a.plots else ""))
     return 0
+
+
+def _interrupted(path: str, done: int, what: str, resume: str) -> int:
+    """Ctrl-C in a long lab command: say what is kept and how to go on; exit status 130."""
+    print(f"\ninterrupted: {done} {what} are kept in {path}; the same command with --resume {resume}",
+          file=sys.stderr)
+    return 130
 
 
 def cmd_tune(a) -> int:
@@ -402,10 +407,8 @@ def cmd_tune(a) -> int:
                      sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
                      overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials)
     except KeyboardInterrupt:
-        done = len(read_jsonl(os.path.join(a.out, "evals.jsonl")))
-        print(f"\ninterrupted: {done} evaluations are kept in {os.path.join(a.out, 'evals.jsonl')}; the same "
-              f"command with --resume continues the search", file=sys.stderr)
-        return 130
+        return _interrupted(os.path.join(a.out, "evals.jsonl"), len(read_jsonl(os.path.join(a.out, "evals.jsonl"))),
+                            "evaluations", "continues the search")
     if a.json:
         print(json.dumps(r))
     else:

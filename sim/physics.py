@@ -21,6 +21,7 @@ quite do what it was told (as a real one).
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass
 from typing import Literal
 
@@ -101,6 +102,7 @@ class World:
         self.time = 0.0
         self.path_length = 0.0
         self.collisions = 0
+        self.collisions_with: Counter[str] = Counter()  # the same count by shape label ("landmark 21", ...)
         self._v_cmd = 0.0   # ramped set-points actually fed to the control body
         self._w_cmd = 0.0
         self._pending: list[Bump] = []
@@ -163,6 +165,7 @@ class World:
         last = self._last_touch.get(other)
         if last is None or self.time - last > self.params.collision_debounce:
             self.collisions += 1
+            self.collisions_with[self._labels.get(other, "?")] += 1
         self._last_touch[other] = self.time
         self._on_contact(arbiter, space, data)
 

@@ -66,9 +66,7 @@ class Referee(Service):
         self.end_time = 0.0
         self.declared = False
         self.t0 = 0.0  # the clock at the start (wall time on a real-time clock)
-        self.target_bumps = 0
         self.optimal_path_m = self._optimal_path()
-        self._watch_target_bumps()
 
     def _optimal_path(self) -> float | None:
         try:
@@ -77,32 +75,13 @@ class Referee(Service):
             log.warning("optimal path of %s start %d not computed: %s", self.scenario.name, self.start_index, e)
             return None
 
-    def _watch_target_bumps(self) -> None:
-        """Count the World's collisions with the target's box apart.
-
-        The World counts a collision in its pymunk ``begin`` callback.  This
-        puts a wrapper round that callback which calls it unchanged and,
-        when it counted one and the other shape is the target's box, counts
-        it here too.  The physics and the World's own count stay as they are.
-        """
+    @property
+    def target_bumps(self) -> int | None:
+        """How many of the World's collisions were with the target's own box."""
         world = getattr(self.driver, "world", None)
-        labels = getattr(world, "_labels", None)
-        if world is None or labels is None or not hasattr(world, "_on_begin"):
-            self.target_bumps = None
-            return
-        from sim.physics import _OBSTACLE, _ROBOT
-
-        name = f"landmark {self.scenario.target}"
-        target = {shape for shape, label in labels.items() if label == name}
-        begin = world._on_begin
-
-        def on_begin(arbiter, space, data) -> None:
-            before = world.collisions
-            begin(arbiter, space, data)
-            if world.collisions > before and world._other(arbiter) in target:
-                self.target_bumps += 1
-
-        world.space.on_collision(_ROBOT, _OBSTACLE, begin=on_begin)
+        if world is None:
+            return None
+        return world.collisions_with[f"landmark {self.scenario.target}"]
 
     def start(self, ctx: Context) -> None:
         self.t0 = ctx.now

@@ -194,7 +194,8 @@ class Node:
         # the clock's per-sample steps, bound once (a sample is the hot path of every run)
         self._clock_sample = self._clock.handle_clock
         self._clock_received = self._clock.received
-        self.after_sample = self._clock.advance  # the host calls it after each sample
+        # the host calls after_sample() after each sample: a lockstep node runs the ticks now complete
+        self.after_sample: Callable[[], None] = self._clock.advance
         self.dt = dt
         self.ctx = Context(self.name, robot, seed, self._publish, rejecter=self.reject)
         self.prefix = f"{keys.ROOT}/{robot}/"
@@ -386,11 +387,6 @@ class Node:
             return
         self.msgs_in += 1
         self._clock_received(key, *dec)
-
-    def after_sample(self) -> None:
-        """The host calls this after each sample: a lockstep node runs the ticks
-        now complete (bound to the clock's step in ``__init__``)."""
-        self._clock.advance()
 
     def handle_param(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         """A run-time parameter request: answer it if it is addressed to this node."""

@@ -8,39 +8,20 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import uuid
 
 import pytest
+
+from tests.support.compose import COMPOSE_FILE, IMAGE, compose as _compose, skip_reason as _skip_reason
 from tests.support.paths import ROOT
-
-IMAGE = os.environ.get("QNAV_IMAGE", "qnav:latest")
-
-
-def _compose() -> list[str] | None:
-    if shutil.which("docker-compose"):
-        return ["docker-compose"]
-    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
-        return ["docker", "compose"]
-    return None
-
-
-def _skip_reason() -> str | None:
-    if _compose() is None:
-        return "no docker compose here"
-    if subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
-        return "no Docker engine answers"
-    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True).returncode != 0:
-        return f"no {IMAGE} image: build it with deploy/build-image.sh"
-    return None
 
 
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(_skip_reason() is not None, reason=str(_skip_reason()))
 def test_compose_up_runs_class1_to_the_target_and_everything_stops_cleanly():
     project = f"qnavtest{uuid.uuid4().hex[:8]}"
-    base = [*_compose(), "-p", project, "-f", os.path.join(ROOT, "docker-compose.yml")]
+    base = [*_compose(), "-p", project, "-f", COMPOSE_FILE]
     env = {**os.environ, "COMPOSE_PROFILES": "onboard,offboard", "QNAV_IMAGE": IMAGE}
     try:
         up = subprocess.run([*base, "up", "--no-color", "--exit-code-from", "sim"], capture_output=True, text=True,

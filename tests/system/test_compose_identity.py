@@ -11,33 +11,13 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import uuid
 
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-IMAGE = os.environ.get("QNAV_IMAGE", "qnav:latest")
-COMPOSE_FILE = os.path.join(ROOT, "docker-compose.yml")
-
-
-def _compose() -> list[str] | None:
-    if shutil.which("docker-compose"):
-        return ["docker-compose"]
-    if shutil.which("docker") and subprocess.run(["docker", "compose", "version"], capture_output=True).returncode == 0:
-        return ["docker", "compose"]
-    return None
-
-
-def _skip_reason() -> str | None:
-    if _compose() is None:
-        return "no docker compose here"
-    if subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
-        return "no Docker engine answers"
-    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True).returncode != 0:
-        return f"no {IMAGE} image: build it with deploy/build-image.sh"
-    return None
+from tests.support.compose import COMPOSE_FILE, IMAGE, compose as _compose, skip_reason as _skip_reason
+from tests.support.paths import ROOT
 
 
 def _tls_volume(v) -> str | None:

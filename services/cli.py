@@ -226,10 +226,11 @@ def cmd_up(a) -> int:
     _check_start(load_scenario(a.scenario), a.start)
     _check_params(a.params)
     rc, rec = up(a.scenario, start=a.start, seed=a.seed, port=a.port, max_time=a.max_time, params_path=a.params,
-                 out=a.out)
-    if rec is not None:
-        outcome = "reached the target" if rec["reached"] else f"failed ({rec['failure']})"
-        print(f"{rec['scenario']} start {rec['start']}: {outcome} in {rec['sim_time_s']:.1f} s")
+                 out=a.out, once=a.once, restart=a.restart)
+    if rec is not None and a.once:
+        from services.launch.up import outcome_line
+
+        print(outcome_line(rec))
     return rc
 
 
@@ -503,10 +504,16 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("scenario")
     up.add_argument("--start", type=_count, default=0)
     up.add_argument("--seed", type=_count, default=0)
-    up.add_argument("--port", type=_port, help="router port (default: a free one)")
+    up.add_argument("--port", type=_port, default=None,
+                    help="router port on 127.0.0.1 (default 7447: where every tool connects by default)")
     up.add_argument("--max-time", type=_seconds, default=300.0)
     up.add_argument("--params")
-    up.add_argument("--out", help="directory for logs and the trial record")
+    up.add_argument("--out", help="directory for logs, the trial record and processes.json (peak memory)")
+    up.add_argument("--once", action="store_true",
+                    help="end with the trial, with its status (scripts); default: stay up until Ctrl-C/SIGTERM")
+    up.add_argument("--restart", choices=("on-failure", "always", "no"), default="on-failure",
+                    help="restart policy of the router and every service (default on-failure, with back-off; "
+                         "5 restarts within 60 s and a service is failed)")
     up.set_defaults(func=cmd_up)
 
     sw = sub.add_parser("swap", help="replace a service's process in a running `qnav up` (new one first)")
@@ -687,6 +694,9 @@ def _add_tool_parsers(sub) -> None:
 def main(argv: list[str] | None = None) -> int:
     from services.runtime.errors import QnavError
 
+    from services.launch.supervisor import follow_parent
+
+    follow_parent()  # a supervised child ends with its supervisor
     args = build_parser().parse_args(argv)
     _setup_logging(args.verbose)
     try:

@@ -1,12 +1,29 @@
-"""Start service processes and stop them all, leaving nothing behind.
+"""Start service processes, restart the ones that fail, and stop them all,
+leaving nothing behind.
 
 Processes are started with subprocess (never forked from a process that has
 a Zenoh session open: the child would hang in ``zenoh.open``), each in its
 own process group, and stopped with SIGTERM then, after a grace period,
-SIGKILL.
+SIGKILL.  Every child is told its supervisor's pid ($QNAV_SUPERVISOR_PID)
+and asks the kernel for SIGTERM when that process dies
+(:func:`follow_parent`), so a supervisor killed with SIGKILL leaves no
+orphans either.
+
+A child may have a :class:`RestartPolicy` (ROS 2 launch's ``respawn``,
+systemd's ``Restart=on-failure``): when it exits with a failure (a non-zero
+status or a signal), :meth:`Supervisor.tend` starts it again after a delay
+that doubles with each recent restart, and gives up (state ``failed``,
+reported) after ``burst`` restarts within ``interval_s``.
+
+A supervisor with ``spare=True`` keeps one warm spare: a Python process that
+has imported the runtime (zenoh, pydantic, the wire contract, the node and
+host) and waits on its stdin for the command it becomes
+(:mod:`services.launch.spare`).  A restart or a swap takes the spare, so the
+new process skips its interpreter start and most of its imports.
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -14,6 +31,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 log = logging.getLogger("qnav.supervisor")
@@ -40,9 +58,61 @@ def wait_port(port: int, timeout: float = 20.0, host: str = "127.0.0.1", proc: s
     raise RuntimeError(f"the zenoh router did not listen on {host}:{port} within {timeout} s")
 
 
+def memory(pid: int) -> dict[str, float] | None:
+    """A process's memory, MB, from /proc/PID/smaps_rollup: ``uss`` (private:
+    Private_Clean + Private_Dirty + Private_Hugetlb), ``shared`` (pages
+    mapped by other processes too: libraries, the interpreter), ``pss`` and
+    ``rss``; None when it is gone."""
+    kb = {"uss": 0, "shared": 0, "pss": 0, "rss": 0}
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            for line in f:
+                k, _, rest = line.partition(":")
+                if k.startswith("Private_"):
+                    kb["uss"] += int(rest.split()[0])
+                elif k in ("Shared_Clean", "Shared_Dirty"):
+                    kb["shared"] += int(rest.split()[0])
+                elif k in ("Pss", "Rss"):
+                    kb[k.lower()] = int(rest.split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return {k: v / 1024.0 for k, v in kb.items()}
+
+
 def qnav_cmd(*args: str) -> list[str]:
     """The command line that runs ``qnav ARGS`` with this interpreter."""
     return [sys.executable, "-m", "services.cli", *args]
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When and how often an exited child is started again.
+
+    ``mode``: ``no``, ``on-failure`` (a non-zero status or a death by signal;
+    a clean exit, 0, stays down, as systemd's ``Restart=on-failure``) or
+    ``always``.  The n-th restart within ``interval_s`` waits
+    ``backoff_s * 2**(n-1)``, at most ``backoff_max_s``; past ``burst``
+    restarts within ``interval_s`` the child is ``failed`` and stays down
+    (systemd's StartLimitBurst / StartLimitIntervalSec)."""
+
+    mode: str = "on-failure"
+    backoff_s: float = 0.2
+    backoff_max_s: float = 5.0
+    burst: int = 5
+    interval_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("no", "on-failure", "always"):
+            raise ValueError(f"restart policy {self.mode!r}: one of no, on-failure, always")
+        if not (self.backoff_s > 0 and self.backoff_max_s >= self.backoff_s and self.burst >= 1
+                and self.interval_s > 0):
+            raise ValueError("restart policy: backoff_s > 0, backoff_max_s >= backoff_s, burst >= 1, interval_s > 0")
+
+    def wants(self, rc: int) -> bool:
+        return self.mode == "always" or (self.mode == "on-failure" and rc != 0)
+
+
+ON_FAILURE = RestartPolicy()
 
 
 @dataclass
@@ -52,32 +122,127 @@ class Child:
     proc: subprocess.Popen | None = None
     log_path: str | None = None
     _log_file: object = field(default=None, repr=False)
+    restart: RestartPolicy | None = None
+    state: str = "running"            # running, backoff (waiting to restart), failed, exited
+    restarts: int = 0                 # restarts so far
+    last_rc: int | None = None        # the last exit status (negative: the signal)
+    started_at: float = 0.0           # time.monotonic() of the current process's start
+    from_spare: bool = False
+    _restart_at: float | None = field(default=None, repr=False)
+    _recent: deque = field(default_factory=deque, repr=False)
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something :meth:`Supervisor.tend` did or saw: ``what`` is ``exited``,
+    ``restarting`` (``delay`` s from now), ``restarted`` or ``failed``."""
+
+    name: str
+    what: str
+    rc: int | None = None
+    delay: float = 0.0
+    pid: int | None = None
+
+    def __str__(self) -> str:
+        rc = "" if self.rc is None else f" (status {self.rc}{' = ' + _signame(self.rc) if self.rc < 0 else ''})"
+        return {"exited": f"{self.name} exited{rc}",
+                "restarting": f"{self.name} exited{rc}; restarting in {self.delay:.1f} s",
+                "restarted": f"{self.name} restarted (pid {self.pid})",
+                "failed": f"{self.name} exited{rc} too often: not restarted (failed)"}[self.what]
+
+
+def _signame(rc: int) -> str:
+    try:
+        return signal.Signals(-rc).name
+    except ValueError:
+        return f"signal {-rc}"
+
+
+def follow_parent() -> None:
+    """In a supervised child ($QNAV_SUPERVISOR_PID set): ask the kernel for
+    SIGTERM when the supervisor dies (Linux prctl PR_SET_PDEATHSIG), and end
+    at once if it is already gone.  A no-op elsewhere."""
+    want = os.environ.get("QNAV_SUPERVISOR_PID")
+    if not want or not want.isdigit():
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != int(want):  # the supervisor died before the prctl: nobody would stop this process
+        sys.exit(f"qnav: the supervisor (pid {want}) is gone; not starting")
 
 
 class Supervisor:
-    def __init__(self, log_dir: str | None = None, env: dict[str, str] | None = None) -> None:
+    def __init__(self, log_dir: str | None = None, env: dict[str, str] | None = None, spare: bool = False) -> None:
         self.children: dict[str, Child] = {}
         self.log_dir = log_dir
         # one BLAS thread per service: a robot computer runs many of them on few cores
-        self.env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **os.environ, **(env or {})}
+        self.env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", **os.environ, **(env or {}),
+                    "QNAV_SUPERVISOR_PID": str(os.getpid())}
+        self.spare = spare
+        self._spare: subprocess.Popen | None = None
+        self._last_start = 0.0
 
-    def start(self, name: str, cmd: list[str]) -> Child:
-        child = Child(name, cmd)
-        out = subprocess.DEVNULL
-        if self.log_dir:
-            os.makedirs(self.log_dir, exist_ok=True)
-            child.log_path = os.path.join(self.log_dir, f"{name}.log")
-            child._log_file = out = open(child.log_path, "ab")
-        child.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                      env=self.env, start_new_session=True)
+    # ------------------------------------------------------------ starting
+    def _log_for(self, name: str):
+        if not self.log_dir:
+            return None, subprocess.DEVNULL
+        os.makedirs(self.log_dir, exist_ok=True)
+        path = os.path.join(self.log_dir, f"{name}.log")
+        return path, open(path, "ab")
+
+    def start(self, name: str, cmd: list[str], restart: RestartPolicy | None = None) -> Child:
+        """Start ``cmd`` as child ``name`` (the warm spare becomes it when there is one and
+        ``cmd`` is a qnav command); ``restart``: what :meth:`tend` does when it exits."""
+        child = Child(name, cmd, restart=restart)
+        self._spawn(child)
         self.children[name] = child
-        log.info("started %s (pid %d)", name, child.proc.pid)
         return child
+
+    def _spawn(self, child: Child) -> None:
+        child.log_path, out = self._log_for(child.name)
+        child.started_at = self._last_start = time.monotonic()
+        child.proc, child.from_spare = self._take_spare(child), True
+        if child.proc is not None:
+            if out is not subprocess.DEVNULL:
+                out.close()  # the spare opens the log itself
+        else:
+            child.from_spare = False
+            child._log_file = None if out is subprocess.DEVNULL else out
+            child.proc = subprocess.Popen(child.cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                          env=self.env, start_new_session=True)
+        child.state = "running"
+        log.info("started %s (pid %d%s)", child.name, child.proc.pid, ", a warm spare" if child.from_spare else "")
+
+    def _take_spare(self, child: Child) -> subprocess.Popen | None:
+        base = qnav_cmd()
+        spare, self._spare = self._spare, None
+        if spare is None or spare.poll() is not None or child.cmd[:len(base)] != base:
+            self._spare = spare if spare is not None and spare.poll() is None else None
+            return None
+        try:
+            spare.stdin.write((json.dumps({"argv": child.cmd[len(base):], "log": child.log_path}) + "\n").encode())
+            spare.stdin.close()
+        except OSError:
+            _stop_proc(spare, 1.0, signal.SIGTERM)
+            return None
+        return spare
+
+    def _start_spare(self) -> None:
+        path, out = self._log_for("spare")
+        self._spare = subprocess.Popen([sys.executable, "-m", "services.launch.spare"], stdin=subprocess.PIPE,
+                                       stdout=out, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+        if out is not subprocess.DEVNULL:
+            out.close()
 
     def start_router(self, port: int | None = None, name: str = "router", host: str = "127.0.0.1",
                      connect: list[str] | tuple[str, ...] = (), tls_dir: str | None = None,
                      tls_name: str | None = None, acl: bool = False, trust: list[str] | tuple[str, ...] = (),
-                     args: list[str] | tuple[str, ...] = ()) -> str:
+                     args: list[str] | tuple[str, ...] = (), restart: RestartPolicy | None = None) -> str:
         """Start an embedded Zenoh router listening on ``host`` (the loopback); its
         endpoint once it listens.  With ``tls_dir`` it speaks mutual TLS as
         ``tls_name`` (``tls/`` endpoint) and ``acl`` turns on access control
@@ -93,7 +258,7 @@ class Supervisor:
             cmd.append("--acl")
         for t in trust:
             cmd += ["--trust", t]
-        child = self.start(name, qnav_cmd(*cmd, *args))
+        child = self.start(name, qnav_cmd(*cmd, *args), restart=restart)
         try:
             wait_port(port, host=host, proc=child.proc)
         except RuntimeError:
@@ -101,10 +266,51 @@ class Supervisor:
             raise
         return endpoint
 
+    # ------------------------------------------------------------ watching
     def poll(self) -> dict[str, int]:
         """Children that have exited, with their return codes."""
         return {n: c.proc.returncode for n, c in self.children.items() if c.proc and c.proc.poll() is not None}
 
+    def tend(self, now: float | None = None) -> list[Event]:
+        """Apply the restart policies: note who exited, restart who is due, give up
+        on who failed too often; keep the warm spare.  Call it often (10 Hz)."""
+        now = time.monotonic() if now is None else now
+        events: list[Event] = []
+        for name, c in list(self.children.items()):
+            if c.state == "running" and c.proc is not None and c.proc.poll() is not None:
+                c.last_rc = rc = c.proc.returncode
+                if c._log_file:
+                    c._log_file.close()
+                    c._log_file = None
+                pol = c.restart
+                if pol is None or not pol.wants(rc):
+                    c.state = "exited"
+                    events.append(Event(name, "exited", rc))
+                    continue
+                while c._recent and now - c._recent[0] > pol.interval_s:
+                    c._recent.popleft()
+                if len(c._recent) >= pol.burst:
+                    c.state = "failed"
+                    log.error("%s exited (status %s) %d times within %.0f s: not restarted", name, rc,
+                              len(c._recent) + 1, pol.interval_s)
+                    events.append(Event(name, "failed", rc))
+                    continue
+                delay = min(pol.backoff_max_s, pol.backoff_s * 2 ** len(c._recent))
+                c._recent.append(now)
+                c.state, c._restart_at = "backoff", now + delay
+                log.warning("%s exited (status %s); restarting in %.1f s", name, rc, delay)
+                events.append(Event(name, "restarting", rc, delay))
+            elif c.state == "backoff" and now >= (c._restart_at or 0.0):
+                c._restart_at = None
+                c.restarts += 1
+                self._spawn(c)
+                events.append(Event(name, "restarted", pid=c.proc.pid))
+        if self.spare and (self._spare is None or self._spare.poll() is not None) \
+                and time.monotonic() - self._last_start > 2.0:  # not while a new process is still starting
+            self._start_spare()
+        return events
+
+    # ------------------------------------------------------------ stopping
     def stop(self, name: str, grace: float = 5.0, sig: int = signal.SIGTERM) -> int | None:
         child = self.children.pop(name, None)
         if child is None or child.proc is None:
@@ -116,26 +322,31 @@ class Supervisor:
 
     def stop_all(self, grace: float = 5.0) -> dict[str, int | None]:
         procs = list(self.children.items())
-        for _, c in procs:
-            if c.proc and c.proc.poll() is None:
+        spare, self._spare = self._spare, None
+        extra = [("spare", spare)] if spare is not None else []
+        for _, p in [(n, c.proc) for n, c in procs] + extra:
+            if p and p.poll() is None:
                 try:
-                    os.killpg(c.proc.pid, signal.SIGTERM)
+                    os.killpg(p.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
         end = time.monotonic() + grace
         rcs = {}
-        for name, c in procs:
+        for name, p in [(n, c.proc) for n, c in procs] + extra:
             try:
-                rcs[name] = c.proc.wait(timeout=max(0.05, end - time.monotonic()))
+                rcs[name] = p.wait(timeout=max(0.05, end - time.monotonic()))
             except subprocess.TimeoutExpired:
                 log.warning("%s did not stop on SIGTERM; killing it", name)
                 try:
-                    os.killpg(c.proc.pid, signal.SIGKILL)
+                    os.killpg(p.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
-                rcs[name] = c.proc.wait()
+                rcs[name] = p.wait()
+        for _, c in procs:
             if c._log_file:
                 c._log_file.close()
+        if spare is not None:
+            rcs.pop("spare", None)
         self.children.clear()
         return rcs
 

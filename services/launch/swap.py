@@ -2,9 +2,12 @@
 
 The supervisor answers ``qnav/<robot>/supervisor/query/swap``: it starts a
 new process for the service with the same command, waits until that process
-reports its status (so the service is subscribed and alive), and only then
-stops the old one - the robot never loses the service for longer than the
-handover, and the old process's bids simply go stale if it had any.
+reports its status (so the service is subscribed and alive), answers, and
+only then stops the old one - the robot never loses the service for longer
+than the handover, and the old process's bids simply go stale if it had
+any.  Under ``qnav up`` the new process is the supervisor's warm spare
+(services/launch/spare.py), already past its interpreter's start and the
+runtime's imports.
 
 A swap is an operator action: under the routers' access control only a
 certificate in the operator role may ask the swap query
@@ -92,7 +95,9 @@ class SwapHandler:
         old_pid = old.proc.pid
         parked = f"{name}~{old_pid}"
         self.sup.children[parked] = self.sup.children.pop(name)
-        new = self.sup.start(name, old.cmd)
+        restart = getattr(old, "restart", None)
+        old.restart = None  # the old process is on its way out: never restarted
+        new = self.sup.start(name, old.cmd, **({"restart": restart} if restart is not None else {}))
         end = time.monotonic() + self.ready_timeout
         while time.monotonic() < end:
             with self._lock:
@@ -100,18 +105,21 @@ class SwapHandler:
                     break
             if new.proc.poll() is not None:
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
         with self._lock:
             ready = self._pids.get(name) == new.proc.pid
         if not ready:  # keep the old one running
             self.sup.stop(name)
             self.sup.children[name] = self.sup.children.pop(parked)
+            old.restart = restart
             reply(service=name, ok=False, old_pid=old_pid, error="the new process did not report in time")
             return
-        self.sup.stop(parked)
         self.swaps += 1
-        log.warning("operator action: swapped %s for %s: pid %d -> %d", name, req.sender, old_pid, new.proc.pid)
+        log.warning("operator action: swapped %s for %s: pid %d -> %d (serving); stopping the old one", name,
+                    req.sender, old_pid, new.proc.pid)
+        # the new process serves: answer now, then drain the old one (SIGTERM: its node closes, its bids go stale)
         reply(service=name, ok=True, old_pid=old_pid, new_pid=new.proc.pid)
+        self.sup.stop(parked)
 
 
 def request_swap(bus, service: str, robot: str = "r1", timeout: float = 30.0,

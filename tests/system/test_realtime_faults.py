@@ -36,7 +36,7 @@ def _tt_steers(payload: bytes) -> bool:
 def test_qnav_swap_replaces_a_service_of_a_running_qnav_up(tmp_path):
     port = free_port()
     out = tmp_path / "run"
-    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(out)), cwd=ROOT,
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(out), "--once"), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     bus = None
     try:
@@ -52,8 +52,9 @@ def test_qnav_swap_replaces_a_service_of_a_running_qnav_up(tmp_path):
         assert sw.returncode == 0, sw.stderr
         old_pid, new_pid = [int(w) for w in sw.stdout.split() if w.isdigit()]
         assert old_pid != new_pid
-        assert not running(old_pid), "the old process was not stopped"
         assert running(new_pid)
+        # the answer comes once the new process serves; the old one drains after it
+        wait_until(lambda: not running(old_pid), 10, "the old process to stop")
         bad = subprocess.run(qnav_cmd("swap", "nobody", "--connect", f"tcp/127.0.0.1:{port}"),
                              capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert bad.returncode == 1 and "nobody" in bad.stderr

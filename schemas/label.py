@@ -149,25 +149,46 @@ def label_centre_z(scale: float = 1.0, label_z: float | None = None) -> float:
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
-    """Pinhole model shared by the renderer and the Vision system."""
+    """Pinhole model shared by the renderer and the Vision system.
+
+    By default the simulated camera: ``hfov_deg`` gives the focal length,
+    pixels are square and the principal point is the image centre.  A real
+    (calibrated, rectified) camera gives its focal lengths ``focal`` = (fx, fy)
+    and principal point ``centre`` = (cx, cy) in pixels
+    (:meth:`from_matrix`); ``hfov_deg`` then follows from fx."""
 
     width: int = IMAGE_W
     height: int = IMAGE_H
     hfov_deg: float = CAMERA_HFOV_DEG
+    focal: tuple[float, float] | None = None
+    centre: tuple[float, float] | None = None
+
+    @classmethod
+    def from_matrix(cls, width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> "CameraIntrinsics":
+        """The intrinsics of a camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
+        hfov = math.degrees(2.0 * math.atan((width / 2.0) / fx))
+        return cls(int(width), int(height), hfov, (float(fx), float(fy)), (float(cx), float(cy)))
 
     @property
     def fx(self) -> float:
-        """Focal length in pixels (square pixels: fy = fx)."""
+        """Horizontal focal length in pixels."""
+        if self.focal is not None:
+            return self.focal[0]
         return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
 
     @property
+    def fy(self) -> float:
+        """Vertical focal length in pixels (the simulated camera's pixels are square: fx)."""
+        return self.focal[1] if self.focal is not None else self.fx
+
+    @property
     def cx(self) -> float:
-        return (self.width - 1) / 2.0
+        return self.centre[0] if self.centre is not None else (self.width - 1) / 2.0
 
     @property
     def cy(self) -> float:
-        return (self.height - 1) / 2.0
+        return self.centre[1] if self.centre is not None else (self.height - 1) / 2.0
 
     @property
     def vfov_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fx))
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))

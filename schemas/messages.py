@@ -101,7 +101,14 @@ class CameraState(Msg):
 
 
 class CameraFrameHeader(Msg):
-    """Header of a camera frame; the payload is ``height*width`` bytes, mono8."""
+    """Header of a camera frame; the payload is ``height*width`` bytes, mono8.
+
+    The pixels are rectified (a real camera's driver undistorts them with its
+    calibration before publishing) and follow the pinhole model of
+    :class:`schemas.label.CameraIntrinsics`.  Without ``fx`` (the simulated
+    camera) the focal length follows from ``hfov``, pixels are square and the
+    principal point is the image centre; a calibrated camera gives all of
+    ``fx``, ``fy``, ``cx``, ``cy`` (pixels; ``hfov`` then is 2 atan(width / 2 fx))."""
 
     width: int = Field(gt=0, le=MAX_FRAME_SIDE)
     height: int = Field(gt=0, le=MAX_FRAME_SIDE)
@@ -109,12 +116,29 @@ class CameraFrameHeader(Msg):
     pan: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="pan when the frame was taken")
     tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
     hfov: float = Field(gt=0.0, lt=PI, description="horizontal field of view")
+    fx: float | None = Field(default=None, gt=0.0, le=100.0 * MAX_FRAME_SIDE,
+                             description="horizontal focal length, pixels (None: from hfov)")
+    fy: float | None = Field(default=None, gt=0.0, le=100.0 * MAX_FRAME_SIDE,
+                             description="vertical focal length, pixels (None: fx)")
+    cx: float | None = Field(default=None, ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE,
+                             description="principal point column, pixels (None: (width - 1) / 2)")
+    cy: float | None = Field(default=None, ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE,
+                             description="principal point row, pixels (None: (height - 1) / 2)")
 
     @model_validator(mode="after")
     def _frame_size(self) -> "CameraFrameHeader":
         if self.width * self.height > MAX_FRAME_PIXELS:
             raise ValueError(f"a frame has at most {MAX_FRAME_PIXELS} pixels, not {self.width}x{self.height}")
+        given = [v is not None for v in (self.fx, self.fy, self.cx, self.cy)]
+        if any(given) and not all(given):
+            raise ValueError("a frame's intrinsics are all of fx, fy, cx, cy or none of them")
         return self
+
+    def intrinsics(self) -> label.CameraIntrinsics:
+        """The pinhole model of this frame."""
+        if self.fx is None:
+            return label.CameraIntrinsics(self.width, self.height, math.degrees(self.hfov))
+        return label.CameraIntrinsics.from_matrix(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
 
 class TrialEvent(Msg):

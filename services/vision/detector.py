@@ -581,6 +581,8 @@ def pixel_ray(K: L.CameraIntrinsics, u: float, v: float, tilt: float) -> tuple[f
     horizontal axes level, for a camera tilted ``tilt`` up (not normalised)."""
     left_c = -(u - K.cx)
     up_c = -(v - K.cy)
+    if K.focal is not None and K.fy != K.fx:      # non-square pixels: rows in units of fx
+        up_c *= K.fx / K.fy
     ct, st = math.cos(tilt), math.sin(tilt)
     return K.fx * ct - up_c * st, left_c, K.fx * st + up_c * ct
 

@@ -46,6 +46,7 @@ class Vision(Service):
         self.confirmer = D.Confirmer(required=self.p.confirmations, window=self.p.confirmations + 1)
         self.frames = 0
         self._K: L.CameraIntrinsics | None = None
+        self._K_key: tuple | None = None
 
     def scale_of(self, code: int) -> float:
         return label_scale(self.p.label_scales, code)
@@ -63,9 +64,11 @@ class Vision(Service):
                        f"{0 if payload is None else len(payload)} bytes for {hdr.width}x{hdr.height}")
             return
         img = np.frombuffer(payload, dtype=np.uint8).reshape(hdr.height, hdr.width)
+        # the frame's own intrinsics (a calibrated camera's, or the simulated one's from hfov)
+        kk = (hdr.width, hdr.height, hdr.hfov, hdr.fx, hdr.fy, hdr.cx, hdr.cy)
+        if kk != self._K_key:
+            self._K, self._K_key = hdr.intrinsics(), kk
         K = self._K
-        if K is None or K.width != hdr.width or K.height != hdr.height or abs(math.radians(K.hfov_deg) - hdr.hfov) > 1e-9:
-            K = self._K = L.CameraIntrinsics(hdr.width, hdr.height, math.degrees(hdr.hfov))
         self.frames += 1
         found = D.sightings(D.detect(img, self.det_params), K, hdr.pan, hdr.tilt, self.scale_of, self.range_params)
         out = []

@@ -1,4 +1,4 @@
-"""Processes: qnav up stops everything on Ctrl-C, services report status and liveliness
+"""Processes: qnav up stops everything on SIGINT, SIGTERM, SIGHUP and its own SIGKILL, services report status and liveliness
 (qnav swap in a running qnav up: tests/system/test_realtime_faults.py)."""
 from __future__ import annotations
 
@@ -20,27 +20,31 @@ from tests.support.zenoh import Alive
 
 
 @pytest.mark.timeout(90)
-def test_qnav_up_stops_every_process_on_ctrl_c():
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
+def test_qnav_up_stops_every_process_on_each_signal(sig):
+    """Ctrl-C, systemd's and docker's SIGTERM, a closed terminal's SIGHUP: qnav up
+    stops every child it started, the warm spare included, and exits 128 + the
+    signal; killed outright (SIGKILL), its children get SIGTERM from the kernel
+    (PR_SET_PDEATHSIG) and end by themselves."""
     port = free_port()
     proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port)), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)
     bus = None
     try:
-        end = time.monotonic() + 30
-        kids: set[int] = set()
-        while time.monotonic() < end:
-            kids = descendants(proc.pid)
-            if len(kids) >= 8:  # router, simulator and the services
-                break
-            time.sleep(0.2)
-        assert len(kids) >= 8, kids
-        # Ctrl-C once every service is up (alive on the bus), not in the middle of starting
-        wait_port(port)
+        # the signal once every service is up (alive on the bus), not in the middle of starting
+        wait_port(port, timeout=60)
         bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])
         Alive(bus).wait_up(*registry.DEFAULT_SERVICES, timeout=60)
-        kids = descendants(proc.pid)
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=30)
+        end = time.monotonic() + 30
+        while time.monotonic() < end and len(kids := descendants(proc.pid)) < 12:
+            time.sleep(0.2)  # router, simulator, 9 services and the warm spare
+        assert len(kids) >= 12, kids
+        bus.close()
+        bus = None
+        proc.send_signal(sig)
+        rc = proc.wait(timeout=30)
+        assert rc == (-9 if sig == signal.SIGKILL else 128 + sig), proc.stderr.read()[-2000:]
         alive: list[int] = []
         end = time.monotonic() + 10  # the last children may take a moment to be reaped
         while time.monotonic() < end and (alive := [k for k in kids if running(k)]):

@@ -423,6 +423,16 @@ def cmd_tune(a) -> int:
     return 0
 
 
+def _cmd(module: str, name: str):
+    """A command of ``module``, imported only when it runs."""
+    def run(a) -> int:
+        import importlib
+
+        return getattr(importlib.import_module(module), name)(a)
+
+    return run
+
+
 def _tool(module: str, name: str):
     """A live-traffic tool's command, imported only when it runs; it gets its bus options as ``a.bus``."""
     def run(a) -> int:
@@ -689,6 +699,56 @@ def _add_tool_parsers(sub) -> None:
     rr.add_argument("--spawn", action="store_true", help="start a local Rerun viewer")
     rr.add_argument("--duration", type=float, help="stop after this many seconds")
     rr.set_defaults(func=_tool("services.tools.rerun_bridge", "cmd_rerun"))
+    _add_camera_parsers(sub)
+
+
+def _add_camera_parsers(sub) -> None:
+    """``labels``, ``detect``, ``calibrate`` and ``camera``: a real camera and printed labels (services/tools)."""
+    lb = sub.add_parser("labels", help="printable landmark labels at their true size (PDF, or SVG for print shops)")
+    lb.add_argument("codes", help="codes to print: 3,7,12-15 or all (1 to 30)")
+    lb.add_argument("--paper", default="a4", choices=("a4", "letter"))
+    lb.add_argument("--scale", type=float, default=1.0, help="1 (297 x 210 mm) or 2 (594 x 420 mm, tiled)")
+    lb.add_argument("--out", help="output file (default labels.pdf, or labels.svg with --svg)")
+    lb.add_argument("--svg", action="store_true", help="one SVG per label, the whole sheet with crop marks")
+    lb.set_defaults(func=_cmd("services.tools.labels", "cmd_labels"))
+
+    de = sub.add_parser("detect", help="find labels in image files: code, distance, heading (like apriltag_demo)")
+    de.add_argument("images", nargs="+")
+    de.add_argument("--calibration", help="camera calibration (OpenCV or ROS camera_info YAML): undistort, true fx")
+    de.add_argument("--hfov", type=float, default=45.0, help="horizontal field of view, degrees, without a calibration")
+    de.add_argument("--scale", type=float, default=1.0, help="the labels' printed scale (1 or 2)")
+    de.add_argument("--label-scale", action="append", metavar="CODE=SCALE", help="one label's scale (repeatable)")
+    de.add_argument("--pan", type=float, default=0.0, help="the camera's pan from the robot's heading, degrees")
+    de.add_argument("--tilt", type=float, default=0.0, help="the camera's tilt, degrees up")
+    de.add_argument("--json", action="store_true", help="one JSON object an image")
+    de.set_defaults(func=_cmd("services.tools.detect", "cmd_detect"))
+
+    ca = sub.add_parser("calibrate", help="camera calibration from chessboard images (writes OpenCV or ROS YAML)")
+    ca.add_argument("images", nargs="+", help="image files or folders of them")
+    ca.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
+    ca.add_argument("--square", type=float, required=True, help="the side of a square, metres")
+    ca.add_argument("--out", default="camera.yaml")
+    ca.add_argument("--format", choices=("opencv", "ros"), help="file format (default opencv; ros if the name "
+                                                                 "holds camera_info or ros)")
+    ca.add_argument("--fisheye", action="store_true", help="the equidistant (fisheye) model")
+    ca.add_argument("--name", default="camera", help="camera name in the file")
+    ca.add_argument("--json", action="store_true")
+    ca.set_defaults(func=_cmd("services.tools.calibrate", "cmd_calibrate"))
+
+    cm = sub.add_parser("camera", help="publish a camera, a video or a folder of images as the robot's frames")
+    src = cm.add_mutually_exclusive_group(required=True)
+    src.add_argument("--device", type=int, help="OpenCV camera index")
+    src.add_argument("--video", help="a video file (played once)")
+    src.add_argument("--images", help="a folder of images (name order, played once)")
+    cm.add_argument("--rate", type=float, help="frames per second (default: the video's, else 10)")
+    cm.add_argument("--calibration", help="OpenCV or ROS camera_info YAML: frames are undistorted, fx..cy sent")
+    cm.add_argument("--hfov", type=float, default=45.0, help="horizontal field of view without a calibration, deg")
+    cm.add_argument("--pan", type=float, default=0.0, help="the fixed mount's pan, degrees left")
+    cm.add_argument("--tilt", type=float, default=0.0, help="the fixed mount's tilt, degrees up")
+    cm.add_argument("--size", help="ask a device for WIDTHxHEIGHT frames")
+    cm.add_argument("--robot", default="r1")
+    _add_bus_args(cm, "base")
+    cm.set_defaults(func=_tool("services.tools.camera", "cmd_camera"))
 
 
 def main(argv: list[str] | None = None) -> int:

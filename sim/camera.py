@@ -381,7 +381,7 @@ class Camera:
 
     def render(self, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
                landmarks: Iterable = (), occluders: Iterable = (), rng: np.random.Generator | None = None,
-               light: float = 1.0, visibility: dict | None = None) -> np.ndarray:
+               light: float = 1.0, visibility: dict | None = None, backdrop: np.ndarray | None = None) -> np.ndarray:
         """Render one frame, (height, width) uint8.
 
         ``landmarks``: :class:`Landmark` or tuples (code, x, y[, scale[, label_z[, yaw]]]).
@@ -391,6 +391,8 @@ class Camera:
         ``visibility``: if a dict is given it is filled with {landmark index:
         fraction of the area of its largest (most head-on) label in view that
         is in the frame and not occluded} (0 if no label of it is in view).
+        ``backdrop``: a (height, width) uint8 image seen behind the scene
+        instead of the room (e.g. :func:`clutter`); None: the room.
         """
         if rng is None:
             rng = np.random.default_rng(0)
@@ -402,7 +404,12 @@ class Camera:
         oy = int(rnd[2] * self._noise_margin)
         ox = int(rnd[3] * self._noise_margin)
         gain0 = light * flicker * self.exposure
-        img = self._background(yaw, tilt, gain0 * illumination(cam_x, cam_y))
+        if backdrop is None:
+            img = self._background(yaw, tilt, gain0 * illumination(cam_x, cam_y))
+        else:
+            if backdrop.shape != (H, W) or backdrop.dtype != np.uint8:
+                raise ValueError(f"a backdrop is ({H}, {W}) uint8, not {backdrop.shape} {backdrop.dtype}")
+            img = cv2.convertScaleAbs(backdrop, alpha=gain0 * illumination(cam_x, cam_y))
 
         sc = _scene(landmarks, occluders, cam_x, cam_y, cam_z)
         if sc is not None:
@@ -500,3 +507,169 @@ class Camera:
         roi = img[y0:y1, x0:x1].copy()
         cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         img[y0:y1, x0:x1] = roi
+
+
+# ------------------------------------------------- a real camera's defects
+# What a real camera and room do to a frame, for benches and tests (the
+# realistic Vision bench, the software photographs of printed labels).
+# Camera.render never calls these: the simulated camera's frames are as above.
+
+def project_points(K: L.CameraIntrinsics, pts, cam_x: float, cam_y: float, cam_z: float, yaw: float,
+                   tilt: float) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) to pixels (N, 2) of a pinhole camera ``K`` (any
+    focal lengths and principal point) and their depths (N,)."""
+    f, l, u = Camera.basis(yaw, tilt)
+    d = np.atleast_2d(np.asarray(pts, float)) - np.array([cam_x, cam_y, cam_z])
+    c = np.stack([d @ f, d @ l, d @ u], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(c[:, 0] > NEAR, c[:, 0], np.nan)
+        uv = np.stack([K.cx - K.fx * c[:, 1] / z, K.cy - K.fy * c[:, 2] / z], axis=-1)
+    return uv, c[:, 0]
+
+
+def sheet_corners(x: float, y: float, z: float, facing: float, width_m: float, height_m: float) -> np.ndarray:
+    """World corners (4, 3) TL TR BR BL, as seen from the front, of a vertical
+    sheet centred at (x, y, z) whose front faces world yaw ``facing``."""
+    nx, ny = math.cos(facing), math.sin(facing)
+    tx, ty = ny, -nx                                    # the viewer's left, facing the sheet
+    hw, hh = 0.5 * width_m, 0.5 * height_m
+    return np.array([[x + hw * tx, y + hw * ty, z + hh], [x - hw * tx, y - hw * ty, z + hh],
+                     [x - hw * tx, y - hw * ty, z - hh], [x + hw * tx, y + hw * ty, z - hh]])
+
+
+def paste_plane(img: np.ndarray, tex: np.ndarray, quad_uv: np.ndarray, gain: float = 1.0, offset: float = 0.0) -> None:
+    """Draw the texture ``tex`` (uint8, its corners at ``quad_uv`` TL TR BR BL,
+    pixels) into ``img`` in place, grey levels ``gain * tex + offset``; the
+    texture is first reduced (area average) to about twice its size in the
+    image, as a lens would, so a fine page does not alias."""
+    H, W = img.shape
+    quv = np.asarray(quad_uv, np.float64)
+    if not np.isfinite(quv).all():
+        return
+    x0, x1 = max(0, int(math.floor(quv[:, 0].min()))), min(W, int(math.ceil(quv[:, 0].max())) + 1)
+    y0, y1 = max(0, int(math.floor(quv[:, 1].min()))), min(H, int(math.ceil(quv[:, 1].max())) + 1)
+    if x1 <= x0 or y1 <= y0:
+        return
+    wpx = 0.5 * (np.hypot(*(quv[1] - quv[0])) + np.hypot(*(quv[2] - quv[3])))
+    f = min(1.0, 2.0 * max(wpx, 1.0) / tex.shape[1])
+    if f < 1.0:
+        tex = cv2.resize(tex, (max(2, int(round(tex.shape[1] * f))), max(2, int(round(tex.shape[0] * f)))),
+                         interpolation=cv2.INTER_AREA)
+    th, tw = tex.shape
+    src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]], np.float32)
+    M = cv2.getPerspectiveTransform(src, (quv - np.array([x0, y0])).astype(np.float32))
+    lit = cv2.convertScaleAbs(tex, alpha=gain, beta=offset)
+    roi = img[y0:y1, x0:x1].copy()
+    cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+    img[y0:y1, x0:x1] = roi
+
+
+def clutter(height: int, width: int, rng: np.random.Generator) -> np.ndarray:
+    """A textured, high-contrast background: smooth stains, furniture, posters
+    of text, stripe patterns of 2 to 12 stripes (never 5: those would be a
+    label's bars), checkerboards and fine noise (uint8)."""
+    img = np.full((height, width), float(rng.uniform(60, 200)), np.float32)
+    lf = rng.normal(0, 35, (max(2, height // 24), max(2, width // 24))).astype(np.float32)
+    img += cv2.resize(lf, (width, height), interpolation=cv2.INTER_CUBIC)
+    for _ in range(int(rng.integers(15, 40))):                      # furniture, posters
+        w, h = int(rng.integers(10, width // 2)), int(rng.integers(10, height // 2))
+        x, y = int(rng.integers(-w // 2, width)), int(rng.integers(-h // 2, height))
+        cv2.rectangle(img, (x, y), (x + w, y + h), float(rng.uniform(0, 255)), -1)
+    for _ in range(int(rng.integers(3, 10))):                       # stripes: radiators, shelves, blinds
+        n = int(rng.choice([2, 3, 4, 6, 7, 8, 10, 12]))
+        p = int(rng.integers(2, 18))
+        h = int(rng.integers(10, height // 2))
+        x, y = int(rng.integers(0, max(1, width - 2 * n * p))), int(rng.integers(0, height - h))
+        c = float(rng.uniform(0, 90))
+        for k in range(n):
+            cv2.rectangle(img, (x + 2 * k * p, y), (x + 2 * k * p + p - 1, y + h), c, -1)
+    for _ in range(int(rng.integers(1, 4))):                        # checkerboards, tiles
+        s = int(rng.integers(4, 24))
+        w, h = int(rng.integers(2, 10)) * s, int(rng.integers(2, 10)) * s
+        x, y = int(rng.integers(0, max(1, width - w))), int(rng.integers(0, max(1, height - h)))
+        yy, xx = np.mgrid[0:h, 0:w]
+        patch = np.where(((yy // s) + (xx // s)) % 2 == 0, 30.0, 220.0).astype(np.float32)
+        img[y:y + h, x:x + w] = patch[:min(h, height - y), :min(w, width - x)]
+    for _ in range(int(rng.integers(100, 400))):                    # text
+        x, y = int(rng.integers(0, width - 8)), int(rng.integers(0, height - 10))
+        cv2.rectangle(img, (x, y), (x + int(rng.integers(1, 8)), y + int(rng.integers(2, 10))),
+                      float(rng.uniform(0, 255)), -1)
+    img += rng.normal(0, 6, img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+_DISTORT_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def lens_distort(img: np.ndarray, K: L.CameraIntrinsics, D) -> np.ndarray:
+    """The frame a lens with distortion coefficients ``D`` (OpenCV's k1 k2 p1
+    p2 k3) would give of the pinhole frame ``img`` of camera ``K``."""
+    H, W = img.shape
+    Dv = np.asarray(D, np.float64).ravel()
+    key = (H, W, K.fx, K.fy, K.cx, K.cy, tuple(Dv))
+    maps = _DISTORT_CACHE.get(key)
+    if maps is None:
+        Km = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
+        vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+        pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
+        und = cv2.undistortPoints(pts, Km, Dv, R=None, P=Km,
+                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-6))
+        und = und.reshape(H, W, 2).astype(np.float32)
+        if len(_DISTORT_CACHE) > 16:
+            _DISTORT_CACHE.clear()
+        maps = _DISTORT_CACHE[key] = (und[..., 0].copy(), und[..., 1].copy())
+    return cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def motion_blur(img: np.ndarray, length_px: float, angle_deg: float = 0.0) -> np.ndarray:
+    """Blur along a line ``length_px`` long at ``angle_deg`` (0: horizontal, a panning camera)."""
+    if length_px <= 1.0:
+        return img
+    n = int(math.ceil(length_px)) | 1
+    k = np.zeros((n, n), np.float32)
+    c = n // 2
+    a = math.radians(angle_deg)
+    for t in np.linspace(-0.5 * (length_px - 1), 0.5 * (length_px - 1), 4 * n):
+        k[int(round(c - t * math.sin(a))), int(round(c + t * math.cos(a)))] += 1.0
+    return cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REPLICATE)
+
+
+def defocus(img: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Out-of-focus blur (Gaussian, ``sigma_px``)."""
+    if sigma_px <= 0.05:
+        return img
+    return cv2.GaussianBlur(img, (0, 0), sigma_px)
+
+
+def sensor_noise(img: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian sensor noise of ``sigma`` grey levels."""
+    if sigma <= 0:
+        return img
+    return np.clip(img.astype(np.float32) + rng.normal(0.0, sigma, img.shape).astype(np.float32), 0, 255).astype(np.uint8)
+
+
+def jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    """The frame after JPEG compression at ``quality`` (1-100)."""
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+
+
+def uneven_light(img: np.ndarray, start: float, end: float, angle_deg: float = 0.0) -> np.ndarray:
+    """Light falling linearly from ``start`` to ``end`` (gains) across the image along ``angle_deg``."""
+    H, W = img.shape
+    a = math.radians(angle_deg)
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    t = ((xx - 0.5 * W) * math.cos(a) + (yy - 0.5 * H) * math.sin(a))
+    span = 0.5 * (abs(W * math.cos(a)) + abs(H * math.sin(a)))
+    g = start + (end - start) * np.clip(0.5 + 0.5 * t / max(span, 1.0), 0, 1)
+    return np.clip(img.astype(np.float32) * g, 0, 255).astype(np.uint8)
+
+
+def glare(img: np.ndarray, u: float, v: float, radius_px: float, strength: float) -> np.ndarray:
+    """A specular highlight: a Gaussian spot at (u, v) adding up to ``strength`` grey levels (saturating)."""
+    H, W = img.shape
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    spot = strength * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2.0 * radius_px ** 2))
+    return np.clip(img.astype(np.float32) + spot, 0, 255).astype(np.uint8)

@@ -123,6 +123,13 @@ def _bus(a, identity: str | None = None):
                       tls_dir=a.tls_dir, identity=a.tls_name or os.environ.get("QNAV_TLS_NAME") or identity)
 
 
+def _add_ros_args(p) -> None:
+    p.add_argument("--ros-connect", action="append", default=None, metavar="ENDPOINT",
+                   help="the robot's rmw_zenoh router (default tcp/127.0.0.1:7447, where rmw_zenohd listens)")
+    p.add_argument("--ros-mode", choices=("client", "peer"), default="client",
+                   help="the ROS 2 session's Zenoh mode (rmw_zenoh's own nodes are peers)")
+
+
 def _operator(a):
     return _bus(a, identity="operator")
 
@@ -212,10 +219,25 @@ def cmd_sim(a) -> int:
     _check_start(scenario, a.start)
     params = load_params_file(a.params)
     check_params(params, a.params or "parameters")
-    rec = run_sim_process(scenario, a.start, a.seed, _bus(a, identity="base"), clock=a.clock,
-                          max_time=a.max_time, params=params, record_path=a.record)
+    if a.ros2:
+        from services.launch.ros2sim import run_ros2_sim
+
+        rec = run_ros2_sim(scenario, a.start, a.seed, _bus(a, identity="referee"), ros_connect=tuple(a.ros_connect or ()),
+                           ros_mode=a.ros_mode, preset=a.ros2, clock=a.clock, max_time=a.max_time, params=params,
+                           record_path=a.record)
+    else:
+        rec = run_sim_process(scenario, a.start, a.seed, _bus(a, identity="base"), clock=a.clock,
+                              max_time=a.max_time, params=params, record_path=a.record)
     print(json.dumps(rec), flush=True)
     return 0 if rec["reached"] else 1
+
+
+def cmd_bridge(a) -> int:
+    from services.ros2_bridge.runtime import run_bridge
+
+    ok = run_bridge(a.preset, _bus(a, identity="base"), ros_connect=tuple(a.ros_connect or ()), ros_mode=a.ros_mode,
+                    clock=a.clock, robot=a.robot, seed=a.seed, dt=a.dt)
+    return 0 if ok else 1
 
 
 def cmd_up(a) -> int:
@@ -508,7 +530,23 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--max-time", type=_seconds, default=300.0)
     sm.add_argument("--params")
     sm.add_argument("--record", help="write the trial record here")
+    sm.add_argument("--ros2", nargs="?", const="generic_pan_tilt", default=None, metavar="PRESET",
+                    help="be a ROS 2 robot over rmw_zenoh instead (the topics of a robot preset: a file or a shipped "
+                         "name, default generic_pan_tilt); `qnav bridge` connects it to qnav")
+    _add_ros_args(sm)
     sm.set_defaults(func=cmd_sim)
+
+    br = sub.add_parser("bridge", help="the ROS 2 base bridge: a ROS 2 robot (rmw_zenoh) as qnav's base")
+    br.add_argument("--preset", required=True,
+                    help="robot preset: a YAML file or a shipped name (turtlebot4, generic_pan_tilt)")
+    br.add_argument("--robot", default="r1")
+    _add_bus_args(br, "base")
+    _add_ros_args(br)
+    br.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime",
+                    help="lockstep: follow the robot's /clock one step a command (a simulated robot)")
+    br.add_argument("--seed", type=_count, default=0)
+    br.add_argument("--dt", type=_seconds, default=STEP_S)
+    br.set_defaults(func=cmd_bridge)
 
     up = sub.add_parser("up", help="start router, simulator and every service as processes, in real time")
     up.add_argument("scenario")

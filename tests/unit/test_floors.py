@@ -11,7 +11,7 @@ import networkx as nx
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 PACKAGES = ("schemas", "services", "sim")
 AGENTS = ("coordinator", "communicator", "pilot", "vision", "visual_memory", "map_manager", "target_tracker",
-          "risk_manager", "rescuer", "teleop")
+          "risk_manager", "rescuer", "teleop", "ros2_bridge")
 # services that build on another one's class: the Communicator is the navigation-level Coordinator
 SHARED = {("communicator", "coordinator")}
 

@@ -9,9 +9,11 @@ those imports (about 1 s of CPU, several seconds on a loaded robot computer).
 
 It opens no Zenoh session before it has its command (a session must never
 cross a fork; this process is spawned, not forked), and an end of input
-without a line ends it quietly.  Service modules (numpy, OpenCV) are
-imported only once the command names the service, so a spare that becomes
-the Coordinator carries no more than a freshly started one."""
+without a line ends it quietly.  numpy and the core's fuzzy numbers and
+landmarks are imported too: seven of the nine services use them, and a
+Coordinator or Communicator started from a spare carries them (about 7 MB
+more private memory than a fresh one).  A service's own modules (OpenCV
+for Vision) are imported once the command names it."""
 from __future__ import annotations
 
 import json
@@ -27,6 +29,8 @@ def main() -> int:
     import zenoh  # noqa: F401  (the imports are the point)
 
     import schemas.messages  # noqa: F401
+    import services.core.fuzzy  # noqa: F401  (numpy: seven of the nine services use it)
+    import services.core.landmarks  # noqa: F401
     import services.launch.process  # noqa: F401
     import services.runtime.host  # noqa: F401
     import services.runtime.node  # noqa: F401

@@ -68,6 +68,45 @@ def test_qnav_swap_replaces_a_service_of_a_running_qnav_up(tmp_path):
             proc.wait()
 
 
+@pytest.mark.timeout(150)
+def test_qnav_up_restarts_a_killed_agent_within_2_s_and_the_robot_arrives(tmp_path):
+    """kill -9 of the Target Tracker while it steers: qnav up's on-failure policy
+    has a new process reporting its status within 2 s, and the trial reaches
+    the target."""
+    from schemas.messages import ServiceStatus
+
+    port = free_port()
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(tmp_path / "run"), "--once"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    bus = None
+    try:
+        wait_port(port, timeout=60)
+        bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])
+        steering = threading.Event()
+        bus.subscribe(keys.key("r1", "coordinator", "decision"), lambda k, p, a: _tt_steers(p) and steering.set())
+        pids: dict[int, float] = {}
+        bus.subscribe(keys.key("r1", "target_tracker", "status"),
+                      lambda k, p, a: pids.setdefault(ServiceStatus.model_validate_json(p).pid, time.monotonic()))
+        assert steering.wait(60), "the Target Tracker never steered the robot"
+        (old,) = list(pids)
+        os.kill(old, signal.SIGKILL)
+        t0 = time.monotonic()
+        new = wait_until(lambda: [p for p in pids if p != old], 10, "a restarted Target Tracker")[0]
+        assert pids[new] - t0 < 2.0, f"back after {pids[new] - t0:.2f} s"
+        stdout, stderr = proc.communicate(timeout=120)
+        assert proc.returncode == 0 and "reached the target" in stdout, stderr[-2000:]
+        assert "target_tracker exited (status -9 = SIGKILL); restarting in 0.2 s" in stderr
+        procs = json.loads((tmp_path / "run" / "processes.json").read_text())
+        assert procs["target_tracker"]["restarts"] == 1 and procs["target_tracker"]["pid"] == new
+    finally:
+        if bus is not None:
+            bus.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
 @pytest.mark.timeout(240)
 def test_killing_target_tracker_stops_robot_and_restart_resumes(tmp_path):
     """Real time, every service its own process: SIGKILL the Target Tracker

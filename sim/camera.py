@@ -673,3 +673,18 @@ def glare(img: np.ndarray, u: float, v: float, radius_px: float, strength: float
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
     spot = strength * np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2.0 * radius_px ** 2))
     return np.clip(img.astype(np.float32) + spot, 0, 255).astype(np.uint8)
+
+
+def photograph(tex: np.ndarray, width_m: float, height_m: float, centre: tuple[float, float, float], facing: float,
+               cam: tuple[float, float, float, float, float], K: L.CameraIntrinsics,
+               backdrop: np.ndarray | None = None, paper: float = 215.0, ink: float = 20.0) -> np.ndarray:
+    """A software photograph of a flat printed page: the image ``tex`` (255
+    paper, 0 ink; e.g. a rasterised PDF page) of a ``width_m`` x ``height_m``
+    sheet hung vertically at ``centre`` facing world yaw ``facing``, seen by
+    camera ``K`` at ``cam`` = (x, y, z, yaw of the optical axis, tilt), over
+    ``backdrop`` (default mid grey); paper and ink at the grey levels given."""
+    img = (np.full((K.height, K.width), 128, np.uint8) if backdrop is None else backdrop.copy())
+    uv, depth = project_points(K, sheet_corners(*centre, facing, width_m, height_m), *cam)
+    if (depth > NEAR).all():
+        paste_plane(img, tex, uv, gain=(paper - ink) / 255.0, offset=ink)
+    return img

@@ -11,6 +11,8 @@
 * ``map`` - see :mod:`services.lab.bench_map`.
 * ``flood`` - see :mod:`services.lab.bench_flood`: 50,000 garbage messages on
   one key against a running class-3 trial.
+* ``swap`` - see :mod:`services.lab.bench_swap`: ``qnav swap`` on a running
+  stack, with and without the warm spare.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ BENCHES: dict[str, str] = {
     "map": "services.lab.bench:bench_map",
     "sim": "services.lab.experiment:bench_sim",
     "flood": "services.lab.bench_flood:bench_flood",
+    "swap": "services.lab.bench_swap:bench_swap",
 }
 
 

@@ -35,6 +35,7 @@ def main() -> int:
     import services.runtime.host  # noqa: F401
     import services.runtime.node  # noqa: F401
 
+    os.write(1, b"ready\n")  # to the supervisor (Supervisor.spare_ready)
     line = sys.stdin.readline()
     if not line.strip():
         return 0

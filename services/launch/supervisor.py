@@ -185,6 +185,7 @@ class Supervisor:
                     "QNAV_SUPERVISOR_PID": str(os.getpid())}
         self.spare = spare
         self._spare: subprocess.Popen | None = None
+        self._spare_ready = False
         self._last_start = 0.0
 
     # ------------------------------------------------------------ starting
@@ -221,8 +222,11 @@ class Supervisor:
     def _take_spare(self, child: Child) -> subprocess.Popen | None:
         base = qnav_cmd()
         spare, self._spare = self._spare, None
-        if spare is None or spare.poll() is not None or child.cmd[:len(base)] != base:
-            self._spare = spare if spare is not None and spare.poll() is None else None
+        if spare is not None and spare.poll() is not None:  # a spare that died (its log says why)
+            spare.stdout.close()
+            spare = None
+        if spare is None or child.cmd[:len(base)] != base:
+            self._spare = spare
             return None
         try:
             spare.stdin.write((json.dumps({"argv": child.cmd[len(base):], "log": child.log_path}) + "\n").encode())
@@ -230,14 +234,29 @@ class Supervisor:
         except OSError:
             _stop_proc(spare, 1.0, signal.SIGTERM)
             return None
+        finally:
+            spare.stdout.close()
+            self._spare_ready = False
         return spare
 
     def _start_spare(self) -> None:
         path, out = self._log_for("spare")
         self._spare = subprocess.Popen([sys.executable, "-m", "services.launch.spare"], stdin=subprocess.PIPE,
-                                       stdout=out, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+                                       stdout=subprocess.PIPE, stderr=out, env=self.env, start_new_session=True)
+        self._spare_ready = False
         if out is not subprocess.DEVNULL:
             out.close()
+
+    def spare_ready(self) -> bool:
+        """Whether the warm spare has done its imports (it says ``ready`` on its stdout)."""
+        import select
+
+        sp = self._spare
+        if sp is None or sp.poll() is not None:
+            return False
+        if not self._spare_ready and select.select([sp.stdout], [], [], 0)[0]:
+            self._spare_ready = sp.stdout.readline().strip() == b"ready"
+        return self._spare_ready
 
     def start_router(self, port: int | None = None, name: str = "router", host: str = "127.0.0.1",
                      connect: list[str] | tuple[str, ...] = (), tls_dir: str | None = None,
@@ -323,6 +342,8 @@ class Supervisor:
     def stop_all(self, grace: float = 5.0) -> dict[str, int | None]:
         procs = list(self.children.items())
         spare, self._spare = self._spare, None
+        if spare is not None and spare.stdout is not None:
+            spare.stdout.close()
         extra = [("spare", spare)] if spare is not None else []
         for _, p in [(n, c.proc) for n, c in procs] + extra:
             if p and p.poll() is None:

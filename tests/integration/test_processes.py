@@ -126,3 +126,31 @@ def test_a_frozen_service_is_noticed_within_its_lease():
         if bus is not None:
             bus.close()
         sup.stop_all()
+
+
+@pytest.mark.timeout(60)
+def test_the_warm_spare_becomes_the_next_qnav_command(tmp_path):
+    """A supervisor with a spare: the spare reports ready after its imports,
+    the next qnav command started is that very process (same pid), with its
+    output in the command's log, and a new spare follows."""
+    from tests.support.wait import wait_until
+
+    sup = Supervisor(log_dir=str(tmp_path / "logs"), spare=True)
+    try:
+        sup._last_start = 0.0
+        sup.tend()
+        spare_pid = sup._spare.pid
+        wait_until(sup.spare_ready, 30, "the spare's imports")
+        child = sup.start("export", qnav_cmd("schemas", "export", str(tmp_path / "schemas")))
+        assert child.from_spare and child.proc.pid == spare_pid
+        assert child.proc.wait(timeout=30) == 0
+        assert "wrote" in (tmp_path / "logs" / "export.log").read_text()
+        assert any(p.suffix == ".json" for p in (tmp_path / "schemas").iterdir())
+        not_qnav = sup.start("plain", ["/bin/true"])  # not a qnav command: never a spare
+        assert not not_qnav.from_spare and sup._spare is None
+        sup._last_start = 0.0
+        sup.tend()
+        assert sup._spare is not None and sup._spare.pid != spare_pid
+    finally:
+        sup.stop_all()
+    assert sup._spare is None

@@ -110,6 +110,7 @@ class Rescuer(Service):
         self.failed_edges: dict[frozenset, float] = {}  # edges not crossed (or avoided by the map) -> when
         self.blocked_seen: set[frozenset] = set()  # linear obstacles the Pilot reported
         self.continuing = False  # the pending request follows the route after a diverting target
+        self.visited: dict[int, float] = {}  # landmarks reached as diverting targets -> when
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -173,8 +174,9 @@ class Rescuer(Service):
         self.pending = self.req_id
         self.pending_t = ctx.now
         self.transition(ctx, State.ASKING)
+        self.visited = {c: t for c, t in self.visited.items() if ctx.now - t <= self.p.failed_memory_s}
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
-                    avoid=self.avoid_edges(ctx.now), toward=toward)
+                    avoid=self.avoid_edges(ctx.now), toward=toward, visited=tuple(sorted(self.visited)))
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False
@@ -277,7 +279,10 @@ class Rescuer(Service):
             if self.current == LandmarkTarget(code=self.goal):
                 self.reached = True
                 self.transition(ctx, State.DONE)
-            elif self.blocked_seen:
+                return
+            if isinstance(self.current, LandmarkTarget):
+                self.visited[self.current.code] = ctx.now  # looked from there: not again while the goal is unlocated
+            if self.blocked_seen:
                 # linear obstacles are known: the straight line to the goal may
                 # cross one, so follow the map's route (the next diverting target)
                 ctx.log.info("diverting target %s reached: asking for the next one", self.current)

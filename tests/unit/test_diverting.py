@@ -66,6 +66,14 @@ def test_target_in_no_region_gives_visible_landmark():
         {"kind": "landmark", "code": "Z"}
 
 
+def test_unlocated_target_never_sends_back_to_a_landmark_looked_from():
+    # the target hidden behind the landmark just reached: the next one in sight, then none
+    got = diverting_target(fig11(), "Z", visible=["F", "D"], visited=["D"])
+    assert got == {"kind": "landmark", "code": "F"}
+    got = diverting_target(fig11(), "Z", visible=["F", "D"], visited=["D", "F"])
+    assert got["kind"] == "none" and "looked from" in got["reason"]
+
+
 def test_blocked_edge_costs_infinity_and_fig12_virtual_detour():
     t = fig11()
     blocked = [frozenset("AB")]

@@ -1,0 +1,228 @@
+"""A real camera: frames' intrinsics on the wire, calibration files (OpenCV
+and ROS), undistortion before detection, ``qnav calibrate`` from chessboard
+views and ``qnav detect`` on image files."""
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from schemas import label as L
+from schemas.messages import CameraFrameHeader
+from services.runtime.errors import QnavError
+from services.tools.calibrate import calibrate
+from services.vision import detector as D
+from services.vision.calibration import Calibration, CalibrationError, Rectifier, load_calibration, save_calibration
+from sim.camera import Camera, Landmark, lens_distort, photograph, sensor_noise
+
+# a webcam-like lens: 1280 x 720, 68 degrees, barrel distortion, principal point off centre
+W, H = 1280, 720
+KM = np.array([[950.0, 0, 652.3], [0, 947.0, 351.8], [0, 0, 1]])
+DIST = np.array([-0.31, 0.12, 0.0008, -0.0005, -0.02])
+K_REAL = L.CameraIntrinsics.from_matrix(W, H, 950.0, 947.0, 652.3, 351.8)
+
+
+def label_sheet(code: int, ppm: float = 4000.0) -> np.ndarray:
+    t = np.full((round(L.SHEET_H_M * ppm), round(L.SHEET_W_M * ppm)), 255, np.uint8)
+    for x0, y0, x1, y1 in L.black_rects(code):
+        t[round(y0 * ppm):round(y1 * ppm), round(x0 * ppm):round(x1 * ppm)] = 0
+    return t
+
+
+# ------------------------------------------------------------ the wire
+def test_a_frame_without_intrinsics_is_the_simulated_camera_exactly():
+    h = CameraFrameHeader(stamp=0, sender="base", width=640, height=480, pan=0, tilt=0,
+                          hfov=math.radians(L.CAMERA_HFOV_DEG))
+    K, K0 = h.intrinsics(), L.CameraIntrinsics()
+    assert (K.fx, K.fy, K.cx, K.cy) == (K0.fx, K0.fy, K0.cx, K0.cy)
+    assert D.pixel_ray(K, 100.0, 50.0, 0.1) == D.pixel_ray(K0, 100.0, 50.0, 0.1)
+
+
+def test_a_frame_s_intrinsics_are_all_given_or_none():
+    base = dict(stamp=0, sender="camera", width=W, height=H, pan=0, tilt=0, hfov=1.2)
+    h = CameraFrameHeader(**base, fx=950.0, fy=947.0, cx=652.3, cy=351.8)
+    K = h.intrinsics()
+    assert (K.fx, K.fy, K.cx, K.cy) == (950.0, 947.0, 652.3, 351.8)
+    for bad in (dict(fx=950.0), dict(fx=950.0, fy=947.0, cx=1.0), dict(fx=-1.0, fy=1.0, cx=1.0, cy=1.0)):
+        with pytest.raises(ValueError):
+            CameraFrameHeader(**base, **bad)
+
+
+def test_distances_follow_the_frame_s_focal_length_and_non_square_pixels():
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(12, 2.0, 0.2, 1.0, None, math.pi)], (), np.random.default_rng(1))
+    det = D.detect(img)[0]
+    K0 = cam.intrinsics
+    d0 = D.label_distance(K0, det, 0.0)
+    K1 = L.CameraIntrinsics.from_matrix(640, 480, K0.fx * 1.1, K0.fy * 1.1, K0.cx, K0.cy)
+    assert D.label_distance(K1, det, 0.0) == pytest.approx(1.1 * d0, rel=2e-3)   # (the bearing changes a little too)
+    K2 = L.CameraIntrinsics.from_matrix(640, 480, K0.fx, K0.fy * 1.2, K0.cx, K0.cy)   # taller pixels
+    assert D.label_distance(K2, det, 0.0) == pytest.approx(1.2 * d0, rel=2e-3)
+
+
+# ------------------------------------------------------------ files
+def test_calibration_files_round_trip_in_both_formats(tmp_path):
+    cal = Calibration(W, H, KM, DIST, name="webcam", rms_px=0.21)
+    for fmt, name in (("opencv", "cam.yaml"), ("ros", "camera_info.yaml")):
+        path = tmp_path / name
+        assert save_calibration(cal, path) == fmt
+        back = load_calibration(path)
+        assert (back.width, back.height, back.model) == (W, H, "plumb_bob")
+        assert np.allclose(back.K, KM) and np.allclose(back.D, DIST)
+    assert "!!opencv-matrix" in (tmp_path / "cam.yaml").read_text()
+    assert "projection_matrix" in (tmp_path / "camera_info.yaml").read_text()
+
+
+def test_a_ros_camera_info_file_as_camera_calibration_writes_it(tmp_path):
+    p = tmp_path / "ost.yaml"
+    p.write_text("""image_width: 640
+image_height: 480
+camera_name: narrow_stereo
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [600.5, 0, 318.2, 0, 601.1, 242.7, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [-0.2, 0.05, 0, 0, 0]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [560.0, 0, 320.5, 0, 0, 575.0, 240.2, 0, 0, 0, 1, 0]
+""")
+    cal = load_calibration(p)
+    assert cal.name == "narrow_stereo" and cal.K[0, 0] == 600.5
+    K = Rectifier(cal).intrinsics()            # the rectified camera is the projection matrix
+    assert (K.fx, K.fy, K.cx, K.cy) == (560.0, 575.0, 320.5, 240.2)
+
+
+@pytest.mark.parametrize("text, why", [
+    ("image_width: 640\n", "missing 'image_height'"),
+    ("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [1, 2]}\n"
+     "distortion_coefficients: {data: []}\n", "2 numbers for 3 x 3"),
+    ("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [0, 0, 1, 0, 5, 1, 0, 0, 1]}\n"
+     "distortion_coefficients: {data: []}\n", "fx, fy > 0"),
+    ("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [5, 0, 1, 0, 5, 1, 0, 0, 1]}\n"
+     "distortion_model: weird\ndistortion_coefficients: {data: []}\n", "'weird'"),
+    ("[1, 2\n", "not YAML"),
+    ("%YAML:1.0\n---\nimage_width: 640\n", "image_height"),
+])
+def test_a_bad_calibration_file_is_one_clear_error(tmp_path, text, why):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(CalibrationError, match=why.replace("(", r"\(").replace(")", r"\)")):
+        load_calibration(p)
+    with pytest.raises(CalibrationError, match="(?i)no such file"):
+        load_calibration(tmp_path / "none.yaml")
+
+
+# ------------------------------------------------------------ undistorting
+def test_undistorting_with_the_calibration_gives_true_distances_where_the_raw_lens_does_not():
+    rng = np.random.default_rng(3)
+    cal = Calibration(W, H, KM, DIST)
+    rect = Rectifier(cal)
+    Kr = rect.intrinsics()
+    raw_err, cal_err = [], []
+    for i in range(6):
+        d = 1.2 + 0.3 * i
+        side = 0.38 * d if i % 2 else -0.38 * d          # towards the image's edges, where distortion is strongest
+        img = photograph(label_sheet(5 + i), 0.297, 0.21, (d, side, 0.4), math.pi, (0, 0, 0.4, 0.0, 0.0), K_REAL)
+        img = sensor_noise(lens_distort(img, K_REAL, DIST), 3.0, rng)
+        truth = math.hypot(d, side)
+        raw = D.sightings(D.detect(img), K_REAL, 0.0, 0.0, rp=D.RangeParams(to_box_centre=False))
+        fixed = D.sightings(D.detect(rect.rectify(img)), Kr, 0.0, 0.0, rp=D.RangeParams(to_box_centre=False))
+        assert [s.code for s in fixed] == [5 + i]
+        h_true = math.atan2(side, d)
+        assert fixed[0].heading_rad == pytest.approx(h_true, abs=math.radians(0.5))
+        cal_err.append(abs(fixed[0].range_m - truth) / truth)
+        raw_err.extend(abs(s.range_m - truth) / truth for s in raw)
+    assert max(cal_err) < 0.015, cal_err
+    assert not raw_err or max(raw_err) > 2 * max(cal_err)
+
+
+# ------------------------------------------------------------ calibrating
+def chessboard(cols: int, rows: int, px: int = 60) -> np.ndarray:
+    """A board of (cols + 1) x (rows + 1) squares with a white border of one square."""
+    yy, xx = np.mgrid[0:(rows + 3) * px, 0:(cols + 3) * px] // px
+    img = np.where((xx + yy) % 2 == 0, 0, 255).astype(np.uint8)
+    img[:px], img[-px:], img[:, :px], img[:, -px:] = 255, 255, 255, 255
+    return img
+
+
+def board_views(tmp_path, n: int = 12) -> list[str]:
+    rng = np.random.default_rng(5)
+    sq = 0.03
+    tex = chessboard(9, 6)
+    bw, bh = tex.shape[1] / 60 * sq, tex.shape[0] / 60 * sq
+    paths = []
+    for i in range(n):
+        d = rng.uniform(0.6, 1.1)
+        cx, cy = -d, rng.uniform(-0.25, 0.25)
+        yaw = rng.uniform(-0.25, 0.25)
+        facing = math.pi + rng.uniform(-0.6, 0.6)
+        tilt = rng.uniform(-0.25, 0.25)
+        img = photograph(tex, bw, bh, (0.0, 0.0, 0.4 + rng.uniform(-0.1, 0.1)), facing, (cx, cy, 0.4, yaw, tilt),
+                         K_REAL, np.full((H, W), 150, np.uint8), paper=230, ink=25)
+        img = sensor_noise(lens_distort(img, K_REAL, DIST), 2.0, rng)
+        p = tmp_path / f"board_{i:02d}.png"
+        cv2.imwrite(str(p), img)
+        paths.append(str(p))
+    return paths
+
+
+def test_calibrate_refuses_too_few_boards(tmp_path):
+    paths = board_views(tmp_path, n=3)
+    with pytest.raises(QnavError, match="at least 5"):
+        calibrate(paths, (9, 6), 0.03)
+
+
+def test_qnav_calibrate_recovers_the_lens_and_qnav_detect_then_reads_a_photo(tmp_path, capsys):
+    from services.cli import main
+
+    board_views(tmp_path)
+    yaml_path = tmp_path / "camera_info.yaml"
+    assert main(["calibrate", str(tmp_path), "--board", "9x6", "--square", "0.03", "--out", str(yaml_path),
+                 "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["format"] == "ros" and rep["used"] >= 10 and rep["rms_px"] < 0.5
+    cal = load_calibration(yaml_path)
+    assert cal.K[0, 0] == pytest.approx(950.0, rel=0.01) and cal.K[1, 1] == pytest.approx(947.0, rel=0.01)
+    assert cal.K[0, 2] == pytest.approx(652.3, abs=6) and cal.K[1, 2] == pytest.approx(351.8, abs=6)
+    assert cal.D[0] == pytest.approx(DIST[0], abs=0.04)
+    # the fitted lens undistorts like the true one where the boards were seen: within a pixel, once the
+    # principal point's few pixels of error (a shift of the whole image) are taken out
+    pts = np.array([[[x, y]] for x in (160.0, 640.0, 1120.0) for y in (90.0, 360.0, 630.0)])
+    err = cv2.undistortPoints(pts, KM, DIST, P=KM) - cv2.undistortPoints(pts, cal.K, cal.D, P=KM)
+    assert np.abs(err - err.mean(axis=0)).max() < 1.0
+    # a photo of a label 2.2 m away, 0.5 m to the right, seen through the lens
+    img = photograph(label_sheet(27), 0.297, 0.21, (2.2, -0.5, 0.35), math.pi - 0.3, (0, 0, 0.4, 0.0, 0.0), K_REAL,
+                     np.full((H, W), 120, np.uint8))
+    photo = tmp_path / "photo.jpg"
+    cv2.imwrite(str(photo), lens_distort(img, K_REAL, DIST), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert main(["detect", str(photo), "--calibration", str(yaml_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["calibrated"] and [r["code"] for r in out["labels"]] == [27]
+    r = out["labels"][0]
+    assert r["label_distance_m"] == pytest.approx(math.hypot(2.2, 0.5), rel=0.02)
+    # the box's centre, 0.15 m behind the label along its normal
+    bx, by = 2.2 - 0.15 * math.cos(math.pi - 0.3), -0.5 - 0.15 * math.sin(math.pi - 0.3)
+    assert r["distance_m"] == pytest.approx(math.hypot(bx, by), rel=0.03)
+    h = math.degrees(math.atan2(by, bx))
+    assert r["heading_deg"] == pytest.approx(h, abs=1.5)       # (the box's side from a nearly head-on view)
+    assert r["heading_support_deg"][0] < h < r["heading_support_deg"][1]
+    assert r["distance_support_m"][0] < r["distance_m"] < r["distance_support_m"][1]
+    # text output, and a file that is not an image
+    bad = tmp_path / "notes.txt"
+    bad.write_text("hello")
+    assert main(["detect", str(photo), str(bad), "--calibration", str(yaml_path)]) == 2
+    cap = capsys.readouterr()
+    assert "code 27" in cap.out and "not an image" in cap.err

@@ -395,6 +395,8 @@ def cmd_experiment(a) -> int:
 
     if a.trials < 1:
         raise QnavError("qnav experiment: --trials must be at least 1")
+    if a.plots:
+        _need_extra("qnav experiment", "matplotlib", "lab", "for its plots (or --plots 0)")
     _check_out(a.out)
     params = file_and_env_params(a.params)
     try:
@@ -420,9 +422,21 @@ def _interrupted(path: str, done: int, what: str, resume: str) -> int:
     return 130
 
 
+def _need_extra(what: str, module: str, extra: str, why: str = "") -> None:
+    """One line before any work when an optional dependency (pyproject's extras) is not installed."""
+    import importlib.util
+
+    from services.runtime.errors import QnavError
+
+    if importlib.util.find_spec(module) is None:
+        raise QnavError(f"{what}: needs {module}{' ' + why if why else ''}, the {extra} extra: "
+                        f"pip install 'qnav[{extra}]' (uv run installs it for development)")
+
+
 def cmd_tune(a) -> int:
     from services.lab.tune import read_jsonl, run_tune
 
+    _need_extra("qnav tune", "cma", "lab")
     _check_out(a.out)
     try:
         r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,

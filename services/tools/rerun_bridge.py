@@ -204,7 +204,13 @@ def cmd_rerun(a) -> int:
     if not a.save and not a.serve and not a.spawn:
         print("qnav rerun: give --save FILE.rrd, --serve or --spawn", file=sys.stderr)
         return 2
-    disable_rerun_analytics()
+    import importlib.util
+
+    if importlib.util.find_spec("rerun") is None:
+        print("qnav rerun: needs rerun-sdk, the viz extra: pip install 'qnav[viz]' (uv run installs it for "
+              "development)", file=sys.stderr)
+        return 2
+    disable_rerun_analytics()  # before rerun is imported
     import rerun as rr
 
     rr.init("qnav", spawn=bool(a.spawn))

@@ -33,6 +33,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 
 from schemas import ros2 as R
 from services.core import ros2_messages as M
@@ -111,15 +112,19 @@ class SimRos2Robot:
             log.exception("the simulated ROS 2 robot failed")
 
     def _run_lockstep(self) -> None:
+        # a step needs its velocity command and, with a head, its head command: topics are not ordered
+        # with each other, so each kind waits in its own queue until the step has both
+        cmds, heads = deque(), deque()
         while not self._stop.is_set():
             try:
                 kind, msg = self._events.get(timeout=0.1)
             except queue.Empty:
                 continue
-            if kind == "head":
-                self._head(msg)
-            else:
-                self.v, self.w = M.velocity_from_msg(msg)
+            (heads if kind == "head" else cmds).append(msg)
+            while cmds and (heads or self.preset.head is None):
+                if heads:
+                    self._head(heads.popleft())
+                self.v, self.w = M.velocity_from_msg(cmds.popleft())
                 self.k += 1
                 now = self.k * self.dt
                 # the simulated base's step is the difference of its clock's readings (t dt - (t-1) dt), not dt

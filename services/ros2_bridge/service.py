@@ -26,8 +26,8 @@ in the earlier pose's frame, as a fuzzy number per axis whose spread is
 interval (``spreads: covariance``, falling back to the model when a
 message's covariance is all zero) or from the preset's noise model.
 
-Lockstep (ROS sim time): at tick t the bridge sends the step's command,
-then waits until the robot's ``/clock`` reads t*dt: a simulated robot
+Lockstep (ROS sim time): at tick t the bridge sends the step's head
+command (the last goal) and velocity command, then waits until the robot's ``/clock`` reads t*dt: a simulated robot
 steps once per command and publishes its sensors, then its clock (see
 ``sim/ros2_robot.py``).  So lockstep time crosses the ROS 2 boundary as ROS
 sim time does, and the trial stays a function of the scenario and the seed.
@@ -79,7 +79,7 @@ class Ros2Bridge(Service):
         self.intrinsics: tuple[int, int, float, float, float, float] | None = None
         self.last_frame_ns: int | None = None
         self.counts = {"ros_in": 0, "ros_out": 0, "ros_rejects": 0, "odom_resets": 0, "clock_waits_missed": 0}
-        self._zero_sent = False
+        self.head_goal = (0.0, 0.0)
 
     # ------------------------------------------------------------ qnav side
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -88,9 +88,14 @@ class Ros2Bridge(Service):
         elif isinstance(msg, CameraCommand) and self.preset.head is not None:
             h = self.preset.head
             pl, tl = math.radians(h.pan_limit_deg), math.radians(h.tilt_limit_deg)
-            pan, tilt = max(-pl, min(pl, msg.pan)), max(-tl, min(tl, msg.tilt))
-            self._send("head_cmd", M.head_command_msg(h.command_type, self._ns(ctx), (h.pan_joint, h.tilt_joint),
-                                                      pan, tilt, h.move_time_s))
+            self.head_goal = max(-pl, min(pl, msg.pan)), max(-tl, min(tl, msg.tilt))
+            if not self.lockstep:
+                self._send_head(ctx)
+
+    def _send_head(self, ctx: Context) -> None:
+        h = self.preset.head
+        self._send("head_cmd", M.head_command_msg(h.command_type, self._ns(ctx), (h.pan_joint, h.tilt_joint),
+                                                  *self.head_goal, h.move_time_s))
 
     def velocity(self, now: float) -> tuple[float, float]:
         """What the base is told now: the live command, limited, or zero (the dead-man)."""
@@ -102,6 +107,8 @@ class Ros2Bridge(Service):
     def on_tick(self, ctx: Context) -> None:
         v, w = self.velocity(ctx.now)
         c = self.preset.cmd_vel
+        if self.lockstep and self.preset.head is not None:
+            self._send_head(ctx)  # one head command and one velocity command a step: the robot steps on both
         self._send("cmd_vel", M.velocity_msg(c.type, self._ns(ctx), self.preset.base_frame, v, w))
         if self.lockstep:
             if not self.ros.wait_clock(self._ns(ctx), self.p.clock_wait_s):

@@ -61,6 +61,8 @@ class RescuerParams(BaseModel):
     turn_around_spread_deg: float = Field(default=30.0, ge=0, le=180, description="turning around is by 180 "
                                           "degrees plus a random angle within +-this (5.4: pi +- pi/6)")
     direction_speed: float = Field(default=0.8, gt=0, le=1, description="speed fraction along a direction target")
+    same_direction_deg: float = Field(default=45.0, ge=0, le=180, description="a direction answered while one is "
+                                      "followed, within this of it, continues it (not a new diverting target)")
     reply_timeout_s: float = Field(default=1.0, gt=0, description="no answer from the Map Manager this long: "
                                    "as if it had none")
     announce_period_s: float = Field(default=1.0, gt=0, description="the target is announced again this often, "
@@ -217,6 +219,13 @@ class Rescuer(Service):
             ctx.log.info("no diverting target (%s): turning around", dt.reason if dt else "no answer")
             self.turn_around(ctx)
             return
+        if dt.kind == "direction" and self.current == LandmarkTarget(code=NONEXISTENT):
+            heading = wrap_atan2(self.yaw + dt.heading)
+            if abs(wrap_atan2(heading - self.direction_goal)) <= math.radians(self.p.same_direction_deg):
+                # the way the robot is already going: keep going, it is the same diverting target
+                self.direction_goal = heading
+                self.transition(ctx, State.DIRECTION)
+                return
         t_failed = self.failed.get(target) if target is not None else None
         if t_failed is not None and ctx.now - t_failed <= self.p.failed_memory_s:
             ctx.log.info("diverting target %s failed %.0f s ago: turning around instead", target, ctx.now - t_failed)

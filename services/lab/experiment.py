@@ -634,9 +634,20 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
         w = max(1, min(workers or os.cpu_count() or 1, len(args)))
         pctx = mp.get_context("spawn")
         stop = pctx.Event()
-        with _pool(pctx, w, stop) as pool:
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as Bar
+
+        console = Console(stderr=True)
+        with _pool(pctx, w, stop) as pool, Bar("plotting", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                                 "ETA", TimeRemainingColumn(), console=console,
+                                                 disable=quiet or not console.is_terminal) as bar:
+            task = bar.add_task("plotting", total=len(args))
             for files in pool.imap(_plot_worker, args):
                 plot_files.extend(files)
+                bar.advance(task)
+                if not quiet and not console.is_terminal:
+                    sys.stderr.write(f"plotted {int(bar.tasks[0].completed)}/{len(args)}\n")
     with open(os.path.join(out, "table.md"), "w") as f:
         f.write(render_table(summary, config, plot_files, failures=[r for r in records if not r.get("reached")]))
     return summary

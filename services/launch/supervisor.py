@@ -292,7 +292,8 @@ class Supervisor:
 
     def tend(self, now: float | None = None) -> list[Event]:
         """Apply the restart policies: note who exited, restart who is due, give up
-        on who failed too often; keep the warm spare.  Call it often (10 Hz)."""
+        on who failed too often; keep the warm spare.  Call it often (10 Hz).
+        The caller reports the events (they are logged at INFO only)."""
         now = time.monotonic() if now is None else now
         events: list[Event] = []
         for name, c in list(self.children.items()):
@@ -310,14 +311,14 @@ class Supervisor:
                     c._recent.popleft()
                 if len(c._recent) >= pol.burst:
                     c.state = "failed"
-                    log.error("%s exited (status %s) %d times within %.0f s: not restarted", name, rc,
+                    log.info("%s exited (status %s) %d times within %.0f s: not restarted", name, rc,
                               len(c._recent) + 1, pol.interval_s)
                     events.append(Event(name, "failed", rc))
                     continue
                 delay = min(pol.backoff_max_s, pol.backoff_s * 2 ** len(c._recent))
                 c._recent.append(now)
                 c.state, c._restart_at = "backoff", now + delay
-                log.warning("%s exited (status %s); restarting in %.1f s", name, rc, delay)
+                log.info("%s exited (status %s); restarting in %.1f s", name, rc, delay)
                 events.append(Event(name, "restarting", rc, delay))
             elif c.state == "backoff" and now >= (c._restart_at or 0.0):
                 c._restart_at = None

@@ -96,7 +96,7 @@ def test_qnav_up_restarts_a_killed_agent_within_2_s_and_the_robot_arrives(tmp_pa
         assert pids[new] - t0 < 2.0, f"back after {pids[new] - t0:.2f} s"
         stdout, stderr = proc.communicate(timeout=120)
         assert proc.returncode == 0 and "reached the target" in stdout, stderr[-2000:]
-        assert "target_tracker exited (status -9 = SIGKILL); restarting in 0.2 s" in stderr
+        assert "qnav up: target_tracker exited (status -9 = SIGKILL); restarting in 0.2 s" in stderr
         procs = json.loads((tmp_path / "run" / "processes.json").read_text())
         assert procs["target_tracker"]["restarts"] == 1 and procs["target_tracker"]["pid"] == new
     finally:

@@ -1,10 +1,21 @@
 # qnav as containers: a Zenoh router per side, the simulated robot and every
 # service in its own container, all from one image (deploy/build-image.sh).
+# The commands for docker-compose 1.29 (Debian 12's; `docker compose` v2 takes
+# the same ones):
 #
-#   sudo deploy/build-image.sh                       # once: builds qnav:latest from nothing
-#   docker compose up --exit-code-from sim           # runs the scenario to its end, then stops everything
-#   docker compose restart target_tracker            # hot-swap one agent while the robot runs
-#   docker compose down                              # SIGTERM: every Zenoh session is closed
+#   sudo deploy/build-image.sh                       # once: qnav:latest from nothing (cached stages)
+#   docker-compose up                                # the scenario runs; the sim prints its record and exits
+#                                                    #   0 (reached) or 1; Ctrl-C stops the rest
+#   docker-compose restart target_tracker            # meanwhile, in another terminal: replace one agent
+#   docker-compose down -v                           # SIGTERM: every Zenoh session is closed
+#
+# In a script: `docker-compose up -d` and `docker wait $(docker-compose ps -q sim)`
+# (prints the sim's exit status).  Not `up --exit-code-from sim`: it implies
+# --abort-on-container-exit, so a restarted container ends the whole run.
+#
+# Every service restarts on failure (a crash, a non-zero exit; docker's
+# back-off doubles from 100 ms), at most 5 times; the sim's exit is the
+# trial's end and is never restarted.
 #
 # Profiles split the system as in the paper's Fig. 20: `onboard` (router,
 # robot driver or simulator, Pilot, Vision, Visual Memory, Coordinator) and
@@ -25,10 +36,11 @@
 x-qnav: &qnav
   image: ${QNAV_IMAGE:-qnav:latest}
   init: true
+  restart: on-failure:5
   stop_grace_period: 10s
   environment: &env
     OPENBLAS_NUM_THREADS: "1"
-    QNAV_LOG: ${QNAV_LOG:-WARNING}
+    QNAV_LOG: ${QNAV_LOG:-INFO}
     QNAV_TLS_DIR: /tls
   volumes:
     - tls:/tls:ro
@@ -70,6 +82,7 @@ services:
     command: [router, --zenoh-config, /opt/qnav/deploy/robot/router.json5, --tls-name, robot-router]
   sim:
     <<: *onboard
+    restart: "no"  # its exit is the trial's end
     command: [sim, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}", --start, "${QNAV_START:-0}", --seed, "${QNAV_SEED:-0}",
               --connect, tls/router:7447, --clock, realtime, --max-time, "${QNAV_MAX_TIME:-300}"]
   coordinator:

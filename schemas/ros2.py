@@ -283,6 +283,9 @@ class Camera(_M):
     hfov_deg: float = Field(default=45.0, gt=1, lt=179, description="the field of view until a CameraInfo comes")
     frame_id: str = "camera_link"
     max_rate_hz: float = Field(default=10.0, gt=0, le=60, description="frames passed on to qnav at most this often")
+    lockstep_rate_hz: float = Field(
+        default=10.0, gt=0, le=100, description="lockstep only (a simulated robot on ROS sim time): it takes a frame "
+                                                "every 1/this simulated seconds and the bridge waits for it then")
 
 
 class Head(_M):

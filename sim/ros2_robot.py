@@ -18,7 +18,9 @@ Clocks:
     The robot steps once per velocity command it receives: the k-th
     command moves the world from step k-1 to step k (the first one, k = 0,
     moves nothing), then the robot publishes that step's sensors stamped
-    k*dt and, last, ``/clock`` = k*dt.  Commands and head commands are
+    k*dt - odometry, joint states and bumpers (the hazard vector too, empty
+    when nothing touches) every step, a frame and its camera info on the
+    camera's schedule - and, last, ``/clock`` = k*dt.  Commands and head commands are
     served in the order they arrive, on one thread.  So a bridge that sends
     one command a step and waits for the clock sees exactly the
     simulated base's trajectory.
@@ -208,7 +210,7 @@ class SimRos2Robot:
             same_side = {z: v for z, v in zones.items() if v.side == b.side} or zones
             hit.append(M.nearest_zone(b.x_ego, b.y_ego, same_side))
         if p.bumpers.topic:
-            if hit:
+            if hit or self.lockstep:  # in lockstep every step, empty when nothing touches: the bridge waits for it
                 self.pub["bumpers"].publish(M.hazard_vector_msg(ns, p.base_frame, hit))
         else:
             for z in zones:

@@ -18,7 +18,7 @@ import time
 from services.core.robot import STEP_S
 from services.launch import registry
 from services.launch.config import merge_params, scenario_params
-from services.launch.trial import EXTRA_TICKS, LEAVE_S, _record, check_trial_args
+from services.launch.trial import EXTRA_TICKS, LEAVE_S, TrialError, _record, check_trial_args
 from services.runtime.bus import BusOptions
 from services.runtime.host import Host
 from services.runtime.lockstep import Conductor
@@ -49,6 +49,10 @@ def run_ros2_sim(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions
     world = World(scenario, start, seed)
     driver = BaseDriver(world, Camera(world_seed=seed), Odometry(service_rng(seed, "base/odometry")), scenario,
                         params.get("base"))
+    if clock == "lockstep" and p.camera.lockstep_rate_hz != driver.p.camera_rate_hz:
+        raise TrialError(f"robot preset {preset!r}: camera.lockstep_rate_hz is {p.camera.lockstep_rate_hz:g} but the "
+                         f"simulated camera takes {driver.p.camera_rate_hz:g} frames a second (base.camera_rate_hz); "
+                         f"in lockstep the bridge waits for the frames of the preset's rate")
     ros = RosNode("qnav_sim_robot", domain=p.domain_id, namespace=p.namespace,
                   connect=ros_connect or (DEFAULT_ROS_CONNECT,), mode=ros_mode)
     bus = None

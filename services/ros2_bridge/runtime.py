@@ -12,7 +12,7 @@ import logging
 import os
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from pathlib import Path
 
 from schemas import ros2 as R
@@ -52,7 +52,9 @@ def get_preset(name_or_path: str) -> R.RobotPreset:
 
 class RosPort:
     """The bridge's ROS 2 side: publishers for its commands, subscriptions for the robot's topics, and an
-    inbox the bridge empties at each step (bounded per role: :data:`INBOX`)."""
+    inbox the bridge empties at each step (bounded per role: :data:`INBOX`).  Each subscription's samples
+    come on a thread of their own (zenoh-python's callbacks), so the inbox keeps them in the order they
+    came and counts them by role: a lockstep step waits for its count of each (:meth:`wait_step`)."""
 
     def __init__(self, node: RosNode, preset: R.RobotPreset, *, lockstep: bool = False) -> None:
         self.node, self.preset = node, preset
@@ -66,6 +68,7 @@ class RosPort:
         self._inbox: dict[str, deque] = {}
         self._arrival = 0
         self.dropped = 0
+        self.got: Counter[str] = Counter()
         self.clock_ns = -1
         sensor = R.SENSOR_DATA if preset.sensor_qos_best_effort and not lockstep else R.RELIABLE
         subs = [("odom", preset.odom.topic, "nav_msgs/msg/Odometry", R.RELIABLE),
@@ -89,6 +92,8 @@ class RosPort:
                 self.clock_ns = max(self.clock_ns, M.clock_from_msg(msg))
                 self._lock.notify_all()
                 return
+            self.got[role] += 1
+            self._lock.notify_all()
             q = self._inbox.get(role)
             if q is None:
                 q = self._inbox[role] = deque()
@@ -107,9 +112,15 @@ class RosPort:
             self._inbox.clear()
         return [(role, msg) for _, role, msg in items]
 
-    def wait_clock(self, ns: int, timeout: float) -> bool:
+    def wait_step(self, ns: int, need: dict[str, int], timeout: float) -> list[str]:
+        """Wait until the robot's clock reads ``ns`` and ``need[role]`` samples of each role have come;
+        what is still missing after ``timeout`` seconds (nothing: the step is whole)."""
+        def missing() -> list[str]:
+            return (["/clock"] if self.clock_ns < ns else []) + [r for r, n in need.items() if self.got[r] < n]
+
         with self._lock:
-            return self._lock.wait_for(lambda: self.clock_ns >= ns, timeout)
+            self._lock.wait_for(lambda: not missing(), timeout)
+            return missing()
 
     def wait_robot(self, timeout: float) -> bool:
         """Wait until another node subscribes to our velocity command topic (its liveliness token)."""

@@ -27,10 +27,18 @@ interval (``spreads: covariance``, falling back to the model when a
 message's covariance is all zero) or from the preset's noise model.
 
 Lockstep (ROS sim time): at tick t the bridge sends the step's head
-command (the last goal) and velocity command, then waits until the robot's ``/clock`` reads t*dt: a simulated robot
-steps once per command and publishes its sensors, then its clock (see
-``sim/ros2_robot.py``).  So lockstep time crosses the ROS 2 boundary as ROS
-sim time does, and the trial stays a function of the scenario and the seed.
+command (the last goal) and velocity command; a simulated robot steps once
+per command and publishes the step's sensors, then its ``/clock`` (see
+``sim/ros2_robot.py``).  The bridge reports the step done only when it holds
+every stream of the step: the clock at t*dt, and the step's sample of each
+stream the robot publishes every step (odometry, the head's joint states,
+the bumpers) and, on the camera's schedule (``camera.lockstep_rate_hz``, the
+simulated base's), its frame and camera info.  Topics are not ordered with
+each other (rmw_zenoh delivers each subscription on its own), so waiting for
+the clock alone let a step's odometry or frame slip into the next step.
+Then it publishes what came in the simulated base's order: odometry,
+bumpers, the head's state, the frame.  So lockstep time crosses the ROS 2
+boundary as ROS sim time does, and the trial is the in-process one.
 
 Bad input: a ROS message that cannot be converted (an unknown encoding, a
 non-finite pose, a picture larger than qnav's limit) is dropped and counted
@@ -50,13 +58,15 @@ from services.core.fuzzy import Fuzzy
 from services.runtime.service import Context, Service
 
 PI = math.pi
+# the order a step's samples are handled in (then as they came): the head's joints and the camera's
+# intrinsics before the frames taken with them; odometry, bumpers, the head's state, frames as the simulated base
 _RANK = {"clock": 0, "odom": 1, "joint_states": 1, "camera_info": 1, "camera": 3}
 
 
 class BridgeParams(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
     clock_wait_s: float = Field(default=10.0, gt=0, le=300,
-                                description="lockstep: how long a step waits for the robot's /clock")
+                                description="lockstep: how long a step waits for the robot's /clock and sensors")
 
 
 class Ros2Bridge(Service):
@@ -78,8 +88,14 @@ class Ros2Bridge(Service):
         self.head_seen = preset.head is None  # a fixed camera looks ahead
         self.intrinsics: tuple[int, int, float, float, float, float] | None = None
         self.last_frame_ns: int | None = None
-        self.counts = {"ros_in": 0, "ros_out": 0, "ros_rejects": 0, "odom_resets": 0, "clock_waits_missed": 0}
+        self.counts = {"ros_in": 0, "ros_out": 0, "ros_rejects": 0, "odom_resets": 0, "step_waits_missed": 0}
         self.head_goal = (0.0, 0.0)
+        # lockstep: the streams the robot publishes every step, and the camera's schedule
+        self.every_step = ["odom", *(["joint_states"] if preset.head is not None else []),
+                           *(["bumpers"] if preset.bumpers.topic else [f"bumper:{z}" for z in preset.bumpers.zones])]
+        self.steps = 0
+        self.frames_due = 0
+        self.next_frame: float | None = None
 
     # ------------------------------------------------------------ qnav side
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -111,18 +127,42 @@ class Ros2Bridge(Service):
             self._send_head(ctx)  # one head command and one velocity command a step: the robot steps on both
         self._send("cmd_vel", M.velocity_msg(c.type, self._ns(ctx), self.preset.base_frame, v, w))
         if self.lockstep:
-            if not self.ros.wait_clock(self._ns(ctx), self.p.clock_wait_s):
-                self.counts["clock_waits_missed"] += 1
-                ctx.log.error("the robot's clock did not reach %.3f s within %.1f s", ctx.now, self.p.clock_wait_s)
-        # the state before what depends on it: the head's joints before the frames taken with them
+            missing = self.ros.wait_step(self._ns(ctx), self.step_streams(ctx.now), self.p.clock_wait_s)
+            if missing:
+                self.counts["step_waits_missed"] += 1
+                ctx.log.error("step %.3f s: no %s from the robot within %.1f s", ctx.now, ", ".join(missing),
+                              self.p.clock_wait_s)
+        state_sent = False
         for role, msg in sorted(self.ros.take(), key=lambda m: _RANK.get(m[0], 2)):
+            if role == "camera" and not state_sent:
+                ctx.publish("camera_state", CameraState, pan=self.pan, tilt=self.tilt)
+                state_sent = True
             self.counts["ros_in"] += 1
             try:
                 self._from_ros(ctx, role, msg)
             except (ValueError, ArithmeticError, AttributeError, TypeError, IndexError) as e:
                 self.counts["ros_rejects"] += 1
                 ctx.reject(f"ros2:{role}", "ros2", "bad_ros_message", f"{type(e).__name__}: {e}")
-        ctx.publish("camera_state", CameraState, pan=self.pan, tilt=self.tilt)
+        if not state_sent:
+            ctx.publish("camera_state", CameraState, pan=self.pan, tilt=self.tilt)
+
+    def step_streams(self, now: float) -> dict[str, int]:
+        """Lockstep: how many samples of each stream the robot has published once this step is done - one a
+        step of each every-step stream, and the frames (with their camera info) of the camera's schedule so
+        far, which is the simulated base's (``sim/driver.py``: the first at the first step, then every
+        1/rate)."""
+        self.steps += 1
+        if self.next_frame is None:
+            self.next_frame = now
+        if now + 1e-9 >= self.next_frame:
+            rate = self.preset.camera.lockstep_rate_hz
+            self.next_frame = max(self.next_frame + 1.0 / rate, now - 0.5 / rate)
+            self.frames_due += 1
+        need = {role: self.steps for role in self.every_step}
+        need["camera"] = self.frames_due
+        if self.preset.camera.info_topic:
+            need["camera_info"] = self.frames_due
+        return need
 
     def stop(self, ctx: Context) -> None:
         c = self.preset.cmd_vel
@@ -204,10 +244,13 @@ class Ros2Bridge(Service):
                 raise ValueError(f"a {msg.width}x{msg.height} image, more than {MAX_FRAME_PIXELS} pixels")
             img = M.mono8_from_image(msg)
         h, w = img.shape
-        if self.intrinsics is not None and self.intrinsics[0] == w:
-            hfov = M.hfov(w, self.intrinsics[2])
+        K = {}
+        if self.intrinsics is not None and self.intrinsics[:2] == (w, h):
+            # the CameraInfo's rectified camera matrix, as Vision uses a calibrated camera's
+            _, _, fx, fy, cx, cy = self.intrinsics
+            hfov, K = M.hfov(w, fx), dict(fx=fx, fy=fy, cx=cx, cy=cy)
         else:
             hfov = math.radians(self.preset.camera.hfov_deg)
         self.last_frame_ns = stamp
         ctx.publish("frame", CameraFrameHeader, payload=img.tobytes(), width=w, height=h, pan=self.pan,
-                    tilt=self.tilt, hfov=hfov)
+                    tilt=self.tilt, hfov=hfov, **K)

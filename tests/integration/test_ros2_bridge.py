@@ -119,10 +119,14 @@ def test_a_foreign_ros2_client_sees_and_drives_the_bridge(tmp_path):
 
 
 @pytest.mark.parametrize("scenario", ["class1_single", "class3_landmarks"])
-def test_a_trial_through_ros2_reaches_the_target_in_lockstep(tmp_path, scenario):
+def test_a_trial_through_ros2_in_lockstep_is_the_in_process_trial(tmp_path, scenario):
     from services.launch.ros2sim import run_ros2_trial
+    from services.launch.trial import run_trial
 
-    rec = run_ros2_trial(f"sim/scenarios/{scenario}.yaml", clock="lockstep", max_time=90, log_dir=str(tmp_path),
-                         timeout=300)
+    path = f"sim/scenarios/{scenario}.yaml"
+    rec = run_ros2_trial(path, clock="lockstep", max_time=90, log_dir=str(tmp_path), timeout=300)
     assert rec["mode"] == "ros2-lockstep" and rec["reached"], rec
     assert rec["ros2"]["ros_rejects"] == {} and rec["ros2"]["frames"] > 0
+    inproc = run_trial(path, 0, 0, max_time=90)
+    assert (rec["trajectory_sha256"], rec["sim_time_s"]) == (inproc["trajectory_sha256"], inproc["sim_time_s"])
+    assert "from the robot within" not in (tmp_path / "bridge.log").read_text()  # no step went without its sensors

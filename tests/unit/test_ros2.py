@@ -144,6 +144,8 @@ class ListPort:
         self.sent: list[tuple[str, object]] = []
         self.inbox: list[tuple[str, object]] = []
         self.clock_ns = -1
+        self.got: dict[str, int] = {}
+        self.needs: list[dict[str, int]] = []
 
     def send(self, role, msg):
         self.sent.append((role, msg))
@@ -152,8 +154,9 @@ class ListPort:
         out, self.inbox = self.inbox, []
         return out
 
-    def wait_clock(self, ns, timeout):
-        return self.clock_ns >= ns
+    def wait_step(self, ns, need, timeout):
+        self.needs.append(need)
+        return (["/clock"] if self.clock_ns < ns else []) + [r for r, n in need.items() if self.got.get(r, 0) < n]
 
 
 def bridge(preset="generic_pan_tilt", **kw):
@@ -236,13 +239,62 @@ def test_bridge_drops_and_counts_bad_ros_messages():
     assert [r.reason for r in h.rejects] == ["bad_ros_message"] * 3
 
 
-def test_bridge_lockstep_waits_for_the_robot_clock():
+def test_bridge_lockstep_waits_for_every_stream_of_the_step():
     h, port = bridge(lockstep=True)
+    every = ["odom", "joint_states"] + [f"bumper:bumper/{z}" for z in
+                                        ("front_left", "front_center", "front_right", "rear_left", "rear_right")]
+    # the robot's step 0: its clock, one sample of each every-step stream, the first frame and its info
     port.clock_ns = 0
+    port.got = {**{r: 1 for r in every}, "camera": 1, "camera_info": 1}
+    img = np.full((480, 640), 9, np.uint8)
+    port.inbox = [("camera", M.image_msg(0, "cam", img)),
+                  ("camera_info", M.camera_info_msg(0, "cam", 640, 480, 500.0, 510.0, 320.0, 241.0)),
+                  ("odom", M.odometry_msg(0, "odom", "base_link", (0.0, 0.0, 0.0), (0, 0, 0))),
+                  ("joint_states", M.joint_state_msg(0, ["pan_joint", "tilt_joint"], [0.2, 0.0]))]
     h.tick()
-    assert h.service.counts["clock_waits_missed"] == 0
+    assert h.service.counts["step_waits_missed"] == 0
     assert [r for r, _ in port.sent] == ["head_cmd", "cmd_vel"]  # one of each a step, the head's first
+    assert [p.topic for p in h.published] == ["camera_state", "frame"]  # the simulated base's order
+    f = h.last("frame")
+    assert (f.pan, f.fx, f.fy, f.cx, f.cy) == (0.2, 500.0, 510.0, 320.0, 241.0)  # the CameraInfo's matrix
+    # the camera's schedule (10 Hz on 20 Hz steps): a frame every other step, with its info
+    for k in (1, 2, 3):
+        port.clock_ns = k * 50_000_000
+        port.got = {**{r: k + 1 for r in every}, "camera": 1 + (k + 1) // 2, "camera_info": 1 + (k + 1) // 2}
+        h.advance(0.05)
+        h.tick()
+    assert [n["camera"] for n in port.needs] == [1, 1, 2, 2] and [n["odom"] for n in port.needs] == [1, 2, 3, 4]
+    assert set(port.needs[0]) == {*every, "camera", "camera_info"}
+    assert h.service.counts["step_waits_missed"] == 0
+    # a step whose clock came but not its odometry: missed, named, and the bridge goes on
     h.service.p.clock_wait_s = 0.01
+    port.clock_ns = 4 * 50_000_000
+    port.got = {**{r: 5 for r in every}, "odom": 4, "camera": 3, "camera_info": 3}
     h.advance(0.05)
-    h.tick()  # the clock still reads 0
-    assert h.service.counts["clock_waits_missed"] == 1
+    h.tick()
+    assert h.service.counts["step_waits_missed"] == 1
+    port.got["odom"] = 5
+    port.clock_ns = 4 * 50_000_000  # the clock still reads the last step's
+    h.advance(0.05)
+    h.tick()
+    assert h.service.counts["step_waits_missed"] == 2
+
+
+def test_bridge_lockstep_waits_for_a_hazard_vector_every_step():
+    h, port = bridge("turtlebot4", lockstep=True)
+    port.clock_ns = 0
+    port.got = {"odom": 1, "bumpers": 1, "camera": 1, "camera_info": 1}
+    h.tick()
+    assert port.needs == [{"odom": 1, "bumpers": 1, "camera": 1, "camera_info": 1}]
+    assert h.service.counts["step_waits_missed"] == 0 and [r for r, _ in port.sent] == ["cmd_vel"]  # no head
+
+
+def test_lockstep_refuses_a_preset_whose_camera_schedule_is_not_the_simulated_cameras():
+    from services.launch.ros2sim import run_ros2_sim
+    from services.launch.trial import TrialError
+    from services.runtime.bus import BusOptions
+    from sim.scenario import load_scenario
+
+    with pytest.raises(TrialError, match="lockstep_rate_hz is 10 but the simulated camera takes 5 frames"):
+        run_ros2_sim(load_scenario("sim/scenarios/class1_single.yaml"), 0, 0, BusOptions(), ros_connect=(),
+                     clock="lockstep", params={"base": {"camera_rate_hz": 5.0}})

@@ -23,6 +23,7 @@ import os
 import signal
 import socket
 import sys
+import tempfile
 import time
 from typing import Callable
 
@@ -90,7 +91,8 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     log_dir = os.path.join(out, "logs") if out else None
     if out:
         os.makedirs(out, exist_ok=True)
-    record = os.path.join(out, "trial.json") if out else None
+    scratch = None if out else tempfile.TemporaryDirectory(prefix="qnav-up-")  # the record, to say the outcome
+    record = os.path.join(out or scratch.name, "trial.json")
     # INFO in the services' logs (what they decide, once per event) unless $QNAV_LOG says otherwise
     sup = Supervisor(log_dir=log_dir, env={"QNAV_LOG": os.environ.get("QNAV_LOG") or "INFO"}, spare=True)
     board = sys.stderr.isatty() if board is None else board
@@ -106,8 +108,7 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
                            "--clock", "realtime", "--max-time", str(max_time))
         if params_path:
             sim_cmd += ["--params", params_path]
-        if record:
-            sim_cmd += ["--record", record]
+        sim_cmd += ["--record", record]
         sup.start("sim", sim_cmd)  # the trial: not restarted
         bus = BusOptions(connect=(ep,)).open("qnav up")
         swapper = SwapHandler(bus, sup)
@@ -162,11 +163,13 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
             for s, h in old.items():
                 signal.signal(s, h)
             signal.signal(signal.SIGINT, signal.default_int_handler)
+    if rec is None:
+        rec = _read(record)
     if out:
         with open(os.path.join(out, "processes.json"), "w") as f:
             json.dump(peaks, f, indent=2)
-    if rec is None:
-        rec = _read(record)
+    else:
+        scratch.cleanup()
     return rc, rec
 
 

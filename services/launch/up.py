@@ -72,9 +72,11 @@ def outcome_line(rec: dict) -> str:
 
 def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = None, max_time: float = 300.0,
        params_path: str | None = None, out: str | None = None, once: bool = False,
-       restart: str = "on-failure", board: bool | None = None,
+       restart: str = "on-failure", board: bool | None = None, ros2: str | None = None,
        say: Callable[[str], None] = _say) -> tuple[int, dict | None]:
-    """Run the stack.  The exit status: with ``once`` the simulator's (0: the
+    """Run the stack.  ``ros2``: a robot preset; the simulator is then a ROS 2
+    robot on a ROS 2 router of its own (``port`` + 1) and the ROS 2 bridge is
+    qnav's base (issue 16).  The exit status: with ``once`` the simulator's (0: the
     target was reached), 1 when a service failed for good before; else 130,
     143 or 129 for the signal that stopped it.  The trial record is returned
     (and kept in ``out``/trial.json) when ``out`` was given.  ``board``: show
@@ -85,6 +87,14 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     scenario = load_scenario(scenario_path)
     port = port or DEFAULT_PORT
     _check_free(port)
+    if ros2:
+        from services.ros2_bridge.runtime import get_preset
+
+        get_preset(ros2)  # a bad preset is one line before anything starts
+        if port >= 65535:
+            raise QnavError(f"qnav up --ros2: its ROS 2 router listens on the port after qnav's ({port}): pass a "
+                            f"lower --port")
+        _check_free(port + 1)
     policy = RestartPolicy(mode=restart)
     ep = f"tcp/127.0.0.1:{port}"
     params = merge_params(scenario_params(scenario), load_params_file(params_path))
@@ -101,6 +111,10 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     peaks: dict[str, dict] = {}
     try:
         sup.start_router(port, restart=policy)
+        if ros2:  # the simulated robot's ROS 2 graph, and the bridge between it and qnav
+            ros_ep = sup.start_router(port + 1, name="ros2_router", restart=policy)
+            sup.start("bridge", qnav_cmd("bridge", "--preset", ros2, "--connect", ep, "--ros-connect", ros_ep,
+                                         "--seed", str(seed)), restart=policy)
         for s in registry.DEFAULT_SERVICES:
             sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime", "--seed", str(seed),
                                   "--params-json", json.dumps(params.get(s, {}))), restart=policy)
@@ -109,11 +123,14 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
         if params_path:
             sim_cmd += ["--params", params_path]
         sim_cmd += ["--record", record]
+        if ros2:
+            sim_cmd += ["--ros2", ros2, "--ros-connect", ros_ep]
         sup.start("sim", sim_cmd)  # the trial: not restarted
         bus = BusOptions(connect=(ep,)).open("qnav up")
         swapper = SwapHandler(bus, sup)
         tbl = Board(bus, sup)
         say(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
+            f"{f' as a ROS 2 robot (ROS 2 router on {ros_ep}) with the ROS 2 bridge' if ros2 else ''}"
             f"{' (logs in ' + log_dir + ')' if log_dir else ''}; restart {restart}; `qnav ls`, `qnav swap NAME`, "
             f"`qnav tap` connect here by default; {'the run ends with the trial' if once else 'Ctrl-C stops everything'}")
         say(UNAUTHENTICATED.format(what="qnav up", where=ep))

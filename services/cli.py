@@ -144,8 +144,14 @@ def cmd_run(a) -> int:
     _check_start(scenario, a.start)
     params = _check_params(a.params)
     log_dir = os.path.join(a.out, "logs") if a.out else None
-    rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
-                    params=params, log_dir=log_dir)
+    if a.ros2:  # through the ROS 2 boundary: the simulator as a ROS 2 robot, the bridge (issue 16)
+        from services.launch.ros2sim import run_ros2_trial
+
+        rec = run_ros2_trial(a.scenario, a.start, a.seed, clock="lockstep", max_time=a.max_time, preset=a.ros2,
+                             log_dir=log_dir, params_path=a.params)
+    else:
+        rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
+                        params=params, log_dir=log_dir)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "trial.json"), "w") as f:
@@ -248,7 +254,7 @@ def cmd_up(a) -> int:
     _check_start(load_scenario(a.scenario), a.start)
     _check_params(a.params)
     rc, rec = up(a.scenario, start=a.start, seed=a.seed, port=a.port, max_time=a.max_time, params_path=a.params,
-                 out=a.out, once=a.once, restart=a.restart)
+                 out=a.out, once=a.once, restart=a.restart, ros2=a.ros2)
     if rec is not None and a.once:
         from services.launch.up import outcome_line
 
@@ -497,6 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="directory for the trial record and service logs")
     r.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     r.add_argument("--json", action="store_true", help="print the trial record as JSON on the last line")
+    r.add_argument("--ros2", nargs="?", const="generic_pan_tilt", default=None, metavar="PRESET",
+                   help="through ROS 2: the simulator as the preset's ROS 2 robot, the ROS 2 bridge as qnav's base, "
+                        "every part a process, in lockstep (default preset generic_pan_tilt; --mode is not used)")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("service", help="run one service as its own process over Zenoh")
@@ -576,6 +585,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--restart", choices=("on-failure", "always", "no"), default="on-failure",
                     help="restart policy of the router and every service (default on-failure, with back-off; "
                          "5 restarts within 60 s and a service is failed)")
+    up.add_argument("--ros2", nargs="?", const="generic_pan_tilt", default=None, metavar="PRESET",
+                    help="the simulator as the preset's ROS 2 robot on a ROS 2 router of its own (the next port) and "
+                         "the ROS 2 bridge as qnav's base (default preset generic_pan_tilt)")
     up.set_defaults(func=cmd_up)
 
     sw = sub.add_parser("swap", help="replace a service's process in a running `qnav up` (new one first)")

@@ -31,6 +31,14 @@ DT = STEP_S
 DEFAULT_PRESET = "generic_pan_tilt"
 
 
+def check_camera_schedule(name: str, preset, camera_rate_hz: float) -> None:
+    """Lockstep: the bridge waits for frames on the preset's schedule, so it must be the simulated camera's."""
+    if preset.camera.lockstep_rate_hz != camera_rate_hz:
+        raise TrialError(f"robot preset {name!r}: camera.lockstep_rate_hz is {preset.camera.lockstep_rate_hz:g} but "
+                         f"the simulated camera takes {camera_rate_hz:g} frames a second (base.camera_rate_hz); in "
+                         f"lockstep the bridge waits for the frames of the preset's rate")
+
+
 def run_ros2_sim(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions, *, ros_connect: tuple[str, ...],
                  ros_mode: str = "client", preset: str = DEFAULT_PRESET, clock: str = "realtime",
                  max_time: float = 300.0, params: dict | None = None, participants: list[str] | None = None,
@@ -49,10 +57,8 @@ def run_ros2_sim(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions
     world = World(scenario, start, seed)
     driver = BaseDriver(world, Camera(world_seed=seed), Odometry(service_rng(seed, "base/odometry")), scenario,
                         params.get("base"))
-    if clock == "lockstep" and p.camera.lockstep_rate_hz != driver.p.camera_rate_hz:
-        raise TrialError(f"robot preset {preset!r}: camera.lockstep_rate_hz is {p.camera.lockstep_rate_hz:g} but the "
-                         f"simulated camera takes {driver.p.camera_rate_hz:g} frames a second (base.camera_rate_hz); "
-                         f"in lockstep the bridge waits for the frames of the preset's rate")
+    if clock == "lockstep":
+        check_camera_schedule(preset, p, driver.p.camera_rate_hz)
     ros = RosNode("qnav_sim_robot", domain=p.domain_id, namespace=p.namespace,
                   connect=ros_connect or (DEFAULT_ROS_CONNECT,), mode=ros_mode)
     bus = None
@@ -92,13 +98,20 @@ def run_ros2_sim(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions
 
 def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: str = "lockstep",
                    max_time: float = 120.0, preset: str = DEFAULT_PRESET, log_dir: str | None = None,
-                   timeout: float | None = None) -> dict:
-    """One trial through the ROS 2 boundary: simulated robot -> ROS 2 topics -> bridge -> qnav -> cmd_vel."""
+                   timeout: float | None = None, params_path: str | None = None) -> dict:
+    """One trial through the ROS 2 boundary: simulated robot -> ROS 2 topics -> bridge -> qnav -> cmd_vel
+    (``qnav run --ros2``); ``params_path``: a parameters file, as ``qnav run --params``."""
+    from services.launch.config import load_params_file
     from services.launch.supervisor import Supervisor, qnav_cmd
+    from services.ros2_bridge.runtime import get_preset
+    from sim.driver import DriverParams
 
     scenario = load_scenario(scenario_path)
     check_trial_args(scenario, start, seed, max_time)
-    params = merge_params(scenario_params(scenario))
+    p = get_preset(preset)  # a bad preset is one line before anything starts
+    params = merge_params(scenario_params(scenario), load_params_file(params_path))
+    if clock == "lockstep":
+        check_camera_schedule(preset, p, DriverParams(**params.get("base", {})).camera_rate_hz)
     sup = Supervisor(log_dir=log_dir)
     out = os.path.join(log_dir, "trial.json") if log_dir else None
     if out is None:
@@ -116,7 +129,8 @@ def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: 
                                      "--clock", clock, "--seed", str(seed)))
         sup.start("sim", qnav_cmd("sim", scenario_path, "--start", str(start), "--seed", str(seed), "--connect",
                                   qnav_ep, "--clock", clock, "--max-time", str(max_time), "--ros2", preset,
-                                  "--ros-connect", ros_ep, "--record", out))
+                                  "--ros-connect", ros_ep, "--record", out,
+                                  *(["--params", params_path] if params_path else [])))
         end = None if timeout is None else time.monotonic() + timeout
         while "sim" not in sup.poll():
             # in lockstep the services leave by themselves (status 0) on the stop tick
@@ -127,6 +141,9 @@ def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: 
         leave = time.monotonic() + LEAVE_S
         while time.monotonic() < leave and len(sup.poll()) < len(registry.DEFAULT_SERVICES) + 1:
             time.sleep(0.05)
+        if not os.path.exists(out):
+            raise RuntimeError(f"ROS 2 trial: the simulator exited with status {sup.poll()['sim']} and no record "
+                               f"(its log: {log_dir or 'pass log_dir'})")
         with open(out) as f:
             return json.load(f)
     finally:

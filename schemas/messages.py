@@ -107,8 +107,10 @@ class CameraFrameHeader(Msg):
     calibration before publishing) and follow the pinhole model of
     :class:`schemas.label.CameraIntrinsics`.  Without ``fx`` (the simulated
     camera) the focal length follows from ``hfov``, pixels are square and the
-    principal point is the image centre; a calibrated camera gives all of
-    ``fx``, ``fy``, ``cx``, ``cy`` (pixels; ``hfov`` then is 2 atan(width / 2 fx))."""
+    principal point is the image centre; a real camera's driver (``qnav
+    camera``, calibrated or not) gives all of ``fx``, ``fy``, ``cx``, ``cy``
+    (pixels; ``hfov`` then is 2 atan(width / 2 fx)), which also tells Vision
+    the frame is a real camera's."""
 
     width: int = Field(gt=0, le=MAX_FRAME_SIDE)
     height: int = Field(gt=0, le=MAX_FRAME_SIDE)

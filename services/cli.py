@@ -383,6 +383,15 @@ def cmd_graph(a) -> int:
 def cmd_bench(a) -> int:
     from services.lab.bench import run_benches
 
+    if a.realistic:
+        from services.lab.bench_vision import realistic_table, run_realistic
+        from services.runtime.errors import QnavError
+
+        if a.names not in ([], ["vision"]):
+            raise QnavError("--realistic is a mode of the Vision bench: qnav bench vision --realistic")
+        res = run_realistic(quick=a.quick)
+        print(json.dumps({"vision-realistic": res}) if a.json else realistic_table(res))
+        return 0
     results = run_benches(a.names or None, quick=a.quick)
     if a.json:
         print(json.dumps(results))
@@ -623,6 +632,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="run benchmarks and print measured figures")
     b.add_argument("names", nargs="*")
     b.add_argument("--quick", action="store_true", help="fewer samples")
+    b.add_argument("--realistic", action="store_true",
+                   help="vision only: frames through a real camera's defects (lens, blur, noise, JPEG, light, glare, "
+                        "clutter, occlusion, perspective), per condition and combined")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 

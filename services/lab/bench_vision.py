@@ -246,3 +246,290 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# ====================================================================== realistic
+"""``qnav bench vision --realistic``: the same scenes through a real camera's defects.
+
+Every condition renders random views as :func:`run_bench` does (one
+landmark in view, distractors with never-printed codes, occluders) and
+passes each frame through what a real camera and room do to it
+(``sim/camera.py``'s defects) before Vision sees it:
+
+* ``lens_calibrated``: barrel distortion (k1 -0.25, k2 0.07), undistorted
+  with the true calibration; ``lens_focal_5pct``: the same lens, undistorted
+  with a calibration whose focal length is 5 % too long;
+* ``perspective_45_60``: a label sheet seen 45 to 60 degrees off its normal
+  (a flat sheet pasted in perspective where the box's label would be);
+* ``motion_blur_7px``, ``defocus_2px``, ``noise_12``, ``jpeg_30``,
+  ``light_1.3_to_0.35`` (a gradient in a random direction), ``glare`` (a
+  saturating highlight, half the time on the label), ``clutter`` (a textured
+  backdrop instead of the room), ``occlusion`` (a post in front of the
+  label; a label is "in range" here when at least 85 % of it shows);
+* ``combined``: the calibrated lens, motion blur up to 7 px, defocus up to
+  2 px, noise 2 to 12, JPEG 30 to 95, a light gradient, glare a third of the
+  time and a clutter backdrop half the time, all at once;
+* ``no_label``: frames with no label at all (occluders, distractor boxes
+  without labels are not drawn: only walls, backdrops, stripes), with the
+  combined defects: every report is a false identification.
+
+Figures per condition: detection in range, false identifications, distance
+error median and p95 (metres and percent of the distance), heading error
+median, and how often the true distance (and heading) lies in the fuzzy
+number's support.
+"""
+
+LENS_D = (-0.25, 0.07, 0.0004, -0.0003, -0.01)
+CONDITIONS = ("clean", "lens_calibrated", "lens_focal_5pct", "perspective_45_60", "motion_blur_7px", "defocus_2px",
+              "noise_12", "jpeg_30", "light_1.3_to_0.35", "glare", "clutter", "occlusion", "combined", "no_label")
+
+
+def _post(view: View, rng: np.random.Generator) -> Wall:
+    """A thin post between the camera and the target landmark, across part of its label."""
+    cx, cy = view.cam[0], view.cam[1]
+    lm = view.landmarks[0]
+    dx, dy = lm.x - cx, lm.y - cy
+    d = math.hypot(dx, dy)
+    f = rng.uniform(0.4, 0.75)
+    px, py = cx + f * dx, cy + f * dy
+    nx, ny = -dy / d, dx / d
+    off = rng.uniform(-0.12, 0.12) * f * lm.scale
+    w = rng.uniform(0.01, 0.03) * f * lm.scale
+    px, py = px + off * nx, py + off * ny
+    return Wall(px - w * nx, py - w * ny, px + w * nx, py + w * ny, 1.2)
+
+
+def _oblique_view(rng: np.random.Generator) -> tuple[View, tuple]:
+    """A view whose target is a flat sheet 45 to 60 degrees off its normal,
+    pasted where a box's label would be; the landmark (index 0) is kept for
+    the truth (its box centre) but not drawn."""
+    view = random_view(rng, distractors=False, occluders=False)   # (pasted last, the sheet would cover nearer things)
+    lm = view.landmarks[0]
+    cx, cy = view.cam[0], view.cam[1]
+    to_cam = math.atan2(cy - lm.y, cx - lm.x)
+    facing = to_cam + math.copysign(math.radians(rng.uniform(45.0, 60.0)), rng.uniform(-1, 1))
+    hs = 0.5 * L.BOX_SIDE_M * lm.scale
+    lyaw = facing                                    # the box's side 0 faces ``facing``
+    lm2 = Landmark(lm.code, lm.x, lm.y, lm.scale, lm.label_z, lyaw)
+    sheet = (lm.x + (hs + 0.002) * math.cos(facing), lm.y + (hs + 0.002) * math.sin(facing),
+             L.label_centre_z(lm.scale, lm.label_z), facing, L.SHEET_W_M * lm.scale, L.SHEET_H_M * lm.scale)
+    view = View(view.cam, view.pan, [lm2] + view.landmarks[1:], view.occluders, view.light,
+                [math.radians(50.0)] + view.view_angle[1:])
+    return view, sheet
+
+
+def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
+                  conditions: tuple[str, ...] = CONDITIONS, params: DetectorParams | None = None,
+                  rp: RangeParams | None = None) -> dict:
+    """See the section's docstring; ``quick``: 40 frames a condition (80 without a label) instead of 300 (600)."""
+    from services.vision.calibration import Calibration, Rectifier
+    from sim.camera import (clutter, defocus, glare, jpeg, lens_distort, motion_blur, photograph, sensor_noise,
+                            uneven_light)
+
+    n = n if n is not None else (40 if quick else 300)
+    # Vision's real-camera mode (VisionParams.robust): second chances and a distance widened by image quality
+    params = params or DetectorParams(robust=True)
+    rp = rp or RangeParams(quality_spread=True)
+    cam = Camera()
+    K = cam.intrinsics
+    Km = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
+    rect_true = Rectifier(Calibration(K.width, K.height, Km, LENS_D))
+    Kw = Km.copy()
+    Kw[0, 0] *= 1.05
+    Kw[1, 1] *= 1.05
+    rect_wrong = Rectifier(Calibration(K.width, K.height, Kw, LENS_D))
+    brng = np.random.default_rng(seed + 999)
+    backdrops = [clutter(K.height, K.width, brng) for _ in range(24)]
+    tex = {c: label_texture_hi(c) for c in range(L.MIN_CODE, L.MAX_CODE + 1)}
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    out: dict[str, dict] = {}
+    total_frames = total_false = 0
+    try:
+        for cond in conditions:
+            if cond not in CONDITIONS:
+                raise ValueError(f"unknown condition {cond!r}; known: {', '.join(CONDITIONS)}")
+            ci = CONDITIONS.index(cond)             # the same frames whichever conditions run
+            rng = np.random.default_rng([seed, ci])
+            frames = 2 * n if cond == "no_label" else n
+            st = {"in_range": 0, "hit": 0, "false": 0, "d_err": [], "d_rel": [], "h_err": [], "in_support": 0,
+                  "d_in_support": 0, "ms": [], "false_examples": [], "spread": []}
+            for k in range(frames):
+                sheet = None
+                if cond == "perspective_45_60":
+                    view, sheet = _oblique_view(rng)
+                else:
+                    view = random_view(rng, distractors=True, occluders=cond != "no_label")
+                if cond == "occlusion":
+                    view.occluders.append(_post(view, rng))
+                if cond == "no_label":
+                    # no label at all: walls and boxes stand there, the labelled landmarks do not
+                    walls = list(view.occluders)
+                    for lm in view.landmarks:
+                        walls += box_walls(lm.x, lm.y, L.BOX_SIDE_M * lm.scale, L.BOX_SIDE_M * lm.scale,
+                                           L.BOX_HEIGHT_M * lm.scale)
+                    view = View(view.cam, view.pan, [], walls, view.light, [])
+                combined = cond in ("combined", "no_label")
+                backdrop = None
+                if cond == "clutter" or (combined and rng.random() < 0.5):
+                    backdrop = backdrops[int(rng.integers(len(backdrops)))]
+                frng = np.random.default_rng([seed, ci, k])
+                drawn = view.landmarks[1:] if sheet is not None else view.landmarks
+                img = cam.render(*view.cam, drawn, view.occluders, frng, light=view.light, backdrop=backdrop)
+                vis: dict[int, float] = {}
+                if view.landmarks and sheet is None:
+                    cam.render(*view.cam, view.landmarks, view.occluders, np.random.default_rng(0), light=view.light,
+                               visibility=vis)
+                if sheet is not None:
+                    x, y, z, facing, sw, sh = sheet
+                    grey = float(np.clip(R_PAPER_GREY * view.light, 40, 250))
+                    img = photograph(tex[view.landmarks[0].code], sw, sh, (x, y, z), facing, view.cam, K, img,
+                                     paper=grey, ink=grey * 0.08)
+                    corners, depth = _sheet_uv(K, sheet, view.cam)
+                    inside = bool((depth > 0.05).all() and (corners[:, 0] >= 2).all() and (corners[:, 0] <= K.width - 3).all()
+                                  and (corners[:, 1] >= 2).all() and (corners[:, 1] <= K.height - 3).all())
+                    vis[0] = 1.0 if inside else 0.0
+                Kd = K
+                if cond in ("lens_calibrated", "lens_focal_5pct") or combined:
+                    img = lens_distort(img, K, LENS_D)
+                if cond == "motion_blur_7px":
+                    img = motion_blur(img, 7.0)
+                elif cond == "defocus_2px":
+                    img = defocus(img, 2.0)
+                elif cond == "noise_12":
+                    img = sensor_noise(img, 12.0, frng)
+                elif cond == "jpeg_30":
+                    img = jpeg(img, 30)
+                elif cond == "light_1.3_to_0.35":
+                    img = uneven_light(img, 1.3, 0.35, float(frng.uniform(0, 360)))
+                elif cond == "glare":
+                    img = _glare(img, view, K, frng, on_label=frng.random() < 0.5)
+                elif combined:
+                    img = motion_blur(img, float(frng.uniform(0, 7)), float(frng.uniform(-20, 20)))
+                    img = defocus(img, float(frng.uniform(0, 2)))
+                    img = uneven_light(img, float(frng.uniform(1.0, 1.3)), float(frng.uniform(0.35, 0.8)),
+                                       float(frng.uniform(0, 360)))
+                    if frng.random() < 1 / 3:
+                        img = _glare(img, view, K, frng, on_label=frng.random() < 0.5)
+                    img = sensor_noise(img, float(frng.uniform(2, 12)), frng)
+                    img = jpeg(img, int(frng.integers(30, 96)))
+                t0 = time.perf_counter()
+                if cond == "lens_focal_5pct":
+                    img, Kd = rect_wrong.rectify(img), rect_wrong.intrinsics()
+                elif cond == "lens_calibrated" or combined:
+                    img, Kd = rect_true.rectify(img), rect_true.intrinsics()
+                scales = {lm.code: lm.scale for lm in view.landmarks}
+                dets = detect(img, params)
+                sts = sightings(dets, Kd, view.pan, view.cam[4], lambda c, sc=scales: sc.get(c, 1.0), rp)
+                st["ms"].append(1e3 * (time.perf_counter() - t0))
+                _score(st, view, vis, sts, k, rp, 0.85 if cond == "occlusion" else 0.99)
+            total_frames += frames
+            total_false += st["false"]
+            out[cond] = _figures(st, frames)
+    finally:
+        cv2.setNumThreads(threads)
+    return {"frames": total_frames, "false_ids": total_false, "opencv_threads": 1, "conditions": out}
+
+
+R_PAPER_GREY = 0.86 * 255.0 * 0.95
+
+
+def label_texture_hi(code: int) -> np.ndarray:
+    from sim.camera import label_texture
+    return label_texture(code, 1)
+
+
+def _sheet_uv(K, sheet, cam_pose):
+    from sim.camera import project_points, sheet_corners
+    x, y, z, facing, sw, sh = sheet
+    return project_points(K, sheet_corners(x, y, z, facing, sw, sh), *cam_pose)
+
+
+def _glare(img, view: View, K, rng, on_label: bool) -> np.ndarray:
+    from sim.camera import glare, project_points
+    if on_label and view.landmarks:
+        lm = view.landmarks[0]
+        uv, d = project_points(K, [[lm.x, lm.y, L.label_centre_z(lm.scale, lm.label_z)]], *view.cam)
+        u, v = (uv[0] + rng.normal(0, 25, 2)) if d[0] > 0.05 and np.isfinite(uv).all() else (320.0, 240.0)
+    else:
+        u, v = rng.uniform(0, K.width), rng.uniform(0, K.height)
+    return glare(img, float(u), float(v), float(rng.uniform(10, 45)), float(rng.uniform(60, 160)))
+
+
+def _score(st: dict, view: View, vis: dict, sts, k: int, rp: RangeParams, vis_min: float) -> None:
+    by_code = {lm.code: i for i, lm in enumerate(view.landmarks)}
+    found = set()
+    for s in sts:
+        i = by_code.get(s.code)
+        if i is None or not L.valid_code(s.code):
+            st["false"] += 1
+            if len(st["false_examples"]) < 5:
+                st["false_examples"].append({"frame": k, "code": s.code, "why": "not in view"})
+            continue
+        td, th = _truth(view, i)
+        he = abs(wrap_angle(s.heading_rad - th))
+        if he > math.radians(10) or abs(s.range_m - td) > 0.4 * td:
+            st["false"] += 1
+            if len(st["false_examples"]) < 5:
+                st["false_examples"].append({"frame": k, "code": s.code, "why": "misplaced",
+                                             "dist": (round(s.range_m, 2), round(td, 2)),
+                                             "heading_deg": round(math.degrees(he), 1)})
+            continue
+        found.add(i)
+        st["d_in_support"] += s.distance.contains(td)
+        st["in_support"] += s.distance.contains(td) and s.heading.contains(th, 0.0)
+        st["d_err"].append(abs(s.range_m - td))
+        st["d_rel"].append(abs(s.range_m - td) / td)
+        lo, hi = s.distance.support
+        st["spread"].append(0.5 * (hi - lo) / s.range_m)
+        st["h_err"].append(math.degrees(he))
+    for i, lm in enumerate(view.landmarks):
+        if not L.valid_code(lm.code) or vis.get(i, 0.0) < vis_min:
+            continue
+        td, _ = _truth(view, i)
+        if 0.6 <= td <= LIMIT_BAND * rp.limit(lm.scale):
+            st["in_range"] += 1
+            st["hit"] += i in found
+
+
+def _figures(st: dict, frames: int) -> dict:
+    def q(xs, p, nd=4):
+        return round(float(np.percentile(xs, p)), nd) if xs else None
+
+    m = len(st["d_err"])
+    return {
+        "frames": frames,
+        "in_range_labels": st["in_range"],
+        "detection_rate_in_range": round(st["hit"] / st["in_range"], 4) if st["in_range"] else None,
+        "false_ids": st["false"],
+        "false_id_examples": st["false_examples"],
+        "distance_error_median_m": q(st["d_err"], 50),
+        "distance_error_p95_m": q(st["d_err"], 95),
+        "distance_error_median_pct": q([100 * x for x in st["d_rel"]], 50, 2),
+        "distance_error_p95_pct": q([100 * x for x in st["d_rel"]], 95, 2),
+        "heading_error_median_deg": q(st["h_err"], 50, 3),
+        "distance_spread_median_pct": q([100 * x for x in st["spread"]], 50, 2),
+        "distance_in_fuzzy_support": round(st["d_in_support"] / m, 4) if m else None,
+        "truth_in_fuzzy_support": round(st["in_support"] / m, 4) if m else None,
+        "frame_ms_median": q(st["ms"], 50, 2),
+    }
+
+
+def run_realistic_bench(quick: bool = False) -> dict:
+    """``qnav bench vision --realistic`` (see :func:`run_realistic`)."""
+    return run_realistic(quick=quick)
+
+
+def realistic_table(res: dict) -> str:
+    """The realistic bench's figures as a text table, one condition a row."""
+    cols = [("detection_rate_in_range", "detect", "{:.3f}"), ("in_range_labels", "labels", "{}"),
+            ("false_ids", "false", "{}"), ("distance_error_median_pct", "d err %", "{:.2f}"),
+            ("distance_error_p95_pct", "p95 %", "{:.2f}"), ("heading_error_median_deg", "h err deg", "{:.2f}"),
+            ("distance_spread_median_pct", "spread %", "{:.1f}"), ("distance_in_fuzzy_support", "d in supp", "{:.3f}"),
+            ("truth_in_fuzzy_support", "d,h in supp", "{:.3f}"), ("frame_ms_median", "ms", "{:.1f}")]
+    lines = [f"{'condition':20s}" + "".join(f"{h:>12s}" for _, h, _ in cols)]
+    for cond, f in res["conditions"].items():
+        lines.append(f"{cond:20s}" + "".join(f"{'-' if f[k] is None else fmt.format(f[k]):>12s}" for k, _, fmt in cols))
+    lines.append(f"{res['frames']} frames, {res['false_ids']} false identifications "
+                 f"(OpenCV on {res['opencv_threads']} thread)")
+    return "\n".join(lines)

@@ -17,8 +17,10 @@ With ``--calibration FILE`` (OpenCV or ROS ``camera_info`` YAML, see
 :mod:`services.vision.calibration`) every frame is undistorted before it is
 published and the header carries the rectified camera's fx, fy, cx, cy, so
 Vision's distances come from the real camera's geometry; without one the
-header says ``--hfov`` (the simulated camera's 45 degrees by default) and
-distances are only as good as that.  The camera is on a fixed mount:
+intrinsics follow from ``--hfov`` (the simulated camera's 45 degrees by
+default, square pixels, the principal point at the centre) and distances are
+only as good as that.  Frames that carry intrinsics put Vision in its real
+camera mode (``robust: auto``).  The camera is on a fixed mount:
 ``--pan`` and ``--tilt`` (degrees, tilt up positive) say how it points
 relative to the robot's body; head commands are not obeyed.
 """
@@ -222,9 +224,9 @@ class CameraDriver(Service):
         if self._rect is not None:
             img = self._rect.rectify(img)
         pan, tilt = math.radians(self.p.pan_deg), math.radians(self.p.tilt_deg)
-        extra = {} if self.cal is None else dict(fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy)
+        # always the intrinsics: they tell Vision the frames are a real camera's (its robust mode)
         ctx.publish("frame", CameraFrameHeader, payload=np.ascontiguousarray(img).tobytes(), width=w, height=h,
-                    pan=pan, tilt=tilt, hfov=math.radians(K.hfov_deg), **extra)
+                    pan=pan, tilt=tilt, hfov=math.radians(K.hfov_deg), fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy)
         ctx.publish("camera_state", CameraState, pan=pan, tilt=tilt)
         self.frames += 1
 

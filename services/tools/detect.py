@@ -58,9 +58,9 @@ class Detector:
             raise QnavError(f"--scale {scale:g}: a label scale above 0")
         self.hfov_deg, self.scale, self.scales = hfov_deg, scale, dict(scales or {})
         self.pan, self.tilt = pan, tilt
-        self.params = params or D.DetectorParams()
-        # what Vision reports: no range limit here (a photo shows what it shows)
-        self.rp = D.RangeParams(max_range=1e6, max_range_large=1e6)
+        self.params = params or D.DetectorParams(robust=True)
+        # what Vision reports of a real camera's frame, without its range limit (a photo shows what it shows)
+        self.rp = D.RangeParams(max_range=1e6, max_range_large=1e6, quality_spread=True)
         self._rect: dict[tuple[int, int], Rectifier] = {}
 
     def scale_of(self, code: int) -> float:

@@ -69,6 +69,7 @@ class DetectorParams:
     min_thresholds: int = 1           # thresholds at which the pattern must be found
     max_view_deg: float = 78.0        # most oblique label accepted (foreshortening)
     paper_margin: float = 0.25        # the sheet's top and bottom margins: at least this fraction of the contrast above the threshold
+    robust: bool = False              # a second chance with local ink and paper levels (glare, uneven light)
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,8 @@ class Detection:
     skew: float = 0.0         # (last bar height - first bar height) / height: > 0 when the left side is farther
     contrast: float = 0.0     # white - black grey levels
     bars_u: tuple[float, float] = (0.0, 0.0)   # first bar's left edge, last bar's right edge (at v)
+    ends_rms_px: float = 0.0  # scatter of the bars' ends about their top and bottom lines (3 fitted values each)
+    local_levels: bool = False  # read against local ink and paper levels (the robust second chance)
 
 
 # ------------------------------------------------------------ row scanning
@@ -337,6 +340,45 @@ _MARGIN_OFFS = np.concatenate([np.arange(9) + 0.5, [L.CODE_CENTRE_MODULES]])
 _CODE_FR = (np.arange(L.CODE_BITS)[:, None] + np.array([0.28, 0.5, 0.72])[None, :]).ravel() / L.CODE_BITS
 
 
+def _bar_ends_local(gray: np.ndarray, vs: np.ndarray, a: np.ndarray, b: float, v0: float, m: float, i0: int,
+                    tops: np.ndarray, bots: np.ndarray) -> bool:
+    """Bar ends (indices into ``vs``, written to ``tops``/``bots``) where each
+    bar's darkness against the paper of its neighbouring gaps, row by row,
+    falls to half its median: robust to light that varies along the bars."""
+    xs = a[:, None] + b * (vs[None, :] - v0)
+    prof = _sample(gray, vs, xs)
+    gx = 0.5 * (xs[:-1] + xs[1:])                       # the four gaps' centre lines
+    gap = _sample(gray, vs, gx)
+    if np.isnan(prof).any() or np.isnan(gap).any():
+        return False
+    if m >= 3.0:
+        prof = (prof + _sample(gray, vs, xs - 1) + _sample(gray, vs, xs + 1)) / 3.0
+    paper = np.maximum(gap[np.r_[0, 0:4]], gap[np.r_[0:4, 3]])     # the lighter neighbour of each bar
+    dark = paper - prof                                 # > 0 on a bar, about 0 on the margins above and below
+    k = max(1, int(round(0.5 * m)))
+    if k > 1:
+        dark = cv2.blur(dark.astype(np.float32), (k, 1))                 # along the bar (columns of this array)
+    for i in range(5):
+        c = float(np.percentile(dark[i], 92))        # the bar's darkness (it spans over a tenth of the reach)
+        if not c > 0:
+            return False
+        ext = _crossing(-dark[i], i0, -0.5 * c)
+        if ext is None:
+            return False
+        tops[i], bots[i] = ext
+    return True
+
+
+def _lit_unevenly(per_bar: np.ndarray, per_gap: np.ndarray) -> bool:
+    """Bars and gaps whose levels differ from one to the next as light does
+    across a sheet (a highlight, a shadow's edge), not as different inks do:
+    every bar clearly darker than both its neighbouring gaps, by at least
+    half the best such step."""
+    left, right = per_gap[np.r_[0, 0:4]], per_gap[np.r_[0:4, 3]]
+    step = np.minimum(left, right) - per_bar
+    return bool(step.min() > 0.35 * step.max() and step.min() > 0)
+
+
 def _fit_xmap(a: np.ndarray, m: float):
     """The row's map from label position X (modules from the first bar's left
     edge) to image column: a 1-D projective map u = (p X + q) / (r X + 1)
@@ -414,8 +456,11 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     T = 0.5 * (black + white)
     # the same ink in every bar, the same paper in every gap
     per_bar, per_gap = _median_rows(vals[:5]), _median_rows(vals[5:9])
+    local = False
     if per_bar.max() - per_bar.min() > 0.3 * contrast or per_gap.max() - per_gap.min() > 0.3 * contrast:
-        return _reject("uneven")
+        if not (p.robust and _lit_unevenly(per_bar, per_gap)):
+            return _reject("uneven")
+        local = True          # a highlight or a shadow across the sheet: read the code against local levels
     light = vals[9:15] > T                       # no NaN here
     if not _light_rows(light[:4], 0.7) or not _light_rows(light[5], 0.7):
         return _reject("quiet")
@@ -434,15 +479,30 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     if m >= 3.0:
         prof = (prof + _sample(gray, vs, xs_b - 1) + _sample(gray, vs, xs_b + 1)) / 3.0
     tops, bots = np.empty(5), np.empty(5)
+    why = None
     for i in range(5):
         ext = _crossing(prof[i], va - lo, T)
         if ext is None:
-            return _reject("bar ends")
+            why = "bar ends"
+            break
         tops[i], bots[i] = lo + ext[0], lo + ext[1]
-    hts = bots - tops
-    h_med = _med(hts)
-    if h_med < 4.0 or np.abs(hts - h_med).max() > 0.15 * h_med + 1.5:
-        return _reject("bar heights")
+    if why is None:
+        hts = bots - tops
+        h_med = _med(hts)
+        if h_med < 4.0 or np.abs(hts - h_med).max() > 0.15 * h_med + 1.5:
+            why = "bar heights"
+    if why is not None:
+        # the second chance: each bar against the paper beside it, row by row (a highlight lifts the
+        # ink and the paper together; one global threshold cuts the bar there)
+        if not p.robust or not _bar_ends_local(gray, vs, a, b, v0, m, va - lo, tops, bots):
+            return _reject(why)
+        tops += lo
+        bots += lo
+        hts = bots - tops
+        h_med = _med(hts)
+        if h_med < 4.0 or np.abs(hts - h_med).max() > 0.15 * h_med + 1.5:
+            return _reject("bar heights")
+        local = True
     ratio = h_med / m
     if ratio < 0.78 * L.BAR_HEIGHT_MODULES or ratio > 1.25 * L.BAR_HEIGHT_MODULES / cos_min:
         return _reject("aspect")
@@ -454,7 +514,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     st, sb = float(np.add.reduce(dx * tops) / sxx), float(np.add.reduce(dx * bots) / sxx)
     ct, cb = float(np.add.reduce(tops) / 5), float(np.add.reduce(bots) / 5)
     tol = 0.06 * h_med + 1.2
-    if np.abs(ct + st * dx - tops).max() > tol or np.abs(cb + sb * dx - bots).max() > tol:
+    res_t, res_b = ct + st * dx - tops, cb + sb * dx - bots
+    if np.abs(res_t).max() > tol or np.abs(res_b).max() > tol:
         return _reject("bar lines")
 
     def top_at(x):
@@ -505,11 +566,33 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         sums = ii[y1, x1_] - ii[y0, x1_] - ii[y1, x0_] + ii[y0, x0_]
         means = sums / float((2 * hh + 1) * (2 * hw + 1))
     means = means.reshape(L.CODE_BITS, 3)
-    if np.abs(means - T).min() < p.cell_margin * contrast:
-        return _reject("code ambiguous")  # a sample neither clearly black nor clearly white
-    dark = means < T
-    if (dark.any(1) != dark.all(1)).any():
-        return _reject("code misaligned")  # a square that is not uniform
+    dark = None
+    if not local:
+        if np.abs(means - T).min() < p.cell_margin * contrast:
+            if not p.robust:
+                return _reject("code ambiguous")  # a sample neither clearly black nor clearly white
+            local = True
+        else:
+            dark = means < T
+            if (dark.any(1) != dark.all(1)).any():
+                if not p.robust:
+                    return _reject("code misaligned")  # a square that is not uniform
+                local = True
+    if local:
+        # the second chance: each sample against the ink of the fifth bar and the paper of the gap
+        # before the code at its own row (glare and shadows vary across the sheet, not within a module)
+        ink = _sample(gray, vv, xmap(8.5) + b * (vv - v0))
+        paper = _sample(gray, vv, xmap(L.CODE_GAP_CENTRE_MODULES) + b * (vv - v0))
+        c_loc = paper - ink
+        if np.isnan(c_loc).any() or c_loc.min() < p.min_contrast:
+            return _reject("code ambiguous")
+        m_loc = means.ravel()
+        t_loc = 0.5 * (ink + paper)
+        if np.abs(m_loc - t_loc).min() < 1.5 * p.cell_margin * c_loc.min():
+            return _reject("code ambiguous")
+        dark = (m_loc < t_loc).reshape(L.CODE_BITS, 3)
+        if (dark.any(1) != dark.all(1)).any():
+            return _reject("code misaligned")
     code = L.bits_to_code(dark[:, 0])
     if not L.valid_code(code):
         return _reject("code invalid")
@@ -523,7 +606,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         threshold_count=int(n_thr), top_v=t_u, bottom_v=b_u,
         cos_view=float(min(1.0, m * L.BAR_HEIGHT_MODULES / h_med)),
         skew=float((hts[4] - hts[0]) / h_med), contrast=contrast,
-        bars_u=(float(xmap(0.0) + b * (vc - v0)), float(xmap(9.0) + b * (vc - v0))))
+        bars_u=(float(xmap(0.0) + b * (vc - v0)), float(xmap(9.0) + b * (vc - v0))),
+        ends_rms_px=float(math.sqrt(float(np.add.reduce(res_t * res_t) + np.add.reduce(res_b * res_b)) / 6.0)),
+        local_levels=local)
 
 
 def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detection]:
@@ -622,9 +707,26 @@ class RangeParams:
     head_spread0: float = math.radians(2.5)    # support half-width of the heading: h0 + h1 d
     head_spread_k: float = math.radians(0.8)
     to_box_centre: bool = True        # report the box's centre (True) or the label's centre
+    # a real camera's worse images widen the distance: a fraction of the distance added to the support's
+    # half-width for the scatter of the bars' ends (per unit of bar height), for low contrast (below
+    # contrast_ref grey levels) and for a label read against local levels (a highlight or shadow on it)
+    quality_spread: bool = False
+    ends_gain: float = 4.0
+    contrast_ref: float = 60.0
+    contrast_gain: float = 0.1
+    local_spread: float = 0.02
 
     def limit(self, scale: float) -> float:
         return self.max_range_large if scale >= self.large_scale else self.max_range
+
+    def quality_widening(self, det: "Detection") -> float:
+        """The fraction of the distance added to the distance's spread for how poor the image is."""
+        if not self.quality_spread:
+            return 0.0
+        w = self.ends_gain * det.ends_rms_px / max(det.bar_height_px, 1.0)
+        w += self.contrast_gain * max(0.0, 1.0 - det.contrast / self.contrast_ref)
+        w += self.local_spread if det.local_levels else 0.0
+        return min(0.5, w)
 
 
 @dataclass(frozen=True)
@@ -668,6 +770,8 @@ def sighting(det: Detection, K: L.CameraIntrinsics, pan: float, tilt: float,
     if not math.isfinite(d) or d > rp.limit(scale) or d <= 0.0:
         return None
     ds = rp.dist_spread0 + rp.dist_spread_k * d * d / scale
+    if rp.quality_spread:
+        ds += d * rp.quality_widening(det)
     hs = rp.head_spread0 + rp.head_spread_k * d / scale
     dist = Fuzzy.triangular(max(0.0, d - ds), d, d + ds)
     return Sighting(det.code, dist, Fuzzy.around(hd, hs), d, hd, det)

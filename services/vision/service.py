@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
@@ -30,6 +32,10 @@ class VisionParams(BaseModel):
     max_range_large: float = Field(default=8.0, gt=0, description="... and large (scale >= 1.5) ones within this")
     label_scales: dict[str, float] = label_scales_field()
     thresholds: tuple[int, ...] = Field(default=D.DetectorParams().thresholds, min_length=1)
+    robust: Literal["auto", "on", "off"] = Field(
+        default="auto", description="a real camera's mode: second chances for labels under uneven light or glare, "
+        "and a distance that widens with how poor the image is; auto: on for frames that carry their camera's "
+        "intrinsics (a real camera, qnav camera), off for the simulator's")
 
 
 class Vision(Service):
@@ -41,12 +47,23 @@ class Vision(Service):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
-        self.det_params = D.DetectorParams(thresholds=tuple(self.p.thresholds))
-        self.range_params = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large)
+        self._build_params()
         self.confirmer = D.Confirmer(required=self.p.confirmations, window=self.p.confirmations + 1)
         self.frames = 0
         self._K: L.CameraIntrinsics | None = None
         self._K_key: tuple | None = None
+
+    def _build_params(self) -> None:
+        self.det_params = D.DetectorParams(thresholds=tuple(self.p.thresholds))
+        self.range_params = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large)
+        # a real camera's (see ``robust``)
+        self.det_params_real = D.DetectorParams(thresholds=tuple(self.p.thresholds), robust=True)
+        self.range_params_real = D.RangeParams(max_range=self.p.max_range, max_range_large=self.p.max_range_large,
+                                               quality_spread=True)
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name in ("thresholds", "max_range", "max_range_large"):
+            self._build_params()
 
     def scale_of(self, code: int) -> float:
         return label_scale(self.p.label_scales, code)
@@ -70,7 +87,9 @@ class Vision(Service):
             self._K, self._K_key = hdr.intrinsics(), kk
         K = self._K
         self.frames += 1
-        found = D.sightings(D.detect(img, self.det_params), K, hdr.pan, hdr.tilt, self.scale_of, self.range_params)
+        real = self.p.robust == "on" or (self.p.robust == "auto" and hdr.fx is not None)
+        dp, rp = (self.det_params_real, self.range_params_real) if real else (self.det_params, self.range_params)
+        found = D.sightings(D.detect(img, dp), K, hdr.pan, hdr.tilt, self.scale_of, rp)
         out = []
         for s in self.confirmer.update(found):
             det = s.detection

@@ -226,3 +226,119 @@ def test_qnav_calibrate_recovers_the_lens_and_qnav_detect_then_reads_a_photo(tmp
     assert main(["detect", str(photo), str(bad), "--calibration", str(yaml_path)]) == 2
     cap = capsys.readouterr()
     assert "code 27" in cap.out and "not an image" in cap.err
+
+
+# ------------------------------------------------------------ the camera driver
+class _Ctx:
+    """What CameraDriver.on_tick needs of a context: publish."""
+
+    def __init__(self) -> None:
+        self.sent = []
+
+    def publish(self, topic, model, payload=None, **fields):
+        msg = model(stamp=0.0, sender="base", **fields)
+        self.sent.append((topic, msg, payload))
+        return msg
+
+
+def test_the_camera_driver_publishes_undistorted_frames_with_their_intrinsics(tmp_path):
+    from services.tools.camera import CameraDriver, ImagesSource
+
+    img = photograph(label_sheet(9), 0.297, 0.21, (1.6, 0.3, 0.4), math.pi, (0, 0, 0.4, 0.0, 0.0), K_REAL)
+    cv2.imwrite(str(tmp_path / "a.png"), lens_distort(img, K_REAL, DIST))
+    (tmp_path / "b.txt").write_text("not an image")
+    ended = []
+    cal = Calibration(W, H, KM, DIST)
+    drv = CameraDriver(ImagesSource(str(tmp_path)), cal, rate_hz=5.0, on_end=lambda: ended.append(1))
+    assert drv.period == pytest.approx(0.2)
+    ctx = _Ctx()
+    drv.on_tick(ctx)
+    (t1, hdr, payload), (t2, state, _) = ctx.sent
+    assert (t1, t2) == ("frame", "camera_state")
+    Kr = Rectifier(cal).intrinsics()
+    assert (hdr.width, hdr.height) == (W, H) and (hdr.fx, hdr.fy, hdr.cx, hdr.cy) == (Kr.fx, Kr.fy, Kr.cx, Kr.cy)
+    frame = np.frombuffer(payload, np.uint8).reshape(H, W)
+    s = D.sightings(D.detect(frame), hdr.intrinsics(), hdr.pan, hdr.tilt, rp=D.RangeParams(to_box_centre=False))
+    assert [x.code for x in s] == [9] and s[0].range_m == pytest.approx(math.hypot(1.6, 0.3), rel=0.015)
+    drv.on_tick(ctx)                               # the folder is done: the driver ends
+    assert ended == [1] and len(ctx.sent) == 2 and drv.frames == 1
+
+
+def test_without_a_calibration_the_driver_still_says_its_intrinsics_from_the_field_of_view(tmp_path):
+    from services.tools.camera import CameraDriver, CameraParams, ImagesSource
+
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((300, 400), 128, np.uint8))
+    drv = CameraDriver(ImagesSource(str(tmp_path)), None, params=CameraParams(hfov_deg=60.0, tilt_deg=-10.0))
+    ctx = _Ctx()
+    drv.on_tick(ctx)
+    hdr = ctx.sent[0][1]
+    assert hdr.fx == pytest.approx(200.0 / math.tan(math.radians(30.0))) and hdr.cx == pytest.approx(199.5)
+    assert hdr.tilt == pytest.approx(math.radians(-10.0))
+    with pytest.raises(QnavError, match="no such folder"):
+        ImagesSource(str(tmp_path / "none"))
+
+
+# ------------------------------------------------------------ Vision's real-camera mode
+def test_the_robust_mode_only_adds_to_what_vision_reads_of_clean_frames():
+    """The second chances run only where the first reading refused a label:
+    every detection of the simulator's clean frames is the same with them."""
+    from services.lab.bench_vision import random_view
+
+    cam = Camera()
+    rng = np.random.default_rng(8)
+    for k in range(40):
+        view = random_view(rng)
+        img = cam.render(*view.cam, view.landmarks, view.occluders, np.random.default_rng(k), light=view.light)
+        plain = D.detect(img)
+        robust = D.detect(img, D.DetectorParams(robust=True))
+        assert [d for d in robust if not d.local_levels] == plain
+
+
+def test_a_highlight_on_the_label_is_read_in_robust_mode_and_widens_the_distance():
+    from sim.camera import glare
+
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(22, 1.6, 0.0, 1.0, None, math.pi)], (), np.random.default_rng(2))
+    det0 = D.detect(img)[0]
+    hot = glare(img, det0.u - 25, det0.v - 5, 16.0, 150.0)           # over the first bars
+    assert D.detect(hot) == []
+    dets = D.detect(hot, D.DetectorParams(robust=True))
+    assert [d.code for d in dets] == [22] and dets[0].local_levels
+    rp = D.RangeParams(quality_spread=True)
+    plain = D.sighting(det0, cam.intrinsics, 0.0, 0.0, rp=D.RangeParams())
+    clean = D.sighting(det0, cam.intrinsics, 0.0, 0.0, rp=rp)
+    worse = D.sighting(dets[0], cam.intrinsics, 0.0, 0.0, rp=rp)
+    w = lambda s: s.distance.support[1] - s.distance.support[0]
+    assert w(plain) <= w(clean) < w(worse)
+    assert worse.distance.contains(1.6 + 0.15)
+
+
+def test_vision_reads_a_real_camera_s_frames_in_robust_mode():
+    from services.vision import Vision
+
+    v = Vision()
+    assert v.p.robust == "auto"
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(22, 1.6, 0.0, 1.0, None, math.pi)], (), np.random.default_rng(2))
+    det0 = D.detect(img)[0]
+    from sim.camera import glare
+    hot = glare(img, det0.u - 25, det0.v - 5, 16.0, 150.0)
+    K0 = cam.intrinsics
+    sent = []
+
+    class Ctx:
+        robot = "r1"
+
+        def publish(self, topic, model, payload=None, **f):
+            sent.append((topic, f))
+
+        def reject(self, *a):
+            raise AssertionError(a)
+
+    base = dict(stamp=0.0, sender="base", width=640, height=480, pan=0.0, tilt=0.0, hfov=math.radians(45.0))
+    sim_hdr = CameraFrameHeader(**base)
+    real_hdr = CameraFrameHeader(**base, fx=K0.fx, fy=K0.fy, cx=K0.cx, cy=K0.cy)
+    for hdr in (sim_hdr, sim_hdr, real_hdr, real_hdr):
+        v.on_frame(Ctx(), hdr, hot.tobytes())
+    codes = [[s.code for s in f["sightings"]] for _, f in sent]
+    assert codes[1] == [] and codes[3] == [22]      # the simulator's frames as before; the real camera's read

@@ -4,6 +4,7 @@ schemas/ros2.py is used to read what the bridge says); and one whole trial throu
 from __future__ import annotations
 
 import json
+import subprocess
 import struct
 import time
 
@@ -12,7 +13,8 @@ import pytest
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
-from services.launch.supervisor import Supervisor, qnav_cmd
+from services.launch.supervisor import Supervisor, free_port, qnav_cmd, wait_port
+from tests.support.paths import CLASS1, ROOT
 from tests.support.wait import wait_until
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -118,15 +120,54 @@ def test_a_foreign_ros2_client_sees_and_drives_the_bridge(tmp_path):
         sup.stop_all()
 
 
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("scenario", ["class1_single", "class3_landmarks"])
 def test_a_trial_through_ros2_in_lockstep_is_the_in_process_trial(tmp_path, scenario):
     from services.launch.ros2sim import run_ros2_trial
     from services.launch.trial import run_trial
 
     path = f"sim/scenarios/{scenario}.yaml"
-    rec = run_ros2_trial(path, clock="lockstep", max_time=90, log_dir=str(tmp_path), timeout=300)
+    if scenario == "class1_single":  # qnav run --ros2, the command line's way to it
+        run = subprocess.run(qnav_cmd("run", path, "--ros2", "--max-time", "90", "--json", "--out", str(tmp_path)),
+                             cwd=ROOT, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        rec = json.loads(run.stdout.strip().splitlines()[-1])
+        tmp_path = tmp_path / "logs"
+    else:
+        rec = run_ros2_trial(path, clock="lockstep", max_time=90, log_dir=str(tmp_path), timeout=300)
     assert rec["mode"] == "ros2-lockstep" and rec["reached"], rec
     assert rec["ros2"]["ros_rejects"] == {} and rec["ros2"]["frames"] > 0
     inproc = run_trial(path, 0, 0, max_time=90)
     assert (rec["trajectory_sha256"], rec["sim_time_s"]) == (inproc["trajectory_sha256"], inproc["sim_time_s"])
     assert "from the robot within" not in (tmp_path / "bridge.log").read_text()  # no step went without its sensors
+
+
+@pytest.mark.timeout(300)
+def test_qnav_up_ros2_the_simulator_as_a_ros2_robot_in_real_time():
+    """qnav up --ros2: the ROS 2 graph on its own router (qnav's port + 1), where a ROS 2 tool finds the
+    simulated robot's node and the bridge's; the robot reaches the target in real time."""
+    port = free_port()
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--ros2", "--once", "--port", str(port), "--max-time", "90"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    ros = None
+    try:
+        wait_port(port + 1, timeout=60)
+        ros = session(f"tcp/127.0.0.1:{port + 1}")
+        nodes: set[str] = set()
+
+        def on_token(sample) -> None:  # `ros2 node list`: the NN tokens' node names
+            p = str(sample.key_expr).split("/")
+            if p[5] == "NN":
+                nodes.add(p[8])
+
+        ros.liveliness().declare_subscriber("@ros2_lv/0/**", on_token, history=True)
+        wait_until(lambda: {"qnav_bridge", "qnav_sim_robot"} <= nodes, 60, "the robot's and the bridge's nodes")
+        out, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0 and "class1_single start 0: reached the target" in out, err[-2000:]
+    finally:
+        if ros is not None:
+            ros.close()
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=30)

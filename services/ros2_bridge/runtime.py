@@ -50,6 +50,40 @@ def get_preset(name_or_path: str) -> R.RobotPreset:
     return load_preset(preset_path(name_or_path))
 
 
+class GraphCheck:
+    """What the robot's graph says against what the bridge expects: a publisher of a topic the bridge
+    subscribes to (or a subscriber of one it publishes) with another type, or the same type with another
+    type hash - message definitions of another version, e.g. an ``irobot_create_msgs`` other than the one
+    :mod:`schemas.ros2` defines inline - never meets the bridge's key, so none of its samples would
+    arrive and nothing would say why.  :meth:`check` takes a liveliness token's key and returns the
+    warning, once per topic, type and hash."""
+
+    def __init__(self, own_zid: str, subs: dict[str, str], pubs: dict[str, str]) -> None:
+        self.own = own_zid
+        self.want = {"MP": subs, "MS": pubs}  # a token kind -> {fully qualified topic: our ROS type}
+        self.seen: set[tuple[str, str, str]] = set()
+        self.mismatches = 0
+
+    def check(self, key: str) -> str | None:
+        e = R.parse_token(key)
+        if e is None or e.zid == self.own or e.kind not in self.want:
+            return None
+        ours = self.want[e.kind].get(e.topic)
+        if ours is None or (e.ros_type == ours and e.type_hash == R.type_hash(ours)):
+            return None
+        k = (e.topic, e.ros_type, e.type_hash)
+        if k in self.seen:
+            return None
+        self.seen.add(k)
+        self.mismatches += 1
+        what = "publishes" if e.kind == "MP" else "subscribes to"
+        if e.ros_type != ours:
+            return (f"the robot's node {e.namespace}/{e.node} {what} {e.topic} as {e.ros_type}, the bridge as {ours} "
+                    f"(set its type in the preset): they will not meet")
+        return (f"the robot's node {e.namespace}/{e.node} {what} {e.topic} as {ours} with type hash {e.type_hash}, "
+                f"the bridge with {R.type_hash(ours)}: another version of the message definition, they will not meet")
+
+
 class RosPort:
     """The bridge's ROS 2 side: publishers for its commands, subscriptions for the robot's topics, and an
     inbox the bridge empties at each step (bounded per role: :data:`INBOX`).  Each subscription's samples
@@ -85,6 +119,25 @@ class RosPort:
             subs.append(("clock", preset.clock_topic, "rosgraph_msgs/msg/Clock", R.RELIABLE))
         for role, topic, typ, qos in subs:
             node.subscribe(fq(topic), typ, lambda msg, info, role=role: self._put(role, msg), qos)
+        pubs = {fq(preset.cmd_vel.topic): preset.cmd_vel.type}
+        if preset.head is not None:
+            pubs[fq(preset.head.command_topic)] = preset.head.command_type
+        self.graph = GraphCheck(node.zid, {fq(t): typ for _, t, typ, _ in subs}, pubs)
+        # kept for the session's life; its closing undeclares it
+        self._graph_sub = node.session.liveliness().declare_subscriber(f"{R.ADMIN_SPACE}/{node.domain}/**",
+                                                                       self._on_token, history=True)
+
+    def _on_token(self, sample) -> None:
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            why = self.graph.check(str(sample.key_expr))
+        except Exception:  # a token we cannot read is no reason to stop
+            return
+        if why:
+            log.warning("qnav bridge: %s", why)
 
     def _put(self, role: str, msg) -> None:
         with self._lock:

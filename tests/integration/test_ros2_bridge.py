@@ -113,6 +113,13 @@ def test_a_foreign_ros2_client_sees_and_drives_the_bridge(tmp_path):
         assert (dx["lo"][-1] + dx["hi"][-1]) / 2 == pytest.approx(0.1)
         wait_until(lambda: frames, 30, "a qnav frame from the robot's image")
         assert len(frames[-1]) == 640 * 480 and set(frames[-1]) == {200}
+        # a robot publishing a topic the bridge reads with another version of its type: the bridge says so
+        ros.liveliness().declare_token(
+            "@ros2_lv/0/0123456789abcdef0123456789abcdef/0/2/MP/%/%/robot/%odom/"
+            f"nav_msgs::msg::dds_::Odometry_/RIHS01_{'0' * 64}/::,10:,:,:,,")
+        log = tmp_path / "bridge.log"
+        wait_until(lambda: "another version of the message definition" in log.read_text(), 30,
+                   "the bridge's warning of a type hash it does not share")
     finally:
         for s in (ros, qnav):
             if s is not None:

@@ -298,3 +298,25 @@ def test_lockstep_refuses_a_preset_whose_camera_schedule_is_not_the_simulated_ca
     with pytest.raises(TrialError, match="lockstep_rate_hz is 10 but the simulated camera takes 5 frames"):
         run_ros2_sim(load_scenario("sim/scenarios/class1_single.yaml"), 0, 0, BusOptions(), ros_connect=(),
                      clock="lockstep", params={"base": {"camera_rate_hz": 5.0}})
+
+
+def test_the_bridge_names_a_robot_topic_of_another_type_or_type_hash():
+    from services.ros2_bridge.runtime import GraphCheck
+
+    def token(zid, kind, topic, typ, hash_=None):  # a robot's entity, with another type hash if given
+        key = R.entity_token(0, zid, 0, 3, kind, "create3", topic, typ, R.RELIABLE)
+        return key if hash_ is None else key.replace(R.type_hash(typ), hash_)
+
+    hv = "irobot_create_msgs/msg/HazardDetectionVector"
+    g = GraphCheck("aa" * 16, {"/hazard_detection": hv, "/odom": "nav_msgs/msg/Odometry"},
+                   {"/cmd_vel": "geometry_msgs/msg/Twist"})
+    assert g.check(token("bb" * 16, "MP", "/odom", "nav_msgs/msg/Odometry")) is None  # as expected
+    assert g.check(token("aa" * 16, "MP", "/odom", "std_msgs/msg/Bool")) is None  # the bridge's own
+    assert g.check(token("bb" * 16, "MS", "/odom", "std_msgs/msg/Bool")) is None  # another subscriber: no matter
+    other = "RIHS01_" + "0" * 64
+    why = g.check(token("bb" * 16, "MP", "/hazard_detection", hv, other))
+    assert "type hash RIHS01_000" in why and "another version of the message definition" in why
+    assert g.check(token("bb" * 16, "MP", "/hazard_detection", hv, other)) is None  # said once
+    why = g.check(token("bb" * 16, "MS", "/cmd_vel", "geometry_msgs/msg/TwistStamped"))
+    assert "subscribes to /cmd_vel as geometry_msgs/msg/TwistStamped, the bridge as geometry_msgs/msg/Twist" in why
+    assert g.mismatches == 2 and g.check("@ros2_lv/not/a/token") is None

@@ -320,3 +320,24 @@ def test_the_bridge_names_a_robot_topic_of_another_type_or_type_hash():
     why = g.check(token("bb" * 16, "MS", "/cmd_vel", "geometry_msgs/msg/TwistStamped"))
     assert "subscribes to /cmd_vel as geometry_msgs/msg/TwistStamped, the bridge as geometry_msgs/msg/Twist" in why
     assert g.mismatches == 2 and g.check("@ros2_lv/not/a/token") is None
+
+
+def test_the_bridge_unit_runs_a_valid_qnav_bridge_command():
+    import os
+    import shlex
+
+    from services.cli import build_parser
+    from tests.support.deploy import env_file, expand, unit_file
+    from tests.support.paths import DEPLOY
+
+    u = unit_file(os.path.join(DEPLOY, "systemd", "qnav-bridge.service"))
+    assert u["EnvironmentFile"] == ["/etc/qnav/qnav.env"]
+    defaults = dict(w.split("=", 1) for w in shlex.split(u["Environment"][0]))
+    env = {**defaults, **env_file(os.path.join(DEPLOY, "robot", "qnav.env"))}  # the file overrides, as in systemd
+    (cmd,) = u["ExecStart"]
+    argv = expand(cmd, env)
+    assert argv[0] == "/opt/qnav/.venv/bin/qnav"
+    a = build_parser().parse_args(argv[1:])
+    assert (a.preset, a.ros_connect, a.connect, a.robot) == ("/etc/qnav/robot.yaml", ["tcp/127.0.0.1:7447"],
+                                                             [env["QNAV_CONNECT"]], env["QNAV_ROBOT"])
+    assert defaults["QNAV_TLS_NAME"] == "base"  # the robot driver's identity

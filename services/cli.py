@@ -774,6 +774,8 @@ def _add_tool_parsers(sub) -> None:
     rr.add_argument("--grpc-port", type=int, default=None, help="port for --serve (default rerun's 9876)")
     rr.add_argument("--spawn", action="store_true", help="start a local Rerun viewer")
     rr.add_argument("--duration", type=float, help="stop after this many seconds")
+    rr.add_argument("--jpeg-quality", type=int, choices=range(0, 101), metavar="Q", default=75,
+                    help="store camera frames as JPEG of this quality, 1-100 (default 75; 0: raw)")
     rr.set_defaults(func=_tool("services.tools.rerun_bridge", "cmd_rerun"))
     _add_camera_parsers(sub)
 

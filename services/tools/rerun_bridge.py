@@ -4,7 +4,7 @@ A bus client like ``qnav tap``: it validates every message and logs what it
 can draw.  Entities (2D views are egocentric and top-down: forward is up,
 left is left, metres):
 
-- ``camera/image`` the camera frame, ``camera/detections`` Vision's
+- ``camera/image`` the camera frame (JPEG, ``--jpeg-quality``; 0: raw), ``camera/detections`` Vision's
   sightings drawn on it (a box over the heading support, labelled with the
   code and the distance core);
 - ``ego/<source>/regions`` and ``ego/<source>/cores``: each landmark's fuzzy
@@ -18,6 +18,9 @@ left is left, metres):
 - ``bids/robot/<resource>/<bidder>``, ``bids/nav/<resource>/<bidder>``:
   every bid over time; ``decisions/<level>/<resource>`` the winning value;
   ``target/imprecision``; ``status/<service>/rejects``.
+
+The recording carries a blueprint (:func:`blueprint`): the viewer opens on
+those views instead of a grid of one plot per entity.
 
 Time is the messages' ``stamp`` on timeline ``stamp`` (a timestamp for wall
 clock stamps, a duration for simulated seconds).  The true pose of a
@@ -46,6 +49,8 @@ from services.core.fuzzy import mid
 
 
 from .live import decode_sample, stop_event, until_stopped
+
+JPEG_QUALITY = 75  # camera frames stored as JPEG (a 20 s run: 62 MB raw; see the README)
 
 SOURCES = {"vision/sightings": "vision", "visual_memory/sightings": "memory", "map_manager/locations": "map"}
 COLORS = {"vision": (80, 200, 255), "memory": (255, 200, 60), "map": (120, 255, 120)}
@@ -88,11 +93,49 @@ def _core(f) -> float:
     return mid(f)
 
 
+def blueprint():
+    """The viewer's layout: the camera with Vision's detections and the
+    egocentric map (fuzzy regions of Vision, the Visual Memory and the Map
+    Manager, the triangles, blocked edges and obstacles) on the left; the
+    bids and the decision of each resource and level as timelines in the
+    middle; the believed path and the target's imprecision on the right."""
+    import rerun.blueprint as rrb
+
+    def series(name: str, *paths: str):
+        return rrb.TimeSeriesView(name=name, origin="/", contents=[f"+ /{p}" for p in paths])
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(name="camera and Vision's detections", origin="/camera"),
+                rrb.Spatial2DView(name="egocentric map (forward up, metres)", origin="/ego"),
+            ),
+            rrb.Vertical(
+                series("motion: robot-level bids and the Coordinator's winner", "bids/robot/motion/**",
+                       "decisions/robot/motion"),
+                series("camera: robot-level bids and the Coordinator's winner", "bids/robot/camera/**",
+                       "decisions/robot/camera"),
+                series("motion: navigation bids and the Communicator's winner", "bids/nav/motion/**",
+                       "decisions/nav/motion"),
+                series("camera: navigation bids and the Communicator's winner", "bids/nav/camera/**",
+                       "decisions/nav/camera"),
+            ),
+            rrb.Vertical(
+                rrb.Spatial2DView(name="believed path (odometry)", origin="/odom"),
+                rrb.Tabs(series("target imprecision", "target/**"), series("rejected messages", "status/**")),
+            ),
+            column_shares=[2, 2, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
 class Bridge:
     """Turns validated qnav messages into rerun log calls."""
 
-    def __init__(self, rr) -> None:
+    def __init__(self, rr, jpeg_quality: int = JPEG_QUALITY) -> None:
         self.rr = rr
+        self.jpeg_quality = jpeg_quality  # 0: frames stored raw
         self.wall: bool | None = None
         self.pose = [0.0, 0.0, 0.0]  # x forward, y left, yaw (first odometry frame)
         self.path: list[tuple[float, float]] = []
@@ -120,7 +163,8 @@ class Bridge:
             import numpy as np
 
             if len(payload) == msg.width * msg.height:
-                rr.log("camera/image", rr.Image(np.frombuffer(payload, np.uint8).reshape(msg.height, msg.width)))
+                img = rr.Image(np.frombuffer(payload, np.uint8).reshape(msg.height, msg.width))
+                rr.log("camera/image", img.compress(jpeg_quality=self.jpeg_quality) if self.jpeg_quality else img)
                 self.frame = msg
         elif name in ("bid", "nav_bid"):
             level = "robot" if name == "bid" else "nav"
@@ -213,13 +257,14 @@ def cmd_rerun(a) -> int:
     disable_rerun_analytics()  # before rerun is imported
     import rerun as rr
 
-    rr.init("qnav", spawn=bool(a.spawn))
+    bp = blueprint()
+    rr.init("qnav", spawn=bool(a.spawn), default_blueprint=bp)
     if a.save:
-        rr.save(a.save)
+        rr.save(a.save, default_blueprint=bp)
     if a.serve:
-        url = rr.serve_grpc(grpc_port=a.grpc_port)
+        url = rr.serve_grpc(grpc_port=a.grpc_port, default_blueprint=bp)
         print(f"qnav rerun: serving on {url} (open it with: rerun {url})", file=sys.stderr, flush=True)
-    bridge = Bridge(rr)
+    bridge = Bridge(rr, jpeg_quality=a.jpeg_quality)
     stop = stop_event()
     q: queue.Queue = queue.Queue()
     bus = a.bus.open(f"qnav {a.cmd}")

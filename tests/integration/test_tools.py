@@ -322,4 +322,7 @@ def test_the_rerun_bridge_writes_map_camera_and_bids_to_an_rrd_file(router, tmp_
                    "/ego/map/triangles", "/ego/map/blocked", "/odom/path", "/odom/robot", "/bids/robot/motion/pilot",
                    "/bids/nav/camera/risk_manager", "/decisions/robot/motion", "/target/imprecision"):
         assert f" - {entity} - " in out.stdout, entity
-    assert "Image:buffer" in out.stdout or "Image" in out.stdout
+    assert "/camera/image - data columns: [EncodedImage:blob EncodedImage:media_type]" in out.stdout  # JPEG frames
+    # the curated layout travels in the file: a blueprint store with the bridge's views
+    assert "Blueprint," in out.stdout and "ViewBlueprint:space_origin" in out.stdout
+    assert out.stdout.count("ContainerBlueprint:container_kind") >= 4  # the columns and their tabs

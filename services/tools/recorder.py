@@ -8,8 +8,11 @@ The file layout (any MCAP reader can open it; see the README):
 - a camera frame travels as raw pixels with its header as the attachment.
   Its header goes to the key's channel (``json``, schema
   ``qnav.CameraFrameHeader``); its pixels to a second channel, topic
-  ``<key>#payload``, message encoding ``application/octet-stream``, no schema
-  (the bytes are ``height*width`` mono8, row-major, as the header says);
+  ``<key>#payload``, as Foxglove's image schema: message encoding
+  ``protobuf``, schema ``foxglove.RawImage`` (the header's stamp, frame
+  ``camera``, ``mono8``, the header's size), so Foxglove and any protobuf
+  reader show the camera; ``qnav replay`` takes the pixels back out of it
+  (files of before, with raw ``application/octet-stream`` pixels, replay too);
 - an attachment on a message of any other topic goes to ``<key>#attachment``,
   likewise raw; a key that is no qnav topic gets a channel without a schema;
 - each bus sample is one MCAP sequence number: its parts share ``sequence``
@@ -25,9 +28,11 @@ replay reproduces what the bus carried.
 """
 from __future__ import annotations
 
+import base64
 import json
 import os
 import queue
+import struct
 import sys
 import time
 
@@ -38,8 +43,75 @@ from .live import stop_event, until_stopped
 
 JSON = "json"
 RAW = "application/octet-stream"
+PROTOBUF = "protobuf"
 PAYLOAD_SUFFIX = "#payload"
 ATTACHMENT_SUFFIX = "#attachment"
+
+# Foxglove's foxglove.RawImage (foxglove-sdk 0.30: foxglove.messages.RawImage.get_schema()), its
+# FileDescriptorSet as MCAP's protobuf schema data; kept here so that a robot records without
+# foxglove-sdk, and kept equal to the SDK's by tests/unit/test_tools_render.py
+RAW_IMAGE = "foxglove.RawImage"
+RAW_IMAGE_FDS = base64.b64decode(
+    "Cv8BCh9nb29nbGUvcHJvdG9idWYvdGltZXN0YW1wLnByb3RvEg9nb29nbGUucHJvdG9idWYiOwoJVGltZXN0YW1wEhgKB3NlY29uZHMYASAB"
+    "KANSB3NlY29uZHMSFAoFbmFub3MYAiABKAVSBW5hbm9zQoUBChNjb20uZ29vZ2xlLnByb3RvYnVmQg5UaW1lc3RhbXBQcm90b1ABWjJnb29n"
+    "bGUuZ29sYW5nLm9yZy9wcm90b2J1Zi90eXBlcy9rbm93bi90aW1lc3RhbXBwYvgBAaICA0dQQqoCHkdvb2dsZS5Qcm90b2J1Zi5XZWxsS25v"
+    "d25UeXBlc2IGcHJvdG8zCqACChdmb3hnbG92ZS9SYXdJbWFnZS5wcm90bxIIZm94Z2xvdmUaH2dvb2dsZS9wcm90b2J1Zi90aW1lc3RhbXAu"
+    "cHJvdG8i0QEKCFJhd0ltYWdlEjgKCXRpbWVzdGFtcBgBIAEoCzIaLmdvb2dsZS5wcm90b2J1Zi5UaW1lc3RhbXBSCXRpbWVzdGFtcBIZCghm"
+    "cmFtZV9pZBgHIAEoCVIHZnJhbWVJZBIUCgV3aWR0aBgCIAEoB1IFd2lkdGgSFgoGaGVpZ2h0GAMgASgHUgZoZWlnaHQSGgoIZW5jb2RpbmcY"
+    "BCABKAlSCGVuY29kaW5nEhIKBHN0ZXAYBSABKAdSBHN0ZXASEgoEZGF0YRgGIAEoDFIEZGF0YWIGcHJvdG8z")
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b, n = n & 0x7F, n >> 7
+        out.append(b | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
+
+
+def raw_image(stamp_s: float, width: int, height: int, data: bytes, frame_id: str = "camera") -> bytes:
+    """A ``foxglove.RawImage`` protobuf message of ``mono8`` pixels (field numbers of its .proto)."""
+    sec = max(0, int(stamp_s))
+    nsec = min(999_999_999, max(0, int(round((stamp_s - sec) * 1e9))))
+    ts = (b"\x08" + _varint(sec) if sec else b"") + (b"\x10" + _varint(nsec) if nsec else b"")  # proto3: 0 is left out
+    fid = frame_id.encode()
+    return (b"\x0a" + _varint(len(ts)) + ts + b"\x15" + struct.pack("<I", width) + b"\x1d" + struct.pack("<I", height)
+            + b"\x22\x05mono8" + b"\x2d" + struct.pack("<I", width) + b"\x32" + _varint(len(data)) + data
+            + b"\x3a" + _varint(len(fid)) + fid)
+
+
+def raw_image_data(msg: bytes) -> bytes:
+    """The ``data`` field (6) of a ``foxglove.RawImage`` message: the pixels."""
+    i = 0
+    while i < len(msg):
+        tag, i = _read_varint(msg, i)
+        field, wire = tag >> 3, tag & 7
+        if wire == 0:
+            _, i = _read_varint(msg, i)
+        elif wire == 5:
+            i += 4
+        elif wire == 1:
+            i += 8
+        elif wire == 2:
+            n, i = _read_varint(msg, i)
+            if field == 6:
+                return msg[i:i + n]
+            i += n
+        else:
+            raise ValueError(f"foxglove.RawImage: wire type {wire} at byte {i}")
+    raise ValueError("foxglove.RawImage without data")
+
+
+def _read_varint(b: bytes, i: int) -> tuple[int, int]:
+    n = shift = 0
+    while True:
+        c = b[i]
+        i += 1
+        n |= (c & 0x7F) << shift
+        shift += 7
+        if not c & 0x80:
+            return n, i
 
 
 class McapLog:
@@ -59,6 +131,13 @@ class McapLog:
         self.count = 0
         self.bytes = 0
 
+    def _image_schema(self) -> int:
+        sid = self._schemas.get(RAW_IMAGE)
+        if sid is None:
+            sid = self._schemas[RAW_IMAGE] = self.w.register_schema(name=RAW_IMAGE, encoding=PROTOBUF,
+                                                                      data=RAW_IMAGE_FDS)
+        return sid
+
     def _schema(self, model) -> int:
         name = f"qnav.{model.__name__}"
         sid = self._schemas.get(name)
@@ -71,8 +150,11 @@ class McapLog:
     def _channel(self, topic: str, key: str, part: str, encoding: str, schema_id: int) -> int:
         cid = self._channels.get(topic)
         if cid is None:
+            meta = {"qnav_key": key, "qnav_part": part}
+            if encoding == PROTOBUF:
+                meta["qnav_wrapped"] = RAW_IMAGE  # the sample's bytes are the message's data field
             cid = self.w.register_channel(topic=topic, message_encoding=encoding, schema_id=schema_id,
-                                          metadata={"qnav_key": key, "qnav_part": part})
+                                          metadata=meta)
             self._channels[topic] = cid
         return cid
 
@@ -86,20 +168,28 @@ class McapLog:
             main, main_part = payload, "payload"
             extra, extra_topic, extra_part = attachment, key + ATTACHMENT_SUFFIX, "attachment"
         pub_ns = recv_ns
+        header = None
         if main is not None:
             try:
-                stamp = json.loads(main).get("stamp")
+                header = json.loads(main)
+                stamp = header.get("stamp")
                 if isinstance(stamp, (int, float)) and 0 <= stamp < 1e10:
                     pub_ns = int(stamp * 1e9)
             except (ValueError, AttributeError, UnicodeDecodeError):
-                pass
+                header = None
             sid = self._schema(topic.model) if topic is not None else 0
             cid = self._channel(key, key, main_part, JSON if topic is not None else RAW, sid)
             self.w.add_message(cid, log_time=recv_ns, data=main, publish_time=pub_ns, sequence=self.seq)
             self.bytes += len(main)
         if extra is not None:
-            cid = self._channel(extra_topic, key, extra_part, RAW, 0)
-            self.w.add_message(cid, log_time=recv_ns, data=extra, publish_time=pub_ns, sequence=self.seq)
+            size = _frame_size(header) if topic is not None and topic.binary else None
+            if size is not None and size[0] * size[1] == len(extra):  # a frame as its header says: Foxglove's image
+                cid = self._channel(extra_topic, key, extra_part, PROTOBUF, self._image_schema())
+                data = raw_image(pub_ns / 1e9, size[0], size[1], extra)
+            else:  # anything else (a malformed frame included) as it came
+                cid = self._channel(extra_topic + "#raw", key, extra_part, RAW, 0)
+                data = extra
+            self.w.add_message(cid, log_time=recv_ns, data=data, publish_time=pub_ns, sequence=self.seq)
             self.bytes += len(extra)
         self.count += 1
 
@@ -108,6 +198,15 @@ class McapLog:
             self.w.finish()
         finally:
             self._f.close()
+
+
+def _frame_size(header) -> tuple[int, int] | None:
+    try:
+        w, h = header["width"], header["height"]
+    except (TypeError, KeyError):
+        return None
+    ok = isinstance(w, int) and isinstance(h, int) and 0 < w <= 1 << 16 and 0 < h <= 1 << 16
+    return (w, h) if ok else None
 
 
 def read_samples(path: str, keyexpr: str = "qnav/**"):
@@ -125,10 +224,13 @@ def read_samples(path: str, keyexpr: str = "qnav/**"):
                 cur = None
             if cur is None:
                 cur = [message.sequence, message.log_time, key, None, None]
+            data = message.data
+            if channel.metadata.get("qnav_wrapped") == RAW_IMAGE:
+                data = raw_image_data(data)
             if part == "attachment":
-                cur[4] = message.data
+                cur[4] = data
             else:
-                cur[3] = message.data
+                cur[3] = data
         if cur is not None:
             yield cur[1], cur[2], cur[3], cur[4]
 

@@ -166,6 +166,8 @@ def test_hz_reports_the_rate_published(router):
 def test_record_then_replay_round_trips_every_message(router, tmp_path):
     from mcap.reader import make_reader
 
+    from services.tools.recorder import raw_image_data
+
     path = str(tmp_path / "run.mcap")
     sent: list[tuple[str, bytes, bytes | None]] = []
     for i in range(30):
@@ -206,19 +208,21 @@ def test_record_then_replay_round_trips_every_message(router, tmp_path):
             assert summary.statistics.message_count == 30 + 10  # ten frames have a pixel part
             schemas = {s.name: s for s in summary.schemas.values()}
             assert {"qnav.MotionCommand", "qnav.CameraFrameHeader", "qnav.Bid"} <= set(schemas)
-            assert all(s.encoding == "jsonschema" for s in schemas.values())
+            assert all(s.encoding == "jsonschema" for n, s in schemas.items() if n.startswith("qnav."))
+            assert schemas["foxglove.RawImage"].encoding == "protobuf"  # the camera, for Foxglove
             assert json.loads(schemas["qnav.MotionCommand"].data)["title"] == "MotionCommand"
             chans = {c.topic: c for c in summary.channels.values()}
             assert chans["qnav/recbot/pilot/cmd_vel"].message_encoding == "json"
             assert chans["qnav/recbot/base/frame"].message_encoding == "json"
-            assert chans["qnav/recbot/base/frame#payload"].message_encoding == "application/octet-stream"
+            assert chans["qnav/recbot/base/frame#payload"].message_encoding == "protobuf"
             assert chans["qnav/recbot/base/frame#payload"].metadata == {"qnav_key": "qnav/recbot/base/frame",
-                                                                        "qnav_part": "payload"}
+                                                                        "qnav_part": "payload",
+                                                                        "qnav_wrapped": "foxglove.RawImage"}
             msgs = list(reader.iter_messages())
             cmds = [m for s, c, m in msgs if c.topic == "qnav/recbot/pilot/cmd_vel"]
             assert len(cmds) == 18 and json.loads(cmds[0].data)["v"] == 0.25
             assert cmds[0].publish_time == int(json.loads(cmds[0].data)["stamp"] * 1e9)
-            pix = [m.data for s, c, m in msgs if c.topic.endswith("#payload")]
+            pix = [raw_image_data(m.data) for s, c, m in msgs if c.topic.endswith("#payload")]
             assert pix == [p for k, p, a in sent if a is not None]
             times = [m.log_time for s, c, m in reader.iter_messages(log_time_order=False)]
             assert times == sorted(times)

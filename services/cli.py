@@ -720,7 +720,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_tool_parsers(sub) -> None:
-    """``ls``, ``tap``, ``hz``, ``record``, ``replay`` and ``rerun`` (services/tools)."""
+    """``ls``, ``tap``, ``hz``, ``record``, ``replay``, ``rerun`` and ``foxglove`` (services/tools)."""
     ls = sub.add_parser("ls", help="the live services of each robot, with their latest status")
     _add_bus_args(ls, None)
     ls.add_argument("--robot", help="only this robot (default: every robot)")
@@ -777,6 +777,14 @@ def _add_tool_parsers(sub) -> None:
     rr.add_argument("--jpeg-quality", type=int, choices=range(0, 101), metavar="Q", default=75,
                     help="store camera frames as JPEG of this quality, 1-100 (default 75; 0: raw)")
     rr.set_defaults(func=_tool("services.tools.rerun_bridge", "cmd_rerun"))
+
+    fx = sub.add_parser("foxglove", help="live traffic to the Foxglove app (Foxglove WebSocket: camera, every message)")
+    fx.add_argument("keyexpr", nargs="?", default="qnav/**")
+    _add_bus_args(fx, None)
+    fx.add_argument("--host", default="127.0.0.1", help="address the WebSocket server listens on (default 127.0.0.1)")
+    fx.add_argument("--port", type=_port, default=8765, help="its port (default 8765, Foxglove's)")
+    fx.add_argument("--duration", type=_seconds, help="stop after this many seconds")
+    fx.set_defaults(func=_tool("services.tools.foxglove_bridge", "cmd_foxglove"))
     _add_camera_parsers(sub)
 
 

@@ -10,7 +10,7 @@ import tomllib
 
 from tests.support.paths import ROOT
 
-EXTRAS = ("rerun", "matplotlib", "cma", "pyarrow")
+EXTRAS = ("rerun", "matplotlib", "cma", "pyarrow", "foxglove")
 
 PROBE = f"""
 import sys
@@ -19,6 +19,7 @@ for name in registry.SERVICES:
     registry.load(name)
 import services.cli, services.launch.up, services.launch.trial, services.launch.spare, services.launch.board
 import services.tools.live, services.tools.param, services.tools.recorder, services.tools.rerun_bridge
+import services.tools.foxglove_bridge
 import sim.driver, sim.referee
 services.cli.build_parser()
 print(sorted(m for m in {EXTRAS!r} if m in sys.modules))

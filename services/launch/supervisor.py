@@ -340,9 +340,15 @@ class Supervisor:
             child._log_file.close()
         return rc
 
-    def stop_all(self, grace: float = 5.0) -> dict[str, int | None]:
-        procs = list(self.children.items())
-        spare, self._spare = self._spare, None
+    def stop_all(self, grace: float = 5.0, names: list[str] | None = None) -> dict[str, int | None]:
+        """Stop every child (and the spare) at once: SIGTERM, then SIGKILL after ``grace``;
+        with ``names``, only those children (the spare stays)."""
+        if names is not None:
+            procs = [(n, self.children[n]) for n in names if n in self.children]
+            spare = None
+        else:
+            procs = list(self.children.items())
+            spare, self._spare = self._spare, None
         if spare is not None and spare.stdout is not None:
             spare.stdout.close()
         extra = [("spare", spare)] if spare is not None else []
@@ -369,7 +375,8 @@ class Supervisor:
                 c._log_file.close()
         if spare is not None:
             rcs.pop("spare", None)
-        self.children.clear()
+        for name, _ in procs:
+            self.children.pop(name, None)
         return rcs
 
 

@@ -12,7 +12,9 @@ real time, supervised, until the user stops it.
 * The stack stays up after the trial, until SIGINT, SIGTERM or SIGHUP, which
   all stop every child (each in its own process group, SIGTERM then SIGKILL
   after a grace period); a child whose supervisor dies gets SIGTERM from the
-  kernel.  ``once`` ends with the trial (scripts).
+  kernel.  ``once`` ends with the trial (scripts).  On stdin (a terminal in
+  the foreground, or a pipe) ``n`` starts a new trial on the running stack
+  (fresh simulator and services, the router stays) and ``q`` stops it.
 * ``qnav swap`` requests are served while it runs; on a terminal a live
   table shows every process (:mod:`services.launch.board`).
 """
@@ -20,10 +22,13 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import signal
 import socket
+import stat
 import sys
 import tempfile
+import threading
 import time
 from typing import Callable
 
@@ -77,8 +82,8 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     """Run the stack.  ``ros2``: a robot preset; the simulator is then a ROS 2
     robot on a ROS 2 router of its own (``port`` + 1) and the ROS 2 bridge is
     qnav's base (issue 16).  The exit status: with ``once`` the simulator's (0: the
-    target was reached), 1 when a service failed for good before; else 130,
-    143 or 129 for the signal that stopped it.  The trial record is returned
+    target was reached), 1 when a service failed for good before; 0 after
+    ``q`` on stdin; else 130, 143 or 129 for the signal that stopped it.  The trial record is returned
     (and kept in ``out``/trial.json) when ``out`` was given.  ``board``: show
     the live table (default: when stderr is a terminal)."""
     from services.launch.board import Board
@@ -122,10 +127,9 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
                            "--clock", "realtime", "--max-time", str(max_time))
         if params_path:
             sim_cmd += ["--params", params_path]
-        sim_cmd += ["--record", record]
         if ros2:
             sim_cmd += ["--ros2", ros2, "--ros-connect", ros_ep]
-        sup.start("sim", sim_cmd)  # the trial: not restarted
+        sup.start("sim", sim_cmd + ["--record", record])  # the trial: not restarted
         bus = BusOptions(connect=(ep,)).open("qnav up")
         swapper = SwapHandler(bus, sup)
         tbl = Board(bus, sup)
@@ -141,7 +145,31 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
         trial_done = False
         failed: set[str] = set()
         next_mem = 0.0
+        trial = 1
+        commands = _commands()
+        if commands is not None:
+            say("qnav up: commands on stdin: n (a new trial on the running stack), q (stop)")
         while True:
+            cmd = _next_command(commands)
+            if cmd in ("q", "quit"):
+                rc = 0
+                break
+            if cmd in ("n", "new"):
+                trial += 1
+                # the trial's state lives in the simulator and the services: fresh processes for both, the
+                # router (and every tool connected to it) stays
+                again = [n for n in sup.children if n not in ("router", "ros2_router") and "~" not in n]
+                say(f"qnav up: trial {trial}: restarting the simulator and {len(again) - 1} services")
+                cmds = {n: (sup.children[n].cmd, sup.children[n].restart) for n in again if n != "sim"}
+                sup.stop_all(names=again)
+                for n, (c, pol) in cmds.items():
+                    sup.start(n, c, restart=pol)
+                record = os.path.join(out or scratch.name, f"trial-{trial}.json")
+                sup.start("sim", sim_cmd + ["--record", record])
+                trial_done, rec = False, None
+                failed.clear()
+            elif cmd:
+                say(f"qnav up: unknown command {cmd!r}: n (a new trial), q (stop)")
             swapper.poll()
             for ev in sup.tend():
                 if ev.name == "sim":
@@ -161,7 +189,8 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
                 if once:
                     rc = 1 if failed else sim.last_rc
                     break
-                say("qnav up: the stack stays up (tools can still connect); Ctrl-C stops it")
+                say("qnav up: the stack stays up (tools can still connect); Ctrl-C stops it"
+                    + ("; n Enter: a new trial" if commands is not None else ""))
             time.sleep(0.1)
     except KeyboardInterrupt:
         rc = 130
@@ -188,6 +217,40 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     else:
         scratch.cleanup()
     return rc, rec
+
+
+def _commands() -> "queue.Queue[str] | None":
+    """Lines of stdin, when it can be read without stopping this process: a pipe, or the
+    terminal this process is in the foreground of (a background job reading it would be stopped)."""
+    try:
+        st = os.fstat(0)
+        if os.isatty(0):
+            if os.tcgetpgrp(0) != os.getpgrp():
+                return None
+        elif not stat.S_ISFIFO(st.st_mode):
+            return None  # /dev/null (systemd, a supervisor), a file
+    except OSError:
+        return None
+    q: queue.Queue[str] = queue.Queue(maxsize=16)
+
+    def read() -> None:
+        for line in sys.stdin:
+            try:
+                q.put_nowait(line.strip().lower()[:32])
+            except queue.Full:
+                pass
+
+    threading.Thread(target=read, name="qnav-up-stdin", daemon=True).start()
+    return q
+
+
+def _next_command(q) -> str | None:
+    if q is None:
+        return None
+    try:
+        return q.get_nowait()
+    except queue.Empty:
+        return None
 
 
 def _read(path: str | None) -> dict | None:

@@ -249,3 +249,52 @@ def test_killing_each_navigation_agent_in_turn_the_robot_still_reaches_the_targe
         if bus is not None:
             bus.close()
         sup.stop_all()
+
+
+@pytest.mark.timeout(200)
+def test_qnav_up_runs_a_new_trial_on_the_running_stack(tmp_path):
+    """After the trial the stack stays up; `n` on stdin starts a fresh simulator
+    and fresh services on the same router (a tool connected to it sees the
+    second trial too), `q` stops everything with status 0."""
+    port = free_port()
+    out = tmp_path / "run"
+    proc = subprocess.Popen(qnav_cmd("up", CLASS1, "--port", str(port), "--out", str(out)), cwd=ROOT,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    bus = None
+    lines: list[str] = []
+
+    def read() -> None:
+        for line in proc.stderr:
+            lines.append(line)
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        wait_port(port, timeout=60)
+        bus = ZenohBus(connect=[f"tcp/127.0.0.1:{port}"])  # connected once, across both trials
+        pids: dict[str, set[int]] = {}
+        from schemas.messages import ServiceStatus
+
+        def on_status(k, p, a):
+            st = ServiceStatus.model_validate_json(p)
+            pids.setdefault(st.service, set()).add(st.pid)
+
+        bus.subscribe("qnav/r1/*/status", on_status)
+        wait_until(lambda: any("the stack stays up" in ln for ln in lines), 120, "the first trial's end")
+        assert any("reached the target" in ln for ln in lines), "".join(lines)[-2000:]
+        proc.stdin.write("n\n")
+        proc.stdin.flush()
+        wait_until(lambda: sum("reached the target" in ln for ln in lines) >= 2, 150, "the second trial's end")
+        assert any("trial 2: restarting the simulator and 9 services" in ln for ln in lines)
+        rec2 = json.loads((out / "trial-2.json").read_text())
+        assert rec2["reached"] is True and json.loads((out / "trial.json").read_text())["reached"] is True
+        assert all(len(pids.get(s, ())) >= 2 for s in registry.DEFAULT_SERVICES), pids  # fresh processes
+        proc.stdin.write("q\n")
+        proc.stdin.flush()
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if bus is not None:
+            bus.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

@@ -332,9 +332,9 @@ class MapRequest(Msg):
     toward: float | None = Field(default=None, ge=-PI, le=PI,
                                  description="for a diverting target: an egocentric heading along which the robot "
                                  "failed to make progress; the edge of its region that way is not used")
-    visited: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS,
-                                      description="for a diverting target: landmarks reached lately as diverting "
-                                      "targets while the target stayed unlocated; not proposed again to look from")
+    skip: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS,
+                                   description="for a diverting target: landmarks not to propose when the target is "
+                                   "in no region (reached lately without locating the target, or given up on)")
 
 
 class DivertingTarget(BaseModel):

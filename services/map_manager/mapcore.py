@@ -276,14 +276,14 @@ class MapCore:
             self._graph_key = key
         return self._graph
 
-    def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, visited=()) -> dict:
+    def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, skip=()) -> dict:
         """Section 3.4: edge to cross, direction, landmark to approach or none.
 
         ``avoid``: edges the robot failed to cross lately, and ``toward``: an
         egocentric heading along which it failed to make progress (the edge
         of its region that way): both are treated as blocked for this answer
         only (paper 5.4: "in case the current diverting target cannot be
-        reached ... ask for a new diverting target").  ``visited``: landmarks
+        reached ... ask for a new diverting target").  ``skip``: landmarks
         already looked from, not proposed when the target is in no region."""
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
@@ -291,14 +291,14 @@ class MapCore:
             if e is not None:
                 blocked.add(e)
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
-        r = self._diverting(target, blocked, cached_graph=not avoided, visited=tuple(visited))
+        r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip))
         if avoided:
             r["avoided"] = avoided
         return r
 
-    def _diverting(self, target, blocked: set, cached_graph: bool, visited: tuple = ()) -> dict:
+    def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = ()) -> dict:
         if not self.tri.tris:
-            return diverting_target(self.tri, target, blocked, self.sighted, self.pos, visited=visited)
+            return diverting_target(self.tri, target, blocked, self.sighted, self.pos, skip=skip)
         missing = [v for v in self.tri.vertices if v not in self.pos]
         tri = self.tri
         if missing:  # regions with unlocated corners cannot be used geometrically
@@ -307,7 +307,7 @@ class MapCore:
                 if any(v not in self.pos for v in r):
                     tri._remove(t)
             if not tri.tris:
-                return diverting_target(tri, target, blocked, self.sighted, self.pos, visited=visited)
+                return diverting_target(tri, target, blocked, self.sighted, self.pos, skip=skip)
         if tri is self.tri and cached_graph:
             g = self.graph()
         else:
@@ -315,7 +315,7 @@ class MapCore:
         return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"],
-                                visited=visited)
+                                skip=skip)
 
     def quality(self, codes: list) -> float:
         """q_s = max over triples of 1 - Col (section 5.1), over the located

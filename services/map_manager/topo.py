@@ -183,21 +183,21 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
                      visible: Iterable[Hashable] = (), positions: dict | None = None,
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
                      virtual_margin: float = 1.0, graph: TopoGraph | None = None,
-                     virtual_pass: float | None = 1.0, visited: Iterable[Hashable] = ()) -> dict:
+                     virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = ()) -> dict:
     """Section 3.4.  Returns one of
     ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
     ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
 
     ``positions``: egocentric crisp positions of located landmarks (default
     the triangulation's); ``visible``: landmarks in the current sightings;
-    ``visited``: landmarks already looked from, not proposed again when the
-    target is in no region."""
+    ``skip``: landmarks not to propose when the target is in no region (the
+    robot looked from there already, or gave up on them)."""
     pos = tri.pos if positions is None else positions
     blocked = [frozenset(e) for e in blocked]
     g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)
     goals = g.regions_with(target)
     if not goals:
-        return _visible_landmark(target, visible, pos, visited)
+        return _visible_landmark(target, visible, pos, skip, blocked)
     start = g.region_of_point((0.0, 0.0))
     if start is not None:
         if start in goals:
@@ -237,18 +237,28 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     return {"kind": "edge", "left": left, "right": right}
 
 
-def _visible_landmark(target, visible, pos, visited=()) -> dict:
+def _crosses(p, q, a, b) -> bool:
+    """Do the segments pq and ab cross (touching ends excluded)?"""
+    def side(o, u, v):
+        return (u[0] - o[0]) * (v[1] - o[1]) - (u[1] - o[1]) * (v[0] - o[0])
+    return side(p, q, a) * side(p, q, b) < 0 and side(a, b, p) * side(a, b, q) < 0
+
+
+def _visible_landmark(target, visible, pos, skip=(), blocked=()) -> dict:
     """Target in no region: head for a visible landmark -- the one nearest
     the target's estimated position if it is located, else the nearest one --
-    that is not one of ``visited`` (a landmark the robot reached and looked
-    from without locating the target: going there again shows nothing new)."""
+    that is not in ``skip`` (the robot looked from there already, or gave
+    up on it) and whose straight way from the robot crosses no ``blocked``
+    edge (a known linear obstacle)."""
     visible = list(visible)
-    visited = set(visited)
-    vis = [v for v in visible if v in pos and v != target and v not in visited]
+    skip = set(skip)
+    walls = [(pos[a], pos[b]) for a, b in (tuple(e) for e in blocked if len(e) == 2) if a in pos and b in pos]
+    vis = [v for v in visible if v in pos and v != target and v not in skip
+           and not any(_crosses((0.0, 0.0), pos[v], a, b) for a, b in walls)]
     if not vis:
         if target in visible and target in pos:  # only the target itself is in sight: head for it
             return {"kind": "landmark", "code": target}
-        return {"kind": "none", "reason": "target in no region and no landmark in sight that was not looked from"}
+        return {"kind": "none", "reason": "target in no region and no landmark in sight to go to"}
     ref = pos.get(target, (0.0, 0.0))
     vis.sort(key=lambda v: (math.hypot(pos[v][0] - ref[0], pos[v][1] - ref[1]), repr(v)))
     return {"kind": "landmark", "code": vis[0]}

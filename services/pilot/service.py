@@ -62,6 +62,10 @@ class PilotParams(BaseModel):
     edge_episodes: int = Field(default=2, ge=1, description="separate bumps on one map edge that block it")
     edge_spread: float = Field(default=0.35, ge=0, description="... spread at least this far along the edge, m")
     edge_memory_s: float = Field(default=120.0, gt=0, description="... within this long")
+    pair_max_len: float = Field(default=5.0, ge=0, description="a bump on no map edge is judged against the line "
+                                "between any two located landmarks at most this far apart (a wall between two "
+                                "landmarks need not be an edge of the map yet: the Map Manager then makes it "
+                                "one); 0: map edges only")
     side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
     backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
@@ -194,10 +198,17 @@ class Pilot(Service):
 
     def bump_on_edge(self, ctx: Context, x: float, y: float) -> None:
         """A bump judged against the map's edges when it happens (no odometry
-        drift: the bump and the landmarks are both egocentric now)."""
-        if not self.map_edges:
-            return
-        hit = edge_of_bump((x, y), self.fresh_landmarks(ctx.now), self.map_edges, self.p.line_tol)
+        drift: the bump and the landmarks are both egocentric now); on no
+        edge, against the line between any two located landmarks, unless it
+        is on a landmark's own box."""
+        lms = self.fresh_landmarks(ctx.now)
+        hit = edge_of_bump((x, y), lms, self.map_edges, self.p.line_tol) if self.map_edges else None
+        if hit is None and self.p.pair_max_len > 0 and not any(
+                math.dist((x, y), xy) <= math.sqrt(2.0) * half_side(c, self.p.label_scales) for c, xy in lms.items()):
+            codes = sorted(lms)
+            pairs = [frozenset((a, b)) for i, a in enumerate(codes) for b in codes[i + 1:]
+                     if math.dist(lms[a], lms[b]) <= self.p.pair_max_len]
+            hit = edge_of_bump((x, y), lms, pairs, self.p.line_tol)
         if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):
             self.report_blocked(ctx, *hit[0], how="bumps along the edge")
 

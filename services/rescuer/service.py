@@ -31,7 +31,7 @@ from typing import Callable, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.messages import (BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move,
+from schemas.messages import (MAX_LANDMARKS, BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move,
                               Odometry, Stop, TargetAnnouncement, TargetStatus)
 from services.core.fuzzy import mid, wrap_atan2
 from services.runtime.service import Context, Service
@@ -161,6 +161,14 @@ class Rescuer(Service):
         self.failed_edges = {e: t for e, t in self.failed_edges.items() if now - t <= self.p.failed_memory_s}
         return tuple(sorted(tuple(sorted(e)) for e in self.failed_edges))[:64]
 
+    def skip_landmarks(self, now: float) -> tuple[int, ...]:
+        """Landmarks the Map Manager should not send the robot to: reached
+        lately (looked from), or given up on, within ``failed_memory_s``."""
+        self.visited = {c: t for c, t in self.visited.items() if now - t <= self.p.failed_memory_s}
+        failed = {t.code for t, when in self.failed.items()
+                  if isinstance(t, LandmarkTarget) and now - when <= self.p.failed_memory_s}
+        return tuple(sorted((set(self.visited) | failed) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
+
     def ask(self, ctx: Context, failed: bool = True, continuing: bool = False) -> None:
         """Ask for a diverting target; ``failed``: the current one did not work;
         ``continuing``: one was reached and this asks for the next on the route."""
@@ -176,9 +184,8 @@ class Rescuer(Service):
         self.pending = self.req_id
         self.pending_t = ctx.now
         self.transition(ctx, State.ASKING)
-        self.visited = {c: t for c, t in self.visited.items() if ctx.now - t <= self.p.failed_memory_s}
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
-                    avoid=self.avoid_edges(ctx.now), toward=toward, visited=tuple(sorted(self.visited)))
+                    avoid=self.avoid_edges(ctx.now), toward=toward, skip=self.skip_landmarks(ctx.now))
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False

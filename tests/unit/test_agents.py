@@ -406,6 +406,42 @@ def test_pilot_reports_a_wall_from_two_bumps_along_an_edge():
     assert [(b.a, b.b) for b in got] == [(3, 4)]
 
 
+def _wall_pilot(**params):
+    """A Pilot with landmarks 3 and 4 either side ahead and 5 beyond, and a map whose only region is (4, 5, 6):
+    the pair (3, 4) is no edge of it."""
+    from schemas.messages import MapSnapshot
+
+    p = Pilot(params)
+    h = Harness(p)
+    h.deliver("map_manager/snapshot", "map_manager", MapSnapshot(
+        stamp=0, sender="map_manager", regions=((4, 5, 6),), arcs=(), beta_units=(), blocked=(), located=(4, 5, 6),
+        refused=0))
+    return p, h
+
+
+def _bump_between(h, t: float, y: float) -> list:
+    h.now = t
+    h.deliver("vision/sightings", "vision", Sightings(stamp=t, sender="vision", sightings=(
+        sighting(3, math.hypot(0.3, 1.0), math.atan2(-1.0, 0.3)), sighting(4, math.hypot(0.3, 1.0), math.atan2(1.0, 0.3)),
+        sighting(5, 3.0, 0.0))))
+    h.deliver("base/bumper", "base", BumperContact(stamp=t, sender="base", side="front", x=0.25, y=y))
+    return [(b.a, b.b) for b in h.take("blocked_edge")]
+
+
+def test_pilot_reports_a_wall_between_landmarks_that_are_no_map_edge():
+    _, h = _wall_pilot()
+    assert _bump_between(h, 0.0, -0.25) == []
+    assert _bump_between(h, 3.0, 0.25) == [(3, 4)]       # the Map Manager makes it an edge
+    _, h = _wall_pilot(pair_max_len=0)                     # map edges only: not seen
+    assert _bump_between(h, 0.0, -0.25) == [] and _bump_between(h, 3.0, 0.25) == []
+
+
+def test_bumps_on_a_landmark_box_are_no_wall_between_landmarks():
+    _, h = _wall_pilot()
+    assert _bump_between(h, 0.0, -0.8) == []              # landmark 3's box (at y = -1): not counted
+    assert _bump_between(h, 3.0, -0.4) == []              # so one contact on the line, not two 0.4 m apart
+
+
 def test_rescuer_follows_the_route_and_avoids_what_failed():
     from schemas.messages import BlockedEdge, EdgeTarget
 

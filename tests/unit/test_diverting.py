@@ -68,10 +68,20 @@ def test_target_in_no_region_gives_visible_landmark():
 
 def test_unlocated_target_never_sends_back_to_a_landmark_looked_from():
     # the target hidden behind the landmark just reached: the next one in sight, then none
-    got = diverting_target(fig11(), "Z", visible=["F", "D"], visited=["D"])
+    got = diverting_target(fig11(), "Z", visible=["F", "D"], skip=["D"])
     assert got == {"kind": "landmark", "code": "F"}
-    got = diverting_target(fig11(), "Z", visible=["F", "D"], visited=["D", "F"])
-    assert got["kind"] == "none" and "looked from" in got["reason"]
+    got = diverting_target(fig11(), "Z", visible=["F", "D"], skip=["D", "F"])
+    assert got["kind"] == "none" and "no landmark in sight" in got["reason"]
+
+
+def test_unlocated_target_never_sends_across_a_known_wall():
+    # a wall A-B between the robot and landmark P; Q is clear.  P is nearer the target's estimate
+    pos = {"A": (1.0, -2.0), "B": (1.0, 2.0), "P": (2.0, 0.0), "Q": (-1.0, 1.5), "Z": (3.0, 0.0)}
+    t = Triangulation()
+    got = diverting_target(t, "Z", visible=["P", "Q"], positions=pos)
+    assert got == {"kind": "landmark", "code": "P"}
+    got = diverting_target(t, "Z", blocked=[frozenset(("A", "B"))], visible=["P", "Q"], positions=pos)
+    assert got == {"kind": "landmark", "code": "Q"}
 
 
 def test_blocked_edge_costs_infinity_and_fig12_virtual_detour():

@@ -9,9 +9,11 @@ import time
 
 from schemas import keys
 from schemas.messages import ServiceStatus
+from services.launch import registry
 from services.launch.supervisor import Supervisor, memory
 
 STALE_S = 3.0  # a status older than this (three periods) shows as "silent"
+ALIASES = {"sim": ("base",), "bridge": ("base",)}  # children that report under another name
 
 
 class Board:
@@ -48,10 +50,11 @@ class Board:
             pid = c.proc.pid if c.proc is not None else None
             row = dict(name=name, pid=pid, restarts=c.restarts, state=c.state, uptime_s=now - c.started_at,
                        in_hz=None, out_hz=None, rejects=None, uss_mb=None, shared_mb=None)
-            got = status.get(name)
+            got = next((status[n] for n in (name, *ALIASES.get(name, ())) if n in status and status[n][1].pid == pid),
+                       None)
             if c.state == "running":
-                if got is None or got[1].pid != pid:
-                    row["state"] = "starting"
+                if got is None:  # a service reports its status once it is up; the router and the like never do
+                    row["state"] = "starting" if name in registry.SERVICES else "running"
                 else:
                     row["state"] = got[1].state if now - got[0] < STALE_S else "silent"
                     row["rejects"] = got[1].rejects
@@ -68,11 +71,13 @@ class Board:
     def table(self):
         from rich.table import Table
 
-        t = Table(title="qnav up", title_justify="left", expand=False)
+        from rich import box
+
+        t = Table(title="qnav up", title_justify="left", expand=False, box=box.SIMPLE_HEAD, pad_edge=False)
         for col, just in (("process", "left"), ("pid", "right"), ("state", "left"), ("restarts", "right"),
                           ("up s", "right"), ("in/s", "right"), ("out/s", "right"), ("rejects", "right"),
                           ("USS MB", "right"), ("shared MB", "right")):
-            t.add_column(col, justify=just)
+            t.add_column(col, justify=just, no_wrap=True)
         style = {"running": "green", "starting": "yellow", "backoff": "yellow", "silent": "red", "failed": "bold red"}
 
         def num(v, fmt):

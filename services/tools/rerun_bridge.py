@@ -240,7 +240,7 @@ class Bridge:
         pt = (-y, -x)
         if not self.path or math.dist(self.path[-1], pt) > 0.02:
             self.path.append(pt)
-            self.rr.log("odom/path", self.rr.LineStrips2D([self.path[-2000:]], colors=[(255, 255, 255)]))
+            self.rr.log("odom/path", self.rr.LineStrips2D([self.path[-2000:]], colors=[(60, 140, 255)]))
         self.rr.log("odom/robot", self.rr.Points2D([pt], radii=0.15, colors=[(255, 120, 0)]))
 
 

@@ -52,7 +52,9 @@ class Board:
                        in_hz=None, out_hz=None, rejects=None, uss_mb=None, shared_mb=None)
             got = next((status[n] for n in (name, *ALIASES.get(name, ())) if n in status and status[n][1].pid == pid),
                        None)
-            if c.state == "running":
+            if c.state == "running" and "~" in name:  # the old process of a swap, stopping after the new one serves
+                row["state"] = "draining"
+            elif c.state == "running":
                 if got is None:  # a service reports its status once it is up; the router and the like never do
                     row["state"] = "starting" if name in registry.SERVICES else "running"
                 else:
@@ -78,7 +80,8 @@ class Board:
                           ("up s", "right"), ("in/s", "right"), ("out/s", "right"), ("rejects", "right"),
                           ("USS MB", "right"), ("shared MB", "right")):
             t.add_column(col, justify=just, no_wrap=True)
-        style = {"running": "green", "starting": "yellow", "backoff": "yellow", "silent": "red", "failed": "bold red"}
+        style = {"running": "green", "starting": "yellow", "backoff": "yellow", "draining": "yellow", "silent": "red",
+                 "failed": "bold red"}
 
         def num(v, fmt):
             return "" if v is None else format(v, fmt)

@@ -126,6 +126,9 @@ def test_the_board_shows_state_rates_and_memory(tmp_path):
         assert r["state"] == "running" and r["rejects"] == 2 and r["in_hz"] > r["out_hz"] > 0
         assert r["uss_mb"] > 0 and r["shared_mb"] >= 0
         assert rows["gone"]["state"] == "failed" and rows["gone"]["restarts"] == 1
+        sup.children["coordinator~123"] = sup.children.pop("coordinator")  # parked by a swap
+        assert {r["name"]: r["state"] for r in board.rows()}["coordinator~123"] == "draining"
+        sup.children["coordinator"] = sup.children.pop("coordinator~123")
         from rich.console import Console
 
         con = Console(file=open(tmp_path / "t.txt", "w"), width=120)

@@ -688,3 +688,39 @@ def photograph(tex: np.ndarray, width_m: float, height_m: float, centre: tuple[f
     if (depth > NEAR).all():
         paste_plane(img, tex, uv, gain=(paper - ink) / 255.0, offset=ink)
     return img
+
+
+class DegradedCamera(Camera):
+    """The simulated camera seen through a real camera's defects, for
+    navigation experiments: every frame is rendered as :class:`Camera`
+    renders it, then passed through a lens with distortion ``lens`` and
+    undistorted again with its calibration (to the same pinhole, so the
+    frame's header stays true), random motion blur up to ``motion_px``,
+    defocus up to ``defocus_px``, noise up to ``noise`` grey levels, a light
+    gradient falling to ``dim`` and JPEG at ``jpeg_q`` to 95.  Its own
+    generator (``seed``) draws the defects, so the clean part of every
+    frame is the simulated camera's exactly."""
+
+    def __init__(self, *args, seed: int = 0, lens=(-0.25, 0.07, 0.0004, -0.0003, -0.01), motion_px: float = 7.0,
+                 defocus_px: float = 2.0, noise: float = 12.0, dim: float = 0.35, jpeg_q: int = 30, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.lens, self.motion_px, self.defocus_px, self.noise = lens, motion_px, defocus_px, noise
+        self.dim, self.jpeg_q = dim, jpeg_q
+        self._drng = np.random.default_rng([seed, 17])
+        K = self.intrinsics
+        Km = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
+        self._undistort = cv2.initUndistortRectifyMap(Km, np.asarray(lens, float), None, Km, (K.width, K.height),
+                                                      cv2.CV_16SC2)
+
+    def render(self, *args, **kw) -> np.ndarray:
+        img = super().render(*args, **kw)
+        if kw.get("visibility") is not None:
+            return img
+        g = self._drng
+        img = lens_distort(img, self.intrinsics, self.lens)
+        img = motion_blur(img, float(g.uniform(0, self.motion_px)), float(g.uniform(-20, 20)))
+        img = defocus(img, float(g.uniform(0, self.defocus_px)))
+        img = uneven_light(img, float(g.uniform(1.0, 1.3)), float(g.uniform(self.dim, 0.8)), float(g.uniform(0, 360)))
+        img = sensor_noise(img, float(g.uniform(2, self.noise)), g)
+        img = jpeg(img, int(g.integers(self.jpeg_q, 96)))
+        return cv2.remap(img, *self._undistort, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

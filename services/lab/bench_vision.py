@@ -240,8 +240,44 @@ def run_bench(quick: bool = False, seed: int = 1, n: int | None = None,
 def main() -> None:
     import json
     import sys
+    if "--navigation" in sys.argv:
+        print(json.dumps(navigation_cost(), indent=2))
+        return
     cam = Camera(noise_sigma=7.0, blur_sigma=(0.9, 1.5)) if "--harsh" in sys.argv else None
     print(json.dumps(run_bench(quick="--quick" in sys.argv, camera=cam), indent=2))
+
+
+def navigation_cost(scenarios: tuple[str, ...] = ("class1_single", "class2_small_obstacles", "class3_landmarks",
+                                                    "class4_walls"),
+                    starts: tuple[int, ...] = (0,), seeds: tuple[int, ...] = (0,), max_time: float = 240.0) -> dict:
+    """What a real camera's defects cost the navigation: the same in-process
+    trials with the simulated camera and with :class:`sim.camera.DegradedCamera`
+    (the combined defects of the realistic bench, Vision in its robust mode)."""
+    import os
+
+    from services.launch.trial import run_trial
+    from sim.camera import DegradedCamera
+    from sim.scenario import SCENARIO_DIR
+
+    rows = []
+    for name in scenarios:
+        for start in starts:
+            for seed in seeds:
+                path = os.path.join(SCENARIO_DIR, f"{name}.yaml")
+                clean = run_trial(path, start=start, seed=seed, max_time=max_time)
+
+                def degrade(referee, seed=seed):
+                    referee.driver.camera = DegradedCamera(world_seed=seed, seed=seed)
+
+                worse = run_trial(path, start=start, seed=seed, max_time=max_time, on_build=degrade,
+                                  params={"vision": {"robust": "on"}})
+                rows.append({"scenario": name, "start": start, "seed": seed,
+                             "clean": {k: clean[k] for k in ("reached", "sim_time_s", "path_length_m", "collisions")},
+                             "degraded": {k: worse[k] for k in ("reached", "sim_time_s", "path_length_m",
+                                                                 "collisions")}})
+    return {"trials": rows,
+            "reached_clean": sum(r["clean"]["reached"] for r in rows),
+            "reached_degraded": sum(r["degraded"]["reached"] for r in rows), "of": len(rows)}
 
 
 if __name__ == "__main__":

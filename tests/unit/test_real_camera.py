@@ -342,3 +342,17 @@ def test_vision_reads_a_real_camera_s_frames_in_robust_mode():
         v.on_frame(Ctx(), hdr, hot.tobytes())
     codes = [[s.code for s in f["sightings"]] for _, f in sent]
     assert codes[1] == [] and codes[3] == [22]      # the simulator's frames as before; the real camera's read
+
+
+def test_the_degraded_camera_is_the_simulated_one_through_a_real_camera_s_defects():
+    from sim.camera import DegradedCamera
+
+    lm = [Landmark(14, 1.8, 0.1, 1.0, None, math.pi)]
+    clean = Camera(world_seed=3).render(0, 0, 0.4, 0.0, 0.0, lm, (), np.random.default_rng(5))
+    cam = DegradedCamera(world_seed=3, seed=1)
+    worse = cam.render(0, 0, 0.4, 0.0, 0.0, lm, (), np.random.default_rng(5))
+    assert worse.shape == clean.shape and np.abs(worse.astype(int) - clean).mean() > 2.0
+    vis: dict = {}
+    assert np.array_equal(cam.render(0, 0, 0.4, 0.0, 0.0, lm, (), np.random.default_rng(5), visibility=vis), clean)
+    s = D.sightings(D.detect(worse, D.DetectorParams(robust=True)), cam.intrinsics, 0.0, 0.0)
+    assert [x.code for x in s] == [14] and s[0].range_m == pytest.approx(1.8, rel=0.03)   # the box centre

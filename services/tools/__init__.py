@@ -1,4 +1,7 @@
-"""Tools that tap live traffic: ``qnav ls``, ``tap``, ``hz``, ``record``, ``replay``, ``rerun``, ``param``.
+"""Tools that tap live traffic: ``qnav ls``, ``tap``, ``hz``, ``record``, ``replay``, ``rerun``, ``param``;
+and a real camera's tools: ``qnav labels`` (printable labels), ``calibrate``
+(chessboard calibration), ``camera`` (the camera driver that publishes the
+base's frames) and ``detect`` (Vision on image files).
 
 They are plain Zenoh clients of the bus, like any service, but they declare
 no liveliness token and publish nothing (except ``replay`` and ``param``).

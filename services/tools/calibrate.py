@@ -132,6 +132,8 @@ def cmd_calibrate(a) -> int:
     import sys
 
     board = parse_board(a.board)
+    if not (math.isfinite(a.square) and 0.001 <= a.square <= 1.0):
+        raise QnavError(f"--square {a.square:g}: the squares' side in metres, 0.001 to 1")
     paths = image_paths(a.images)
     out_dir = os.path.dirname(os.path.abspath(a.out))
     if not os.path.isdir(out_dir):

@@ -284,7 +284,8 @@ class MapCore:
         of its region that way): both are treated as blocked for this answer
         only (paper 5.4: "in case the current diverting target cannot be
         reached ... ask for a new diverting target").  ``skip``: landmarks
-        already looked from, not proposed when the target is in no region."""
+        not to propose when the target is in no region (the robot looked from
+        there already, or gave up on them)."""
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
             e = exit_edge(self.tri, toward, self.pos)

@@ -17,6 +17,12 @@
   stops and scans, and if the scan does not bring it down, asks for a
   diverting target.
 * When a diverting target is reached, it announces the original target again.
+* Beyond the paper: a request says which landmarks not to send the robot to
+  (``MapRequest.skip``: reached lately without finding the target there, or
+  given up on), so a target hidden behind a landmark does not bring the
+  robot back to it forever; and a direction answered while the robot
+  already follows one about that way (``same_direction_deg``) continues it
+  rather than counting as a new diverting target.
 
 Its bids are constant, omega, above every other navigation agent's maximum.
 

@@ -41,6 +41,7 @@ a code be seen several times before it is reported.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -69,7 +70,8 @@ class DetectorParams:
     min_thresholds: int = 1           # thresholds at which the pattern must be found
     max_view_deg: float = 78.0        # most oblique label accepted (foreshortening)
     paper_margin: float = 0.25        # the sheet's top and bottom margins: at least this fraction of the contrast above the threshold
-    robust: bool = False              # a second chance with local ink and paper levels (glare, uneven light)
+    robust: bool = False              # second chances: local ink and paper levels (glare, uneven light), a smoothed pass
+    smooth_sigma: float = 1.0         # the robust mode's second pass: the image smoothed with this Gaussian, px
 
 
 @dataclass(frozen=True)
@@ -612,10 +614,23 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
 
 
 def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detection]:
-    """All labels found in a grayscale (H, W) uint8 image."""
+    """All labels found in a grayscale (H, W) uint8 image.
+
+    In the robust mode a second pass reads the image smoothed
+    (``smooth_sigma``), which sensor noise and JPEG blocks break less; its
+    labels the first pass did not find are added, marked ``local_levels``."""
     p = params or DetectorParams()
     if gray.dtype != np.uint8 or gray.ndim != 2:
         raise ValueError(f"detect needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
+    out = _detect(gray, p)
+    if p.robust and p.smooth_sigma > 0:
+        more = _detect(cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), p)
+        have = {d.code for d in out}
+        out = out + [dataclasses.replace(d, local_levels=True) for d in more if d.code not in have]
+    return out
+
+
+def _detect(gray: np.ndarray, p: DetectorParams) -> list[Detection]:
     cand = _candidates(gray, p)
     if cand is None:
         return []

@@ -31,6 +31,15 @@ DT = STEP_S
 DEFAULT_PRESET = "generic_pan_tilt"
 
 
+def simulated_camera(params: dict) -> dict:
+    """The services' parameters for the simulator as a ROS 2 robot: its frames come through the bridge with
+    the camera matrix of its CameraInfo, which Vision's ``robust: auto`` takes for a real camera's; they are
+    the simulator's renders, so Vision reads them as in process (``robust: off``) unless the parameters say."""
+    vision = dict(params.get("vision", {}))
+    vision.setdefault("robust", "off")
+    return {**params, "vision": vision}
+
+
 def check_camera_schedule(name: str, preset, camera_rate_hz: float) -> None:
     """Lockstep: the bridge waits for frames on the preset's schedule, so it must be the simulated camera's."""
     if preset.camera.lockstep_rate_hz != camera_rate_hz:
@@ -109,7 +118,7 @@ def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: 
     scenario = load_scenario(scenario_path)
     check_trial_args(scenario, start, seed, max_time)
     p = get_preset(preset)  # a bad preset is one line before anything starts
-    params = merge_params(scenario_params(scenario), load_params_file(params_path))
+    params = simulated_camera(merge_params(scenario_params(scenario), load_params_file(params_path)))
     if clock == "lockstep":
         check_camera_schedule(preset, p, DriverParams(**params.get("base", {})).camera_rate_hz)
     sup = Supervisor(log_dir=log_dir)

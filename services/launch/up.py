@@ -103,6 +103,10 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
     policy = RestartPolicy(mode=restart)
     ep = f"tcp/127.0.0.1:{port}"
     params = merge_params(scenario_params(scenario), load_params_file(params_path))
+    if ros2:
+        from services.launch.ros2sim import simulated_camera
+
+        params = simulated_camera(params)  # Vision reads the simulated robot's frames as the simulator's
     log_dir = os.path.join(out, "logs") if out else None
     if out:
         os.makedirs(out, exist_ok=True)

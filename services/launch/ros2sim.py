@@ -81,7 +81,9 @@ def run_ros2_sim(scenario: Scenario, start: int, seed: int, bus_opts: BusOptions
             (conductor or holder["host"]).request_stop()
 
         if clock == "lockstep":
-            conductor = Conductor(bus, [*(participants or registry.DEFAULT_SERVICES), "base", "referee"], dt=DT,
+            # a robot without a head: the body-as-head executor takes part (registry.trial_services)
+            services = participants or registry.trial_services(params, fixed_head=p.head is None)[0]
+            conductor = Conductor(bus, [*services, "base", "referee"], dt=DT,
                                   max_ticks=int(round(max_time / DT)) + EXTRA_TICKS)
         referee = Referee(robot, scenario, start=start, seed=seed, max_time=max_time, on_end=on_end)
         ref_node = Node(referee, bus, seed=seed, clock=clock, dt=DT)
@@ -131,7 +133,9 @@ def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: 
         qnav_ep = sup.start_router(name="router")
         ros_ep = sup.start_router(name="ros2_router")
         extra = ["--dt", str(DT)] if clock == "lockstep" else []
-        for s in registry.DEFAULT_SERVICES:
+        # a robot without a head (the preset's head: null) gets the body-as-head executor
+        services, params = registry.trial_services(params, fixed_head=p.head is None)
+        for s in services:
             sup.start(s, qnav_cmd("service", s, "--connect", qnav_ep, "--clock", clock, "--seed", str(seed), *extra,
                                   "--params-json", json.dumps(params.get(s, {}))))
         sup.start("bridge", qnav_cmd("bridge", "--preset", preset, "--connect", qnav_ep, "--ros-connect", ros_ep,
@@ -148,7 +152,7 @@ def run_ros2_trial(scenario_path: str, start: int = 0, seed: int = 0, *, clock: 
                 raise RuntimeError(f"ROS 2 trial: {'exited: ' + str(crashed) if crashed else 'timed out'}")
             time.sleep(0.1)
         leave = time.monotonic() + LEAVE_S
-        while time.monotonic() < leave and len(sup.poll()) < len(registry.DEFAULT_SERVICES) + 1:
+        while time.monotonic() < leave and len(sup.poll()) < len(services) + 1:
             time.sleep(0.05)
         if not os.path.exists(out):
             raise RuntimeError(f"ROS 2 trial: the simulator exited with status {sup.poll()['sim']} and no record "

@@ -93,8 +93,11 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     check_trial_args(scenario, start, seed, max_time, mode)
-    services = tuple(services or registry.DEFAULT_SERVICES)
     params = merge_params(scenario_params(scenario), params)
+    if services:
+        services = tuple(services)
+    else:  # the default services, and an optional one the parameters name (the body-as-head executor)
+        services, params = registry.trial_services(params)
     max_ticks = int(round(max_time / DT)) + EXTRA_TICKS
     wall0 = time.monotonic()
     if mode == "inproc":

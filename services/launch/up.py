@@ -124,7 +124,9 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
             ros_ep = sup.start_router(port + 1, name="ros2_router", restart=policy)
             sup.start("bridge", qnav_cmd("bridge", "--preset", ros2, "--connect", ep, "--ros-connect", ros_ep,
                                          "--seed", str(seed)), restart=policy)
-        for s in registry.DEFAULT_SERVICES:
+        # the body-as-head executor when the parameters name it or the ROS 2 robot has no head
+        services, params = registry.trial_services(params, fixed_head=bool(ros2) and get_preset(ros2).head is None)
+        for s in services:
             sup.start(s, qnav_cmd("service", s, "--connect", ep, "--clock", "realtime", "--seed", str(seed),
                                   "--params-json", json.dumps(params.get(s, {}))), restart=policy)
         sim_cmd = qnav_cmd("sim", scenario_path, "--start", str(start), "--seed", str(seed), "--connect", ep,
@@ -137,7 +139,7 @@ def up(scenario_path: str, *, start: int = 0, seed: int = 0, port: int | None = 
         bus = BusOptions(connect=(ep,)).open("qnav up")
         swapper = SwapHandler(bus, sup)
         tbl = Board(bus, sup)
-        say(f"qnav up: router on {ep}; {len(registry.DEFAULT_SERVICES)} services and the simulator started"
+        say(f"qnav up: router on {ep}; {len(services)} services and the simulator started"
             f"{f' as a ROS 2 robot (ROS 2 router on {ros_ep}) with the ROS 2 bridge' if ros2 else ''}"
             f"{' (logs in ' + log_dir + ')' if log_dir else ''}; restart {restart}; `qnav ls`, `qnav swap NAME`, "
             f"`qnav tap` connect here by default; {'the run ends with the trial' if once else 'Ctrl-C stops everything'}")

@@ -72,6 +72,7 @@ class DetectorParams:
     paper_margin: float = 0.25        # the sheet's top and bottom margins: at least this fraction of the contrast above the threshold
     robust: bool = False              # second chances: local ink and paper levels (glare, uneven light), a smoothed pass
     smooth_sigma: float = 1.0         # the robust mode's second pass: the image smoothed with this Gaussian, px
+    flat_sigma: float = 12.0          # ... and its third: the image over its local mean (a Gaussian of this), px
 
 
 @dataclass(frozen=True)
@@ -616,21 +617,40 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
 def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detection]:
     """All labels found in a grayscale (H, W) uint8 image.
 
-    In the robust mode a second pass reads the image smoothed
-    (``smooth_sigma``), which sensor noise and JPEG blocks break less; its
-    labels the first pass did not find are added, marked ``local_levels``."""
+    In the robust mode the image is read again smoothed (``smooth_sigma``),
+    which sensor noise and JPEG blocks break less, and flat-fielded
+    (``flat_sigma``), which glare and shadows break less; the labels the
+    first reading did not find are added, marked ``local_levels``."""
     p = params or DetectorParams()
     if gray.dtype != np.uint8 or gray.ndim != 2:
         raise ValueError(f"detect needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
     out = _detect(gray, p)
-    if p.robust and p.smooth_sigma > 0:
-        more = _detect(cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), p)
-        have = {d.code for d in out}
-        out = out + [dataclasses.replace(d, local_levels=True) for d in more if d.code not in have]
+    if p.robust:
+        for img, verify_on in _second_looks(gray, p):
+            have = {d.code for d in out}
+            out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on)
+                         if d.code not in have]
     return out
 
 
-def _detect(gray: np.ndarray, p: DetectorParams) -> list[Detection]:
+def _second_looks(gray: np.ndarray, p: DetectorParams):
+    """The robust mode's other views of a frame, each with the image its
+    candidates are verified on: smoothed (sensor noise, JPEG blocks), read as
+    smoothed; then flat-fielded, each pixel over its neighbourhood's mean (a
+    highlight, a shadow), which finds bars that light hides but would turn a
+    dark square among dark surroundings light: its candidates are read on
+    the frame itself."""
+    if p.smooth_sigma > 0:
+        yield cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), None
+    if p.flat_sigma > 0:
+        g = gray.astype(np.float32)
+        mean = cv2.GaussianBlur(g, (0, 0), p.flat_sigma)
+        yield np.clip(g / np.maximum(mean, 8.0) * 150.0, 0, 255).astype(np.uint8), gray
+
+
+def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = None) -> list[Detection]:
+    """The labels of one image; ``verify_on``: the candidates found in ``gray``
+    are verified and read on this image instead (the frame itself)."""
     cand = _candidates(gray, p)
     if cand is None:
         return []
@@ -656,7 +676,7 @@ def _detect(gray: np.ndarray, p: DetectorParams) -> list[Detection]:
     out: list[Detection] = []
     for g in big:
         sel = o[starts[g]:ends[g]]
-        det = _verify(gray, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p)
+        det = _verify(gray if verify_on is None else verify_on, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p)
         if det is not None:
             out.append(det)
     return _dedupe(out)

@@ -370,9 +370,21 @@ class ParamReply(Msg):
 
 
 # ---------------------------------------------------------------- operations
+LIFECYCLE = ("starting", "active", "draining", "stopped")
+
+
 class ServiceStatus(Msg):
+    """A service's health, counters and lifecycle state, every ``status_period_s``
+    and at each lifecycle transition (on the real-time clock)."""
+
     service: Name
     state: Literal["starting", "running", "stopping"]
+    lifecycle: Literal["starting", "active", "draining", "stopped"] | None = Field(
+        default=None,
+        description="the lifecycle state, as a ROS 2 managed node's: starting (subscribed and declared, not yet "
+                    "serving), active (serving), draining (deactivating: a motion owner has sent its stop), stopped "
+                    "(its last status; its liveliness goes next). state says the same in fewer words (active: "
+                    "running; draining and stopped: stopping). Absent from senders older than this field")
     pid: int = Field(ge=0)
     clock: Literal["lockstep", "realtime"]
     msgs_in: int = Field(ge=0)

@@ -1,7 +1,9 @@
 """``qnav up``'s live table: one row a process, from the supervisor (pid,
 restarts, its state when it is down) and from the services' own status
-messages (state, rates, rejects), with each process's private and shared
-memory.  Drawn with rich's Live on a terminal."""
+messages (their lifecycle state - starting, active, draining, stopped -
+rates, rejects), with each process's private and shared memory.  Statuses
+are kept by service and pid, so the two processes of a swap each show
+their own.  Drawn with rich's Live on a terminal."""
 from __future__ import annotations
 
 import threading
@@ -13,6 +15,7 @@ from services.launch import registry
 from services.launch.supervisor import Supervisor, memory
 
 STALE_S = 3.0  # a status older than this (three periods) shows as "silent"
+MAX_PROCESSES = 1024  # statuses kept (service, pid); past it they are all forgotten and come back within a period
 ALIASES = {"sim": ("base",), "bridge": ("base",)}  # children that report under another name
 
 
@@ -20,9 +23,10 @@ class Board:
     def __init__(self, bus, sup: Supervisor, robot: str = "r1") -> None:
         self.sup = sup
         self._lock = threading.Lock()
-        self._status: dict[str, tuple[float, ServiceStatus]] = {}
-        self._rates: dict[str, tuple[float, float]] = {}
-        self._prev: dict[str, tuple[float, int, int]] = {}
+        # keyed by (service, pid): the old and the new process of a swap report under one name
+        self._status: dict[tuple[str, int], tuple[float, ServiceStatus]] = {}
+        self._rates: dict[tuple[str, int], tuple[float, float]] = {}
+        self._prev: dict[tuple[str, int], tuple[float, int, int]] = {}
         if bus is not None:
             bus.subscribe(f"{keys.ROOT}/{robot}/*/status", self.on_status)
 
@@ -32,13 +36,17 @@ class Board:
         except ValueError:
             return
         now = time.monotonic()
+        k = (st.service, st.pid)
         with self._lock:
-            prev = self._prev.get(st.service)
-            if prev is not None and prev[0] < now and st.pid == self._status[st.service][1].pid:
+            if k not in self._status and len(self._status) >= MAX_PROCESSES:
+                for d in (self._status, self._prev, self._rates):  # bounded: pids come and go
+                    d.clear()
+            prev = self._prev.get(k)
+            if prev is not None and prev[0] < now:
                 dt = now - prev[0]
-                self._rates[st.service] = ((st.msgs_in - prev[1]) / dt, (st.msgs_out - prev[2]) / dt)
-            self._prev[st.service] = (now, st.msgs_in, st.msgs_out)
-            self._status[st.service] = (now, st)
+                self._rates[k] = ((st.msgs_in - prev[1]) / dt, (st.msgs_out - prev[2]) / dt)
+            self._prev[k] = (now, st.msgs_in, st.msgs_out)
+            self._status[k] = (now, st)
 
     def rows(self) -> list[dict]:
         """One dict a child: name, pid, state, restarts, uptime_s, in_hz, out_hz, rejects, uss_mb, shared_mb."""
@@ -50,18 +58,23 @@ class Board:
             pid = c.proc.pid if c.proc is not None else None
             row = dict(name=name, pid=pid, restarts=c.restarts, state=c.state, uptime_s=now - c.started_at,
                        in_hz=None, out_hz=None, rejects=None, uss_mb=None, shared_mb=None)
-            got = next((status[n] for n in (name, *ALIASES.get(name, ())) if n in status and status[n][1].pid == pid),
-                       None)
-            if c.state == "running" and "~" in name:  # the old process of a swap, stopping after the new one serves
-                row["state"] = "draining"
-            elif c.state == "running":
-                if got is None:  # a service reports its status once it is up; the router and the like never do
-                    row["state"] = "starting" if name in registry.SERVICES else "running"
+            base = name.split("~", 1)[0]  # NAME~PID: the old process of a swap
+            got = next((status[(n, pid)] for n in (base, *ALIASES.get(base, ())) if (n, pid) in status), None)
+            if c.state == "running":
+                st = None if got is None else got[1]
+                if st is None:  # no status from this pid yet; the router and the like never send one
+                    row["state"] = "draining" if "~" in name else "starting" if base in registry.SERVICES else "running"
+                elif st.lifecycle is None:  # a sender older than the lifecycle field
+                    row["state"] = "draining" if "~" in name else st.state
                 else:
-                    row["state"] = got[1].state if now - got[0] < STALE_S else "silent"
-                    row["rejects"] = got[1].rejects
-                    if name in rates:
-                        row["in_hz"], row["out_hz"] = rates[name]
+                    row["state"] = st.lifecycle
+                if st is not None:
+                    if now - got[0] >= STALE_S and st.lifecycle not in ("draining", "stopped"):
+                        row["state"] = "silent"
+                    row["rejects"] = st.rejects
+                    rate = rates.get((st.service, pid))
+                    if rate is not None:
+                        row["in_hz"], row["out_hz"] = rate
                 m = memory(pid) if pid else None
                 if m:
                     row["uss_mb"], row["shared_mb"] = m["uss"], m["shared"]
@@ -80,7 +93,7 @@ class Board:
                           ("up s", "right"), ("in/s", "right"), ("out/s", "right"), ("rejects", "right"),
                           ("USS MB", "right"), ("shared MB", "right")):
             t.add_column(col, justify=just, no_wrap=True)
-        style = {"running": "green", "starting": "yellow", "backoff": "yellow", "draining": "yellow", "silent": "red",
+        style = {"running": "green", "active": "green", "stopped": "yellow", "starting": "yellow", "backoff": "yellow", "draining": "yellow", "silent": "red",
                  "failed": "bold red"}
 
         def num(v, fmt):

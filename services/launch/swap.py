@@ -2,10 +2,12 @@
 
 The supervisor answers ``qnav/<robot>/supervisor/query/swap``: it starts a
 new process for the service with the same command, waits until that process
-reports its status (so the service is subscribed and alive), answers, and
-only then stops the old one - the robot never loses the service for longer
-than the handover, and the old process's bids simply go stale if it had
-any.  Under ``qnav up`` the new process is the supervisor's warm spare
+reports its lifecycle state ``active`` (subscribed, started, alive: see
+:mod:`services.runtime.node`), answers, and only then drains the old one
+(SIGTERM: it goes ``draining`` then ``stopped``) - the robot never loses
+the service for longer than the handover, and the old process's bids
+simply go stale if it had any.  A motion owner drained this way sends no
+stop: it has seen its successor active, whose commands a stop would cut.  Under ``qnav up`` the new process is the supervisor's warm spare
 (services/launch/spare.py), already past its interpreter's start and the
 runtime's imports.
 
@@ -51,9 +53,11 @@ class SwapHandler:
     def _on_status(self, key: str, payload: bytes, attachment) -> None:
         try:
             st = json.loads(payload)
-            with self._lock:
-                self._pids[st["service"]] = int(st["pid"])
-        except (ValueError, KeyError, TypeError):
+            # the pid that is active under the name (a sender older than the lifecycle field: any status)
+            if st.get("lifecycle", "active") == "active":
+                with self._lock:
+                    self._pids[st["service"]] = int(st["pid"])
+        except (ValueError, KeyError, TypeError, AttributeError):
             pass
 
     def poll(self) -> None:
@@ -112,10 +116,10 @@ class SwapHandler:
             self.sup.stop(name)
             self.sup.children[name] = self.sup.children.pop(parked)
             old.restart = restart
-            reply(service=name, ok=False, old_pid=old_pid, error="the new process did not report in time")
+            reply(service=name, ok=False, old_pid=old_pid, error="the new process did not report active in time")
             return
         self.swaps += 1
-        log.warning("operator action: swapped %s for %s: pid %d -> %d (serving); stopping the old one", name,
+        log.warning("operator action: swapped %s for %s: pid %d -> %d (active); draining the old one", name,
                     req.sender, old_pid, new.proc.pid)
         # the new process serves: answer now, then drain the old one (SIGTERM: its node closes, its bids go stale)
         reply(service=name, ok=True, old_pid=old_pid, new_pid=new.proc.pid)

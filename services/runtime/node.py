@@ -47,6 +47,21 @@ Bounds (issue 14): nothing a sender does grows a node without limit.
 * Every drop is counted in the status (``rejects``, ``rejects_by_reason``),
   exactly; the log gets the first reject of a key in full and then one
   summary line per key per ``reject_log_period_s`` (:class:`RejectLog`).
+
+Lifecycle (issue 15), as a ROS 2 managed node's: every status carries the
+node's state (``ServiceStatus.lifecycle``).  ``starting``: subscribed and
+declared, the service not yet started; ``active``: started, liveliness
+declared, serving; ``draining``: deactivating (SIGTERM, SIGINT, the end of
+the run) - a service that owns motion (an output carrying
+:class:`~schemas.messages.MotionCommand`, the Pilot's ``cmd_vel``) first
+publishes a stop, as Nav2's deactivate does, unless another process of
+the same name is already active (the new process of a ``qnav swap``,
+whose commands the stop would cut); ``stopped``: the service has stopped,
+its last status, and its liveliness goes with the bus.  On the real-time
+clock each transition is published as it happens (so a supervisor waits
+for ``active``, not for a first status); in lockstep the conductor is the
+lifecycle manager and the node's statuses, on its ticks, say ``active``
+(nothing is published outside the ticks, so no run's traffic changes).
 """
 from __future__ import annotations
 
@@ -62,7 +77,8 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from schemas import keys
-from schemas.messages import MAX_PER_TICK, MAX_REASONS, Msg, ParamReply, ParamRequest, ServiceStatus, Tick, TickDone
+from schemas.messages import (MAX_PER_TICK, MAX_REASONS, MotionCommand, Msg, ParamReply, ParamRequest, ServiceStatus,
+                              Tick, TickDone)
 from services.core.robot import STEP_S
 from services.runtime import params as P
 from services.runtime import security
@@ -231,6 +247,11 @@ class Node:
         self._next_tick_rt = 0.0
         self._last_tick_rt = 0.0
         self._tick_every = 1 if service.period is None else max(1, round(service.period / dt))
+        # lifecycle: see the module's doc
+        self.lifecycle = "starting"
+        self._status_key = keys.key(self.robot, self.name, "status")
+        self._successor: int | None = None  # the pid of another process of this name that is active
+        self._stops = tuple(out for out in service.outputs if _topic_model(service.name, out) is MotionCommand)
 
     # ------------------------------------------------------------ lifecycle
     def open(self) -> None:
@@ -242,18 +263,73 @@ class Node:
             qkey = keys.query_key(self.robot, self.name, qname)
             self.bus.declare_queryable(qkey, lambda query, q=q, qkey=qkey: self._enqueue_call(
                 lambda: self.answer(q, query), query.done, qkey))
+        realtime = self.clock == "realtime"
+        if realtime:
+            self.bus.subscribe(self._status_key, self._on_peer_status)
         self.ctx.now = self._clock.start_time()
+        if realtime:
+            self._transition("starting")
         self.service.start(self.ctx)
         self.bus.declare_alive(keys.alive_key(self.robot, self.name))
+        self.lifecycle = "active"
+        if realtime:
+            self._transition("active")
 
     def close(self) -> None:
         if not self.finished:
             self.finished = True
+            realtime = self.clock == "realtime" and self.lifecycle == "active"
+            if realtime:
+                self._transition("draining")
+                self._send_stops()
             try:
                 self.service.stop(self.ctx)
             except Exception:
                 log.exception("%s: stop failed", self.name)
+            self.lifecycle = "stopped"
+            if realtime:
+                self._transition("stopped")
             self._rejlog.flush(force=True)
+
+    def _transition(self, state: str) -> None:
+        """Enter lifecycle ``state`` and say so at once (real time); a bus that fails here
+        (closing under a signal) never stops the node from closing."""
+        self.lifecycle = state
+        self._clock.stamp()
+        try:
+            self.publish_status()
+        except Exception as e:
+            log.warning("%s: could not publish its %s status: %s", self.name, state, e)
+        self._next_status = time.time() + self.options.status_period_s
+
+    def _send_stops(self) -> None:
+        """Deactivating: a motion owner publishes a stop (zero velocity) on each motion output,
+        unless a successor of the same name already commands (a swap)."""
+        if not self._stops:
+            return
+        if self._successor is not None:
+            log.info("%s: deactivating with pid %d active in its place: no stop sent", self.name, self._successor)
+            return
+        for out in self._stops:
+            try:
+                self.ctx.publish(out, MotionCommand, v=0.0, w=0.0)
+            except Exception as e:
+                log.warning("%s: could not send its stop on %s: %s", self.name, out, e)
+        log.info("%s: deactivating: stop sent on %s", self.name, ", ".join(self._stops))
+
+    def _on_peer_status(self, key: str, payload: bytes, attachment) -> None:
+        """A status of this node's own name (on a bus thread): another process active under it
+        is a successor (a swap's new process); one that drains or stops no longer is."""
+        try:
+            st = ServiceStatus.model_validate_json(payload)
+        except ValidationError:
+            return
+        if st.pid == os.getpid() or st.service != self.name:
+            return
+        if st.lifecycle == "active":
+            self._successor = st.pid
+        elif st.pid == self._successor:
+            self._successor = None
 
     def answer(self, q, query) -> None:
         """Answer one query with the service's reply, validated like a message."""
@@ -517,17 +593,27 @@ class Node:
         return min(self._next_tick_rt, self._next_status)
 
     # --------------------------------------------------------------- status
-    def status_fields(self, state: str = "running") -> dict[str, Any]:
+    def status_fields(self) -> dict[str, Any]:
         extra = {k: int(v) for k, v in self.service.status_extra().items()}
         with self._reject_lock:
             rejects, by_reason = self.rejects, dict(self.rejects_by_reason)
-        return dict(service=self.name, state=state, pid=os.getpid(), clock=self.clock, msgs_in=self.msgs_in,
-                    msgs_out=self.msgs_out, rejects=rejects, rejects_by_reason=by_reason,
-                    bids=extra.get("bids", 0), counters=extra, uptime_s=time.monotonic() - self._started_wall)
+        return dict(service=self.name, state=_STATE[self.lifecycle], lifecycle=self.lifecycle, pid=os.getpid(),
+                    clock=self.clock, msgs_in=self.msgs_in, msgs_out=self.msgs_out, rejects=rejects,
+                    rejects_by_reason=by_reason, bids=extra.get("bids", 0), counters=extra,
+                    uptime_s=time.monotonic() - self._started_wall)
 
-    def publish_status(self, state: str = "running") -> None:
+    def publish_status(self) -> None:
         self._rejlog.flush()
-        self.ctx.publish("status", ServiceStatus, **self.status_fields(state))
+        self.ctx.publish("status", ServiceStatus, **self.status_fields())
+
+
+# the status's older, coarser state for each lifecycle state
+_STATE = {"starting": "starting", "active": "running", "draining": "stopping", "stopped": "stopping"}
+
+
+def _topic_model(service: str, out: str):
+    t = keys.TOPICS.get(f"{service}/{out}") or keys.TOPICS.get(f"*/{out}")
+    return None if t is None else t.model
 
 
 # ------------------------------------------------------------------ clocks

@@ -324,7 +324,9 @@ def cmd_ls(a) -> int:
         rows = []
         for name, r in services.items():
             has = "state" in r
-            rows.append((name, "yes" if r["alive"] else "no", r.get("state", "-"), r.get("clock", "-"),
+            # the lifecycle state (starting, active, draining, stopped); an older sender's coarser state
+            rows.append((name, "yes" if r["alive"] else "no", r.get("lifecycle") or r.get("state", "-"),
+                         r.get("clock", "-"),
                          str(r.get("pid", "-")), str(r.get("msgs_in", "-")), str(r.get("msgs_out", "-")),
                          (f"{r['rejects']}" + (f" {r['rejects_by_reason']}" if r["rejects_by_reason"] else ""))
                          if has else "-", str(r.get("bids", "-")), f"{r['uptime_s']:.0f} s" if has else "-"))

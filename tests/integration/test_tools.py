@@ -73,14 +73,15 @@ def test_ls_shows_a_live_service_with_its_status(router):
             if row.get("rejects") == 1:
                 break
             time.sleep(0.3)
-        assert row["alive"] is True and row["state"] == "running" and row["clock"] == "realtime"
+        assert row["alive"] is True and row["state"] == "running" and row["lifecycle"] == "active"
+        assert row["clock"] == "realtime"
         assert row["rejects"] == 1 and row["rejects_by_reason"] == {"missing": 1}
         assert row["msgs_out"] > 0 and row["uptime_s"] > 0 and row["pid"] > 0 and "bids" in row
         text = _run("ls", "--connect", router, "--robot", "lsbot", "--wait", "3")
         assert text.returncode == 0
         assert "robot lsbot: 1 alive" in text.stdout
         line = next(ln for ln in text.stdout.splitlines() if "coordinator" in ln)
-        assert "yes" in line and "running" in line and "{'missing': 1}" in line
+        assert "yes" in line and "active" in line and "{'missing': 1}" in line
         # a robot with nothing alive
         none = _run("ls", "--connect", router, "--robot", "nobody", "--wait", "0.5")
         assert none.returncode == 1 and "no live services" in none.stderr

@@ -27,6 +27,10 @@ def _node(clock: str = "realtime", **opts):
     bus = LocalBus()
     node = Node(Sink(), bus, clock=clock, options=NodeParams(**opts) if opts else None)
     node.open()
+    # a real-time node says starting and active on its status as it opens, and the sink takes every topic, its
+    # own status too: the counts start after them
+    node.msgs_in = 0
+    node.service.got.clear()
     return bus, node
 
 

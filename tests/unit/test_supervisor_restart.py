@@ -138,3 +138,31 @@ def test_the_board_shows_state_rates_and_memory(tmp_path):
         assert "coordinator" in text and "failed" in text and "USS MB" in text
     finally:
         sup.stop_all()
+
+
+def test_the_board_shows_each_process_of_a_swap_in_its_own_lifecycle_state():
+    """Statuses are kept by service and pid: the new process of a swap and the old one, draining under
+    NAME~PID, each show their own state; a lifecycle state wins over the older coarse one."""
+    sup = Supervisor(spare=False)
+    sleep = [sys.executable, "-c", "import time; time.sleep(30)"]
+    try:
+        old = sup.start("pilot", sleep).proc.pid
+        board = Board(None, sup)
+
+        def status(pid, lifecycle, state):
+            return json.dumps(dict(stamp=time.time(), sender="pilot", service="pilot", state=state, lifecycle=lifecycle,
+                                   pid=pid, clock="realtime", msgs_in=1, msgs_out=1, rejects=0, uptime_s=1.0)).encode()
+
+        board.on_status("qnav/r1/pilot/status", status(old, "active", "running"))
+        assert {r["name"]: r["state"] for r in board.rows()} == {"pilot": "active"}
+        sup.children[f"pilot~{old}"] = sup.children.pop("pilot")  # parked by a swap
+        new = sup.start("pilot", sleep).proc.pid
+        assert {r["name"]: r["state"] for r in board.rows()} == {f"pilot~{old}": "active", "pilot": "starting"}
+        board.on_status("qnav/r1/pilot/status", status(new, "starting", "starting"))
+        board.on_status("qnav/r1/pilot/status", status(new, "active", "running"))
+        board.on_status("qnav/r1/pilot/status", status(old, "draining", "stopping"))
+        assert {r["name"]: r["state"] for r in board.rows()} == {f"pilot~{old}": "draining", "pilot": "active"}
+        board.on_status("qnav/r1/pilot/status", status(old, "stopped", "stopping"))
+        assert {r["name"]: r["state"] for r in board.rows()}[f"pilot~{old}"] == "stopped"
+    finally:
+        sup.stop_all()

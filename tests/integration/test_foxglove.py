@@ -1,10 +1,11 @@
 """qnav foxglove against a real router, read by an independent Foxglove
 WebSocket client (the websockets library speaking the protocol, google.protobuf
-decoding the camera from the schema the server advertises)."""
+decoding the camera and the egocentric map from the schemas the server advertises)."""
 from __future__ import annotations
 
 import base64
 import json
+import math
 import os
 import signal
 import struct
@@ -20,6 +21,23 @@ from tests.support.paths import ROOT
 from tests.support.samples import BAD_BID
 from tests.support.samples import cmd as _cmd
 from tests.support.samples import frame as _frame
+from tests.support.samples import fuzzy
+
+CORES = {1: (2.0, 0.0), 2: (2.0, 0.5), 3: (3.0, -0.4)}  # code: (distance core, heading core)
+
+
+def _map(robot: str, seq: int) -> list[tuple[str, bytes, None]]:
+    """The Map Manager's located landmarks 1-3 and a snapshot: region (1, 2, 3), edge 1-2 blocked."""
+    from schemas import keys
+    from schemas.messages import LandmarkSighting, MapSnapshot, Sightings
+
+    loc = Sightings(stamp=seq * 0.1, sender="map_manager", seq=seq, sightings=tuple(
+        LandmarkSighting(code=c, distance=fuzzy(d, 0.3), heading=fuzzy(h, 0.1), source="map")
+        for c, (d, h) in CORES.items()))
+    snap = MapSnapshot(stamp=seq * 0.1, sender="map_manager", seq=seq, regions=((1, 2, 3),), blocked=((1, 2),),
+                       located=(1, 2, 3))
+    return [(keys.key(robot, "map_manager", "locations"), loc.model_dump_json().encode(), None),
+            (keys.key(robot, "map_manager", "snapshot"), snap.model_dump_json().encode(), None)]
 
 
 @pytest.mark.timeout(90)
@@ -45,7 +63,7 @@ def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
         def publish() -> None:
             i = 0
             while not stop.is_set():
-                for k, p, a in (_frame("fxbot", i, w=16, h=12), _cmd("fxbot", i)):
+                for k, p, a in (_frame("fxbot", i, w=16, h=12), _cmd("fxbot", i), *_map("fxbot", i)):
                     bus.publish(k, p, a)
                 bus.publish("qnav/fxbot/pilot/bid", BAD_BID)  # invalid: never served
                 i += 1
@@ -59,7 +77,8 @@ def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
             subs: dict[int, str] = {}
             end = time.monotonic() + 30
             while time.monotonic() < end and not (len(got.get("qnav/fxbot/base/frame", [])) >= 3
-                                                   and len(got.get("qnav/fxbot/pilot/cmd_vel", [])) >= 3):
+                                                   and len(got.get("qnav/fxbot/pilot/cmd_vel", [])) >= 3
+                                                   and len(got.get("ego/map", [])) >= 6):
                 msg = ws.recv(timeout=10)
                 if isinstance(msg, str):
                     m = json.loads(msg)
@@ -85,6 +104,27 @@ def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
         assert (img.width, img.height, img.encoding, img.frame_id) == (16, 12, "mono8", "camera")
         seq = round((img.timestamp.seconds + img.timestamp.nanos / 1e9) / 0.1)
         assert img.data == _frame("fxbot", seq, w=16, h=12)[1]
+        # the egocentric map: Foxglove's scene update in frame ego (x forward, y left)
+        ego = chans["ego/map"]
+        assert (ego["encoding"], ego["schemaName"]) == ("protobuf", "foxglove.SceneUpdate")
+        pool = descriptor_pool.DescriptorPool()
+        for fd in descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(ego["schema"])).file:
+            pool.Add(fd)
+        scene = message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.SceneUpdate"))
+        ents = {e.id: e for data in got["ego/map"] for e in scene.FromString(data).entities}
+        assert {"map", "triangles", "blocked"} <= set(ents) and all(e.frame_id == "ego" for e in ents.values())
+        want = {str(c): (d * math.cos(h), d * math.sin(h)) for c, (d, h) in CORES.items()}
+        landmarks = ents["map"]
+        labels = {t.text: (t.pose.position.x, t.pose.position.y) for t in landmarks.texts}
+        assert sorted(labels) == sorted(want) and all(labels[c] == pytest.approx(want[c]) for c in want)
+        assert len(landmarks.spheres) == 3 and len(landmarks.lines) == 3  # a core and a fuzzy region each
+        for line, (d, h) in zip(landmarks.lines, CORES.values()):  # the region: the sector of the supports
+            r = [math.hypot(p.x, p.y) for p in line.points]
+            assert min(r) == pytest.approx(d - 0.3) and max(r) == pytest.approx(d + 0.3)
+        (tri,) = ents["triangles"].lines
+        assert [c for p in tri.points for c in (p.x, p.y)] == pytest.approx([*want["1"], *want["2"], *want["3"]])
+        (edge,) = ents["blocked"].lines
+        assert [c for p in edge.points for c in (p.x, p.y)] == pytest.approx([*want["1"], *want["2"]])
         cmd = chans["qnav/fxbot/pilot/cmd_vel"]
         assert (cmd["encoding"], cmd["schemaName"]) == ("json", "qnav.MotionCommand")
         assert json.loads(cmd["schema"])["title"] == "MotionCommand"

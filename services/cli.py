@@ -754,6 +754,10 @@ def _add_tool_parsers(sub) -> None:
     _add_bus_args(rec, None)
     rec.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     rec.add_argument("--no-frames", action="store_true", help="leave out camera frames")
+    rec.add_argument("--ros2", action="store_true",
+                     help="a ROS 2 bag (MCAP, ros2msg schemas, CDR) of the ROS 2 topics on --ros-connect's router")
+    rec.add_argument("--domain", type=_count, default=None, help="--ros2: only this ROS domain (default: every one)")
+    _add_ros_args(rec)
     rec.set_defaults(func=_tool("services.tools.recorder", "cmd_record"))
 
     rp = sub.add_parser("replay", help="publish a recorded MCAP file back onto the bus")
@@ -764,6 +768,9 @@ def _add_tool_parsers(sub) -> None:
     rp.add_argument("--settle", type=float, default=0.5,
                     help="seconds to wait after connecting, so that subscribers are known before the first message")
     rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--topics", help="a ROS 2 bag: only these topics (comma-separated; default: all)")
+    rp.add_argument("--domain", type=_count, default=None, help="a ROS 2 bag: the ROS domain to play it on (default 0)")
+    _add_ros_args(rp)  # a ROS 2 bag plays onto the ROS 2 router, as ros2 bag play does
     rp.set_defaults(func=_tool("services.tools.recorder", "cmd_replay"))
 
     rr = sub.add_parser("rerun", help="live traffic to the Rerun viewer or an .rrd file (map, camera, bids)")

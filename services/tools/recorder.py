@@ -240,6 +240,10 @@ def _keep(key: str, keyexpr: str) -> bool:
 
 
 def cmd_record(a) -> int:
+    if getattr(a, "ros2", False):  # a ROS 2 bag of the ROS 2 graph (services/tools/ros2bag.py)
+        from . import ros2bag
+
+        return ros2bag.cmd_record(a)
     stop = stop_event()
     q: queue.Queue = queue.Queue()
     bus = a.bus.open(f"qnav {a.cmd}")  # first: no empty file when no router answers
@@ -284,6 +288,10 @@ def cmd_replay(a) -> int:
     if not os.path.exists(a.file):
         print(f"qnav replay: {a.file}: no such file", file=sys.stderr)
         return 2
+    from . import ros2bag
+
+    if ros2bag.is_ros2_bag(a.file):  # onto the ROS 2 router, as ros2 bag play does
+        return ros2bag.cmd_replay(a)
     stop = stop_event()
     bus = a.bus.open(f"qnav {a.cmd}")
     n = 0

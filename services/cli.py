@@ -769,7 +769,7 @@ def _add_tool_parsers(sub) -> None:
                     help="seconds to wait after connecting, so that subscribers are known before the first message")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--topics", help="a ROS 2 bag: only these topics (comma-separated; default: all)")
-    rp.add_argument("--domain", type=_count, default=None, help="a ROS 2 bag: the ROS domain to play it on (default 0)")
+    rp.add_argument("--domain", type=_count, default=None, help="a ROS 2 bag: the ROS domain to play it on (default: the one it was recorded on, else 0)")
     _add_ros_args(rp)  # a ROS 2 bag plays onto the ROS 2 router, as ros2 bag play does
     rp.set_defaults(func=_tool("services.tools.recorder", "cmd_replay"))
 

@@ -191,8 +191,21 @@ def is_ros2_bag(path: str) -> bool:
     return summary is not None and any(s.encoding == "ros2msg" for s in summary.schemas.values())
 
 
+def recorded_domain(path: str) -> int:
+    """The ROS domain a bag was recorded on (its first channel's ``ros_domain``); 0 for a bag without one."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    for c in summary.channels.values() if summary is not None else ():
+        d = c.metadata.get("ros_domain", "")
+        if d.isdigit():
+            return int(d)
+    return 0
+
+
 def read_bag(path: str, topics: set[str] | None = None):
-    """``(log_time_ns, domain, topic, ros_type, cdr)`` of a ROS 2 bag's messages in log-time order."""
+    """``(log_time_ns, topic, ros_type, cdr)`` of a ROS 2 bag's messages in log-time order."""
     from mcap.reader import make_reader
 
     with open(path, "rb") as f:
@@ -201,8 +214,7 @@ def read_bag(path: str, topics: set[str] | None = None):
                 continue
             if topics and channel.topic not in topics:
                 continue
-            yield message.log_time, int(channel.metadata.get("ros_domain", -1)), channel.topic, schema.name, \
-                message.data
+            yield message.log_time, channel.topic, schema.name, message.data
 
 
 def cmd_replay(a) -> int:
@@ -212,8 +224,9 @@ def cmd_replay(a) -> int:
 
     topics = {t if t.startswith("/") else "/" + t for t in a.topics.split(",") if t} if a.topics else None
     where = ", ".join(a.ros_connect or [DEFAULT_ROS_CONNECT])
+    domain = a.domain if a.domain is not None else recorded_domain(a.file)
     try:
-        node = RosNode("qnav_replay", domain=a.domain if a.domain is not None else 0,
+        node = RosNode("qnav_replay", domain=domain,
                        connect=a.ros_connect or (DEFAULT_ROS_CONNECT,), mode=a.ros_mode)
     except Exception as e:
         print(f"qnav replay: cannot open the ROS 2 session ({where}): {str(e).split(' at ')[0]}", file=sys.stderr)
@@ -226,7 +239,7 @@ def cmd_replay(a) -> int:
         if a.settle > 0:
             stop.wait(a.settle)
         t0_log = None
-        for log_ns, _domain, topic, ros_type, data in read_bag(a.file, topics):
+        for log_ns, topic, ros_type, data in read_bag(a.file, topics):
             if stop.is_set():
                 break
             if t0_log is None:

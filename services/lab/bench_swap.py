@@ -6,8 +6,8 @@ For each setting the Target Tracker is swapped ``n`` times while the robot
 drives.  Figures, seconds (medians, with the largest):
 
 * ``request_to_serving``: from the swap query leaving the asker to its
-  answer, which comes once the new process has published its first status
-  (subscribed, alive, serving);
+  answer, which comes once the new process has said it is ``active``
+  (subscribed, started, alive, serving; then the old one drains);
 * ``cli_wall``: one whole ``qnav swap target_tracker`` command, its own
   interpreter's start included (with the spare only);
 * ``load_average_1min``: the machine's load when it ended (the figures

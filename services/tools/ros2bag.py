@@ -1,7 +1,8 @@
 """ROS 2 bags: ``qnav record --ros2 FILE.mcap`` and ``qnav replay`` of one.
 
 A ROS 2 bag as ``ros2 bag record -s mcap`` writes it (rosbag2's MCAP
-storage, Jazzy), so that ``ros2 bag``, rosbags and Foxglove read it:
+storage, Jazzy), the layout ``ros2 bag``, rosbags and Foxglove read (rosbags and
+mcap-ros2-support read it in tests/unit/test_ros2bag.py):
 
 - MCAP profile ``ros2``; one channel per topic and type, its topic the
   fully qualified ROS name (``/odom``), message encoding ``cdr``, and a

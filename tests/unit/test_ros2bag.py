@@ -49,6 +49,15 @@ def test_a_bag_is_what_rosbags_reads_and_unknown_definitions_are_left_out(tmp_pa
     im = got[-1][2]
     assert (im.width, im.height, im.encoding, bytes(im.data)) == (4, 3, "mono8", bytes(range(12)))
     assert B.is_ros2_bag(str(path)) and B.recorded_domain(str(path)) == 0
+    # mcap-ros2-support, the MCAP project's own ros2msg parser and CDR reader (Foxglove's format), reads it too
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        dec = [(c.topic, d) for _, c, _, d in make_reader(f, decoder_factories=[DecoderFactory()])
+               .iter_decoded_messages()]
+    assert [d.data for t, d in dec if t == "/bumper/left"] == [False, True, False]
+    assert dec[-1][1].encoding == "mono8" and bytes(dec[-1][1].data) == bytes(range(12))
     assert [m[1:3] for m in B.read_bag(str(path), {"/camera/image_raw"})] == [("/camera/image_raw",
                                                                               "sensor_msgs/msg/Image")]
 

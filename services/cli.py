@@ -757,6 +757,8 @@ def _add_tool_parsers(sub) -> None:
     rec.add_argument("--ros2", action="store_true",
                      help="a ROS 2 bag (MCAP, ros2msg schemas, CDR) of the ROS 2 topics on --ros-connect's router")
     rec.add_argument("--domain", type=_count, default=None, help="--ros2: only this ROS domain (default: every one)")
+    rec.add_argument("--preset", help="--ros2: only the topics of this robot preset (a file or a shipped name), "
+                                      "on its domain")
     _add_ros_args(rec)
     rec.set_defaults(func=_tool("services.tools.recorder", "cmd_record"))
 
@@ -769,6 +771,8 @@ def _add_tool_parsers(sub) -> None:
                     help="seconds to wait after connecting, so that subscribers are known before the first message")
     rp.add_argument("--quiet", action="store_true")
     rp.add_argument("--topics", help="a ROS 2 bag: only these topics (comma-separated; default: all)")
+    rp.add_argument("--preset", help="a ROS 2 bag: only the sensors of this robot preset (odometry, camera, camera "
+                                     "info, joint states, bumpers), on its domain")
     rp.add_argument("--domain", type=_count, default=None, help="a ROS 2 bag: the ROS domain to play it on (default: the one it was recorded on, else 0)")
     _add_ros_args(rp)  # a ROS 2 bag plays onto the ROS 2 router, as ros2 bag play does
     rp.set_defaults(func=_tool("services.tools.recorder", "cmd_replay"))

@@ -68,8 +68,10 @@ def msgdef(ros_type: str) -> str | None:
 class Ros2BagWriter:
     """Writes rmw_zenoh samples ``(recv_ns, key, payload, attachment)`` as a ROS 2 bag (MCAP)."""
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, topics: set[str] | None = None) -> None:
         from mcap.writer import CompressionType, Writer
+
+        self.topics = topics  # fully qualified names to record; None: every topic
 
         self._f = open(path, "wb")
         self.w = Writer(self._f, compression=CompressionType.ZSTD)
@@ -85,6 +87,8 @@ class Ros2BagWriter:
         if parsed is None:
             return False
         domain, topic, ros_type, thash = parsed
+        if self.topics is not None and topic not in self.topics:
+            return False
         ck = (domain, topic, ros_type)
         cid = self._channels.get(ck)
         if cid is None:
@@ -117,6 +121,40 @@ class Ros2BagWriter:
             self._f.close()
 
 
+SENSOR_ROLES = ("odom", "camera", "camera_info", "joint_states", "bumpers")
+
+
+def preset_topics(name_or_path: str, sensors_only: bool = False) -> tuple[int, set[str]]:
+    """A robot preset's ROS domain and fully qualified topics (only the robot's sensors: its odometry,
+    camera, camera info, joint states and bumpers); raises PresetError with a one-line reason."""
+    from services.ros2_bridge.runtime import get_preset
+
+    p = get_preset(name_or_path)
+    roles = p.topics()
+    keep = {r: t for r, t in roles.items() if not sensors_only or r in SENSOR_ROLES or r.startswith("bumper:")}
+    return p.domain_id, {p.fq(t) for t in keep.values()}
+
+
+def _selection(a, sensors_only: bool, cmd: str) -> tuple[int | None, set[str] | None] | None:
+    """The domain and topics ``--preset``, ``--domain`` and ``--topics`` select; None after a one-line error."""
+    from services.runtime.rmw_zenoh import PresetError
+
+    domain, topics = a.domain, None
+    if getattr(a, "topics", None):
+        topics = {t if t.startswith("/") else "/" + t for t in a.topics.split(",") if t}
+    if a.preset:
+        try:
+            pdom, ptopics = preset_topics(a.preset, sensors_only)
+        except PresetError as e:
+            print(f"qnav {cmd}: {e}", file=sys.stderr)
+            return None
+        if domain is not None and domain != pdom:
+            print(f"qnav {cmd}: --domain {domain} is not the preset's ROS domain ({pdom})", file=sys.stderr)
+            return None
+        domain, topics = pdom, (topics & ptopics if topics else ptopics)
+    return domain, topics
+
+
 def _ros_session(a):
     import zenoh
 
@@ -132,6 +170,10 @@ def _ros_session(a):
 
 def cmd_record(a) -> int:
     """``qnav record --ros2 FILE.mcap``: rmw_zenoh's data keys on the ROS 2 router to a ROS 2 bag."""
+    sel = _selection(a, False, "record")
+    if sel is None:
+        return 2
+    domain, topics = sel
     where = ", ".join(a.ros_connect or [DEFAULT_ROS_CONNECT])
     try:
         ses = _ros_session(a)
@@ -139,7 +181,7 @@ def cmd_record(a) -> int:
         print(f"qnav record: cannot open the ROS 2 session ({where}): {str(e).split(' at ')[0]}", file=sys.stderr)
         return 2
     try:
-        bag = Ros2BagWriter(a.file)
+        bag = Ros2BagWriter(a.file, topics)
     except OSError as e:
         ses.close()
         print(f"qnav record: {a.file}: {e.strerror}", file=sys.stderr)
@@ -156,11 +198,11 @@ def cmd_record(a) -> int:
         except queue.Full:
             dropped[0] += 1
 
-    sel = f"{a.domain}/**" if a.domain is not None else "**"
+    what = (f"{len(topics)} topics of the preset" if topics is not None else "ROS 2 topics") + \
+        (f" (domain {domain})" if domain is not None else " (every domain)")
     try:
-        ses.declare_subscriber(sel, on_sample)
-        print(f"qnav record: ROS 2 topics ({'domain %d' % a.domain if a.domain is not None else 'every domain'}) "
-              f"on {where} to {a.file}; Ctrl-C stops", file=sys.stderr, flush=True)
+        ses.declare_subscriber(f"{domain}/**" if domain is not None else "**", on_sample)
+        print(f"qnav record: {what} on {where} to {a.file}; Ctrl-C stops", file=sys.stderr, flush=True)
         for item in until_stopped(q, stop, a.duration):
             bag.add(*item)
     finally:
@@ -223,9 +265,12 @@ def cmd_replay(a) -> int:
     from services.core import ros2_messages as M
     from services.runtime.rmw_zenoh import RosNode
 
-    topics = {t if t.startswith("/") else "/" + t for t in a.topics.split(",") if t} if a.topics else None
+    sel = _selection(a, True, "replay")  # a preset: its robot's sensors, on its domain
+    if sel is None:
+        return 2
+    domain, topics = sel
     where = ", ".join(a.ros_connect or [DEFAULT_ROS_CONNECT])
-    domain = a.domain if a.domain is not None else recorded_domain(a.file)
+    domain = domain if domain is not None else recorded_domain(a.file)
     try:
         node = RosNode("qnav_replay", domain=domain,
                        connect=a.ros_connect or (DEFAULT_ROS_CONNECT,), mode=a.ros_mode)

@@ -92,11 +92,11 @@ def test_record_a_ros2_bag_and_replay_it_into_vision_and_the_map_manager(tmp_pat
                                      "--ros-connect", ros_ep))
         for svc in ("vision", "visual_memory", "map_manager", "base"):
             alive.wait_up(svc, timeout=60)
-        play = subprocess.run(qnav_cmd("replay", bag, "--ros-connect", ros_ep, "--topics",
-                                       "/odom,/camera/image_raw,/joint_states,/bumper/front_left"),
+        # the preset's sensors: odometry, camera and its info, joint states, the five bumpers
+        play = subprocess.run(qnav_cmd("replay", bag, "--ros-connect", ros_ep, "--preset", "generic_pan_tilt"),
                               cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert play.returncode == 0, play.stderr[-2000:]
-        assert "ROS 2 messages on 4 topics" in play.stderr
+        assert "ROS 2 messages on 9 topics" in play.stderr
         wait_until(lambda: any(x.sightings for x in seen), 30, "Vision's sightings of the replayed camera")
         wait_until(lambda: any(x.sightings for x in located), 30, "the Map Manager's located landmarks")
     finally:

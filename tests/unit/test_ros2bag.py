@@ -78,3 +78,15 @@ def test_qnavs_own_recordings_are_not_ros2_bags(tmp_path):
 def test_every_type_the_bridge_speaks_has_a_ros2msg_schema(typ):
     text = B.msgdef(typ)
     assert text and "MSG: " not in text.split("=" * 80)[0]
+
+
+def test_a_presets_topics_and_the_writers_filter(tmp_path):
+    dom, sensors = B.preset_topics("turtlebot4", sensors_only=True)
+    assert dom == 0 and sensors == {"/odom", "/oakd/rgb/preview/image_raw", "/oakd/rgb/preview/camera_info",
+                                    "/hazard_detection"}
+    assert {"/cmd_vel", "/clock"} <= B.preset_topics("turtlebot4")[1]
+    w = B.Ros2BagWriter(str(tmp_path / "f.mcap"), topics={"/odom"})
+    bool_msg = M.encode(M.bool_msg(True), "std_msgs/msg/Bool")
+    assert not w.add(1, R.topic_key(0, "/bumper", "std_msgs/msg/Bool"), bool_msg, None)
+    w.close()
+    assert w.count == 0 and not w.left_out  # filtered out is not left out

@@ -18,14 +18,16 @@ mcap-ros2-support read it in tests/unit/test_ros2bag.py):
 
 What is recorded: every rmw_zenoh data key (``<domain>/<topic>/<DDS
 type>/<type hash>``, rmw_zenoh_cpp 0.2.5) on the connected ROS 2 router,
-or those of one domain (``--domain``).  A sample of a type whose definition
+or those of one domain (``--domain``), or a robot preset's topics on its domain
+(``--preset``).  A sample of a type whose definition
 qnav does not hold, or of another version of it (another type hash), cannot
 be given a true schema: it is left out, counted and named in the summary.
 
 ``qnav replay FILE.mcap`` of a ROS 2 bag plays it onto a ROS 2 router as
 ``ros2 bag play`` does: a node ``qnav_replay`` that declares a publisher per
 topic (rmw_zenoh's liveliness tokens) and publishes each message with its
-attachment at the recorded pace.  With ``qnav bridge`` on that router, qnav
+attachment at the recorded pace (``--preset``: only the preset's sensors,
+``--topics``: by name).  With ``qnav bridge`` on that router, qnav
 takes the robot's odometry, bumpers and camera through the bridge's
 conversions, as it would from the robot itself.
 """

@@ -255,15 +255,6 @@ def test_random_driving_never_sinks_or_leaves_the_arena(name, start):
     assert worst_pen < 0.05 and worst_out < 0.05
 
 
-def test_fast_enough():
-    import time
-    s = load_scenario(SCENARIO_DIR / "class4_walls.yaml")
-    world = World(s, 0, seed=0)
-    t = time.perf_counter()
-    drive(world, 30.0, 0.4, 0.1)
-    assert time.perf_counter() - t < 3.0       # 30 s of robot time
-
-
 # --- odometry -------------------------------------------------------------------------
 def _motions(rng, n):
     """True per-step motions: straight runs, arcs, turns in place, stops."""

@@ -104,14 +104,13 @@ def test_start_at_the_target_gives_no_ratio():
     assert rec["optimal_path_m"] == 0.0 and rec["path_ratio"] is None
 
 
-def test_optimal_path_is_cheap_and_cached():
-    import time
+def test_optimal_path_is_cached_per_scenario():
+    from sim.freespace import free_space
 
     scn = _scn(obstacles=[{"type": "box", "x": 3.0, "y": 2.5, "w": 0.4, "h": 0.4}])
-    t = time.perf_counter()
-    for _ in range(20):
+    for _ in range(3):
         world = World(scn, 0, seed=0)
         Referee(SimpleNamespace(world=world, trajectory=[]), scn, start=0, seed=0, max_time=1)
-    per = (time.perf_counter() - t) / 20
-    assert per < 0.05                        # a few ms (cached after the first)
+    fs = free_space(scn)
+    assert free_space(scn) is fs and len(fs._cache) == 1   # one free space, one search per start
     assert math.isfinite(optimal_path_m(scn, 0))

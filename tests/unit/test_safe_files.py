@@ -15,6 +15,10 @@ from tests.support.paths import SCENARIO_DIR
 
 BASE = open(os.path.join(SCENARIO_DIR, "class3_landmarks.yaml")).read()
 
+# a hang guard, not a performance figure: refusing or loading any of these takes well under
+# a second here, while expanding one would take minutes (the figures: README, "Bad input")
+HANG_S = 10.0
+
 
 def _bomb() -> str:
     """A billion laughs: nine levels of nine aliases, about 330 bytes, 9**9 values once expanded."""
@@ -57,7 +61,7 @@ def test_a_hostile_scenario_file_is_refused_within_a_second(tmp_path, case):
     t0 = time.monotonic()
     with pytest.raises(ScenarioError) as ei:
         load_scenario(p)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < HANG_S
     msg = str(ei.value)
     assert msg.startswith(f"{p}:{line}:" if line else p), msg
     assert words in msg
@@ -75,7 +79,7 @@ def test_a_50_mb_file_is_refused_before_it_is_read(tmp_path, padding):
     t0 = time.monotonic()
     with pytest.raises(ScenarioError, match=r"MiB, more than the limit of 1\.0 MiB"):
         load_scenario(p)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < HANG_S
 
 
 def test_a_sparse_file_too_big_is_refused_by_its_size(tmp_path):
@@ -98,7 +102,7 @@ def test_what_is_not_a_regular_file_is_refused_without_reading(tmp_path, what):
     t0 = time.monotonic()
     with pytest.raises(ScenarioError) as ei:
         load_scenario(p)
-    assert time.monotonic() - t0 < 1.0 and str(ei.value).startswith(p)
+    assert time.monotonic() - t0 < HANG_S and str(ei.value).startswith(p)
 
 
 def test_the_shipped_scenarios_still_load_with_the_same_lines_and_values():
@@ -118,7 +122,7 @@ def test_a_valid_file_at_every_scenario_limit_loads_fast(tmp_path):
     t0 = time.monotonic()
     scn = load_scenario(p)
     assert (len(scn.landmarks), len(scn.obstacles), len(scn.starts)) == (30, 200, 50)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < HANG_S
 
 
 # ------------------------------------------------------------ parameter files
@@ -133,7 +137,7 @@ def test_a_hostile_parameters_file_is_one_line(tmp_path, text, words):
     t0 = time.monotonic()
     with pytest.raises(ParamError) as ei:
         load_params_file(p)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < HANG_S
     assert str(ei.value).startswith(p) and words in str(ei.value) and "\n" not in str(ei.value)
 
 

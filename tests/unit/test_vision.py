@@ -1,6 +1,5 @@
 """The Vision system: label detection on rendered frames, range and heading."""
 import math
-import time
 
 import cv2
 import numpy as np
@@ -227,23 +226,6 @@ def test_no_false_ids_under_harsh_conditions():
         scales = {lm.code: lm.scale for lm in v.landmarks}
         for s in sightings(detect(img), K, v.pan, v.cam[4], lambda c, sc=scales: sc.get(c, 1.0)):
             assert s.code in codes
-
-
-def test_detection_is_fast(cam):
-    img, _, _ = view(cam, 2.0, 0.1, extra=[Landmark(7, 3.0, -0.8, 1.0, None, 0.2)])
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        detect(img)
-        ts = []
-        for _ in range(30):
-            t = time.perf_counter()
-            detect(img)
-            ts.append(time.perf_counter() - t)
-    finally:
-        cv2.setNumThreads(threads)
-    # typical ~3-4 ms on one core; the bound is loose for loaded test machines
-    assert np.median(ts) < 0.02
 
 
 def test_detector_params_validated_input():

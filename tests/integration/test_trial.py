@@ -145,8 +145,8 @@ def test_a_lockstep_run_fails_instead_of_hanging_when_a_participant_dies(tmp_pat
         finally:
             bus.close()
 
-    def start(self, name, cmd):
-        child = real_start(self, name, cmd)
+    def start(self, name, cmd, **kw):
+        child = real_start(self, name, cmd, **kw)
         if name == "risk_manager":
             endpoint = cmd[cmd.index("--connect") + 1]
             threading.Thread(target=kill_when_under_way, args=(child, endpoint), daemon=True).start()

@@ -334,7 +334,7 @@ class MapRequest(Msg):
                                  "failed to make progress; the edge of its region that way is not used")
     skip: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS,
                                    description="for a diverting target: landmarks not to propose when the target is "
-                                   "in no region (reached lately without locating the target, or given up on)")
+                                   "in no region (reached lately without locating the target there)")
 
 
 class DivertingTarget(BaseModel):

@@ -285,7 +285,7 @@ class MapCore:
         only (paper 5.4: "in case the current diverting target cannot be
         reached ... ask for a new diverting target").  ``skip``: landmarks
         not to propose when the target is in no region (the robot looked from
-        there already, or gave up on them)."""
+        there already)."""
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
             e = exit_edge(self.tri, toward, self.pos)

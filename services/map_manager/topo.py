@@ -191,7 +191,7 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     ``positions``: egocentric crisp positions of located landmarks (default
     the triangulation's); ``visible``: landmarks in the current sightings;
     ``skip``: landmarks not to propose when the target is in no region (the
-    robot looked from there already, or gave up on them)."""
+    robot looked from there already)."""
     pos = tri.pos if positions is None else positions
     blocked = [frozenset(e) for e in blocked]
     g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)

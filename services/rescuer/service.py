@@ -18,8 +18,7 @@
   diverting target.
 * When a diverting target is reached, it announces the original target again.
 * Beyond the paper: a request says which landmarks not to send the robot to
-  (``MapRequest.skip``: reached lately without finding the target there, or
-  given up on), so a target hidden behind a landmark does not bring the
+  (``MapRequest.skip``: reached lately without finding the target there), so a target hidden behind a landmark does not bring the
   robot back to it forever; and a direction answered while the robot
   already follows one about that way (``same_direction_deg``) continues it
   rather than counting as a new diverting target.
@@ -169,11 +168,11 @@ class Rescuer(Service):
 
     def skip_landmarks(self, now: float) -> tuple[int, ...]:
         """Landmarks the Map Manager should not send the robot to: reached
-        lately (looked from), or given up on, within ``failed_memory_s``."""
+        lately (looked from), within ``failed_memory_s``.  (Skipping the ones
+        given up on too cost class4_walls_b start 0 its arrival: a target
+        given up on is still turned away from, 5.4, when it comes back.)"""
         self.visited = {c: t for c, t in self.visited.items() if now - t <= self.p.failed_memory_s}
-        failed = {t.code for t, when in self.failed.items()
-                  if isinstance(t, LandmarkTarget) and now - when <= self.p.failed_memory_s}
-        return tuple(sorted((set(self.visited) | failed) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
+        return tuple(sorted(set(self.visited) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
 
     def ask(self, ctx: Context, failed: bool = True, continuing: bool = False) -> None:
         """Ask for a diverting target; ``failed``: the current one did not work;

@@ -412,12 +412,15 @@ def cmd_experiment(a) -> int:
         raise QnavError("qnav experiment: --trials must be at least 1")
     if a.plots:
         _need_extra("qnav experiment", "matplotlib", "lab", "for its plots (or --plots 0)")
+    if a.cluster:
+        _need_extra("qnav experiment", "distributed", "lab", "for --cluster")
     _check_out(a.out)
     params = file_and_env_params(a.params)
     try:
         summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
                                  out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
-                                 plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet)
+                                 plots=a.plots, params=params, trial_timeout=a.trial_timeout, quiet=a.quiet,
+                                 cluster=a.cluster)
     except KeyboardInterrupt:
         return _interrupted(os.path.join(a.out, "trials.jsonl"), len(read_records(os.path.join(a.out, "trials.jsonl"))),
                             "trials", "finishes the experiment")
@@ -452,12 +455,15 @@ def cmd_tune(a) -> int:
     from services.lab.tune import read_jsonl, run_tune
 
     _need_extra("qnav tune", "cma", "lab")
+    if a.cluster:
+        _need_extra("qnav tune", "distributed", "lab", "for --cluster")
     _check_out(a.out)
     try:
         r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
                      workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
                      sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
-                     overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials)
+                     overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials,
+                     cluster=a.cluster)
     except KeyboardInterrupt:
         return _interrupted(os.path.join(a.out, "evals.jsonl"), len(read_jsonl(os.path.join(a.out, "evals.jsonl"))),
                             "evaluations", "continues the search")
@@ -472,6 +478,16 @@ def cmd_tune(a) -> int:
                           f"{e[phase]['median_sim_time_s']} s  score {e[phase]['score']:.4f}")
         print(f"wrote {os.path.join(a.out, 'best.yaml')}, report.md, report.json, evals.jsonl")
     return 0
+
+
+def cmd_cluster(a) -> int:
+    _need_extra(f"qnav cluster {a.sub}", "distributed", "lab")
+    from services.lab import cluster
+
+    if a.sub == "scheduler":
+        return cluster.run_scheduler(host=a.host, port=a.port, http_port=a.http_port)
+    return cluster.run_worker(a.scheduler, nworkers=a.nworkers, host=a.host, name=a.name,
+                              death_timeout=a.death_timeout, memory_limit=a.memory_limit)
 
 
 def _cmd(module: str, name: str):
@@ -654,6 +670,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.add_argument("--json", action="store_true", help="print the summary as JSON on the last line")
+    e.add_argument("--cluster", metavar="tcp://HOST:8786",
+                   help="run the trials on this Dask scheduler's workers (qnav cluster scheduler/worker; the "
+                        "same records as a local run); --workers is then unused")
     e.set_defaults(func=cmd_experiment)
 
     t = sub.add_parser("tune", help="CMA-ES search over the agents' bidding parameters; writes best.yaml")
@@ -682,7 +701,31 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true", help="discard the search in --out")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
+    t.add_argument("--cluster", metavar="tcp://HOST:8786",
+                   help="run the trials on this Dask scheduler's workers (qnav cluster scheduler/worker; the "
+                        "same records as a local run); --workers is then unused")
     t.set_defaults(func=cmd_tune)
+
+    cl = sub.add_parser("cluster", help="a Dask cluster for qnav experiment/tune --cluster: a scheduler, workers")
+    cls = cl.add_subparsers(dest="sub", required=True)
+    cs = cls.add_parser("scheduler", help="the scheduler (prints its address; until Ctrl-C or SIGTERM)")
+    cs.add_argument("--host", default=None, help="the address to listen on (default: every interface)")
+    cs.add_argument("--port", type=_count, default=8786, help="the port (default 8786; 0: any free one)")
+    cs.add_argument("--http-port", type=_count, default=8787,
+                    help="its HTTP server's port: /health, /metrics (default 8787; 0: any free one)")
+    cs.set_defaults(func=cmd_cluster)
+    cw = cls.add_parser("worker", help="worker processes of a scheduler, one trial at a time each (until Ctrl-C, "
+                                       "SIGTERM or the scheduler is gone --death-timeout seconds)")
+    cw.add_argument("scheduler", metavar="tcp://HOST:8786", help="the scheduler's address")
+    cw.add_argument("--nworkers", type=_positive_int, default=None, help="worker processes (default: every core)")
+    cw.add_argument("--host", default=None,
+                    help="the address the scheduler reaches these workers on (default: the interface towards it)")
+    cw.add_argument("--name", default=None, help="a name for these workers (NAME-0, NAME-1, ...)")
+    cw.add_argument("--death-timeout", type=_seconds, default=60.0,
+                    help="leave when the scheduler cannot be reached this long (default 60 s)")
+    cw.add_argument("--memory-limit", default="auto",
+                    help="per worker process, e.g. 4GiB (default auto: the memory over --nworkers)")
+    cw.set_defaults(func=cmd_cluster)
 
     sc = sub.add_parser("schemas", help="wire contract tools")
     scs = sc.add_subparsers(dest="sub", required=True)

@@ -28,11 +28,13 @@ import os
 import random
 import statistics
 import sys
+import threading
 import time
 import traceback
 from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Iterable, TextIO
 
 from services.runtime.errors import QnavError
@@ -80,6 +82,8 @@ class Job:
     start: int
     trial: int
     seed: int
+    # the scenario file's text, which the trial runs: a cluster's worker needs no copy of the file
+    text: str | None = field(default=None, repr=False, compare=False)
 
     @property
     def key(self) -> tuple[str, int, int]:
@@ -89,18 +93,23 @@ class Job:
 def plan(paths: Iterable[str], trials: int, seed: int) -> list[Job]:
     """Every trial of an experiment: ``trials`` from every start of every
     scenario, interleaved so that an early stop has some of each."""
-    from sim.scenario import load_scenario
+    from services.runtime import files
+    from sim.scenario import ScenarioError, parse_scenario
 
     per: list[list[Job]] = []
     names: set[str] = set()
     for path in paths:
-        sc = load_scenario(path)
+        try:  # load_scenario's way, keeping the text for the jobs
+            text = files.read_text(path)
+        except files.FileProblem as e:
+            raise ScenarioError(str(Path(path)), [("", e.reason, e.line)]) from None
+        sc = parse_scenario(text, source=str(Path(path)))
         if sc.name in names:
             raise ValueError(f"{path}: scenario name {sc.name!r} appears twice in this experiment")
         names.add(sc.name)
         for s in range(len(sc.starts)):
-            per.append([Job(os.path.abspath(path), sc.name, sc.scenario_class, s, i, trial_seed(seed, sc.name, s, i))
-                        for i in range(trials)])
+            per.append([Job(os.path.abspath(path), sc.name, sc.scenario_class, s, i, trial_seed(seed, sc.name, s, i),
+                            text) for i in range(trials)])
     out: list[Job] = []
     for i in range(trials):
         out.extend(jobs[i] for jobs in per)
@@ -150,11 +159,13 @@ def run_job(job: Job, mode: str, max_time: float, params: dict | None, timeout: 
     import logging
 
     from services.launch.trial import run_trial
+    from sim.scenario import parse_scenario
 
     logging.getLogger().setLevel(logging.ERROR)
     t0 = time.monotonic()
     try:
-        rec = run_trial(job.path, start=job.start, seed=job.seed, mode=mode, max_time=max_time, params=params,
+        scenario = job.path if job.text is None else parse_scenario(job.text, source=job.path)
+        rec = run_trial(scenario, start=job.start, seed=job.seed, mode=mode, max_time=max_time, params=params,
                         timeout=timeout)
     except Exception as e:  # the experiment goes on; the record says what happened
         tb = traceback.format_exc(limit=3)
@@ -189,10 +200,13 @@ def _worker_init(stop=None) -> None:
 
 
 def _worker(args: tuple) -> dict:
+    """A trial in a worker: a local pool's process (after :func:`_worker_init`) or a cluster's (a thread of a
+    Dask worker: signals are not its to set, and it has no parent to watch)."""
     try:
         return run_job(*args)
     finally:
-        _worker_signals()  # the Host may have replaced them
+        if threading.current_thread() is threading.main_thread():
+            _worker_signals()  # the Host may have replaced them
         if (_STOP is not None and _STOP.is_set()) or (_PARENT is not None and os.getppid() != _PARENT):
             os._exit(1)
 
@@ -246,11 +260,21 @@ class Progress:
 
 
 # ------------------------------------------------------------------ running
+def lost_record(args: tuple, exc: BaseException) -> dict:
+    """The record of a trial whose cluster workers all died under it (``args``: :func:`run_job`'s)."""
+    job, mode = args[0], args[1]
+    rec = _error_record(job, mode, 0.0, f"{type(exc).__name__}: every worker that ran this trial died "
+                                        f"({exc})")
+    rec["trial"] = job.trial
+    return rec
+
+
 def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers: int | None = None,
                max_time: float = 120.0, params: dict | None = None, timeout: float | None = None,
-               progress: Progress | None = None) -> list[dict]:
-    """Run ``jobs`` in ``workers`` spawned processes, appending each record
-    to ``out_path`` as it finishes; returns the new records."""
+               progress: Progress | None = None, cluster=None) -> list[dict]:
+    """Run ``jobs`` in ``workers`` spawned processes, or on the Dask
+    scheduler at ``cluster`` (an address or a :class:`~services.lab.cluster.ClusterPool`), appending each
+    record to ``out_path`` as it finishes; returns the new records."""
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs) or 1))
     new: list[dict] = []
     if not jobs:
@@ -258,8 +282,10 @@ def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers:
     args = [(j, mode, max_time, params, timeout) for j in jobs]
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
-    with open(out_path, "a") as f, _pool(ctx, workers, stop) as pool:
-        for rec in pool.imap_unordered(_worker, args):
+    with open(out_path, "a") as f, _pool(ctx, workers, stop, cluster) as pool:
+        results = (pool.imap_unordered(_worker, args, lost=lost_record) if cluster
+                   else pool.imap_unordered(_worker, args))
+        for rec in results:
             f.write(json.dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
@@ -270,13 +296,22 @@ def run_trials(jobs: list[Job], out_path: str, *, mode: str = "inproc", workers:
 
 
 @contextmanager
-def _pool(ctx, workers: int, stop):
+def _pool(ctx, workers: int, stop, cluster=None):
     """A pool of spawned workers that, when the work is done, is closed and
     joined (the workers leave by themselves); only on an error or Ctrl-C is it
     terminated, after ``stop`` tells Zenoh trials to stop their processes.
     (``with Pool()`` terminates on every exit: a worker signalled while it
-    was leaving could hang the experiment at its very end.)"""
-    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(stop,))
+    was leaving could hang the experiment at its very end.)  With
+    ``cluster``, the Dask scheduler there instead (terminate: its futures
+    cancelled)."""
+    if isinstance(cluster, str):
+        from services.lab.cluster import ClusterPool
+
+        pool = ClusterPool(cluster, what="qnav experiment")
+    elif cluster is not None:  # a ClusterPool already connected
+        pool = cluster
+    else:
+        pool = ctx.Pool(workers, initializer=_worker_init, initargs=(stop,))
     try:
         yield pool
     except BaseException:
@@ -580,9 +615,29 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
                    mode: str = "inproc", out: str = "experiment", max_time: float = 120.0,
                    resume: bool = False, overwrite: bool = False, plots: int = 4, params: dict | None = None,
                    trial_timeout: float | None = None, progress_stream: TextIO | None = None,
-                   quiet: bool = False) -> dict:
-    """Run (or finish) an experiment and write its files; returns the summary."""
+                   quiet: bool = False, cluster: str | None = None) -> dict:
+    """Run (or finish) an experiment and write its files; returns the summary.
+    ``cluster``: the trials run on that Dask scheduler's workers (the plots here)."""
     jobs = plan(paths, trials, seed)
+    pool = None
+    if cluster:  # connected before any file changes: a wrong address costs nothing
+        from services.lab.cluster import ClusterPool
+
+        pool = ClusterPool(cluster, what="qnav experiment")
+    try:
+        return _run_experiment(jobs, paths, pool, trials=trials, workers=workers, seed=seed, mode=mode, out=out,
+                               max_time=max_time, resume=resume, overwrite=overwrite, plots=plots, params=params,
+                               trial_timeout=trial_timeout, progress_stream=progress_stream, quiet=quiet,
+                               cluster=cluster)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _run_experiment(jobs: list[Job], paths: list[str], pool, *, trials: int, workers: int | None, seed: int,
+                    mode: str, out: str, max_time: float, resume: bool, overwrite: bool, plots: int,
+                    params: dict | None, trial_timeout: float | None, progress_stream: TextIO | None, quiet: bool,
+                    cluster: str | None) -> dict:
     os.makedirs(out, exist_ok=True)
     tpath = os.path.join(out, "trials.jsonl")
     existing = read_records(tpath)
@@ -599,7 +654,7 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
     config = {"scenarios": [os.path.abspath(p) for p in paths], "scenario_names": sorted({j.scenario for j in jobs}),
               "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "workers": workers or os.cpu_count(),
-              "params": params or {}, "out": os.path.abspath(out), "planned": len(jobs)}
+              "params": params or {}, "out": os.path.abspath(out), "planned": len(jobs), "cluster": cluster}
     with open(os.path.join(out, "experiment.json"), "w") as f:
         json.dump(config, f, indent=2)
     prog = None
@@ -608,7 +663,7 @@ def run_experiment(paths: list[str], *, trials: int = 20, workers: int | None = 
         prog.update()
     try:
         run_trials(todo, tpath, mode=mode, workers=workers, max_time=max_time, params=params, timeout=timeout,
-                   progress=prog)
+                   progress=prog, cluster=pool)
     finally:
         if prog is not None:
             prog.close()

@@ -332,13 +332,20 @@ class Candidate:
     x: list[float] | None = None
 
 
+def _lost(args: tuple, exc: BaseException) -> tuple[Any, dict]:
+    """The tagged record of a trial whose cluster workers all died under it."""
+    tag, job_args = args
+    return tag, ex.lost_record(job_args, exc)
+
+
 class Evaluator:
     """Runs candidates' trials in one pool of spawned workers (created when
-    first needed), reusing trials already in trials.jsonl, and appends each
-    finished evaluation to evals.jsonl."""
+    first needed), or on a Dask cluster (``cluster``: a
+    :class:`~services.lab.cluster.ClusterPool`), reusing trials already in
+    trials.jsonl, and appends each finished evaluation to evals.jsonl."""
 
     def __init__(self, out: str, *, mode: str, workers: int | None, max_time: float, timeout: float,
-                 time_weight: float, progress: TuneProgress | None) -> None:
+                 time_weight: float, progress: TuneProgress | None, cluster=None) -> None:
         self.out, self.mode, self.max_time, self.timeout = out, mode, max_time, timeout
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.time_weight, self.progress = time_weight, progress
@@ -350,8 +357,11 @@ class Evaluator:
                 self.have[(r["params_sha"],) + ex.record_key(r)] = r
         self.pool = None
         self.stop = None
+        self.cluster = cluster
 
     def _pool(self):
+        if self.pool is None and self.cluster is not None:
+            self.pool = self.cluster
         if self.pool is None:
             ctx = mp.get_context("spawn")
             self.stop = ctx.Event()
@@ -362,7 +372,8 @@ class Evaluator:
         if self.pool is None:
             return
         if abort:
-            self.stop.set()  # workers leave after their trial; Zenoh trials stop their processes first
+            if self.stop is not None:
+                self.stop.set()  # workers leave after their trial; Zenoh trials stop their processes first
             self.pool.terminate()
         else:
             self.pool.close()
@@ -400,7 +411,10 @@ class Evaluator:
                 finish(k)
         if todo:
             try:
-                for (k, sha), rec in self._pool().imap_unordered(_tagged, todo):
+                pool = self._pool()
+                results = (pool.imap_unordered(_tagged, todo, lost=_lost) if self.cluster is not None
+                           else pool.imap_unordered(_tagged, todo))
+                for (k, sha), rec in results:
                     rec["eval"] = cands[k].eval
                     rec["params_sha"] = sha
                     _append(self.trials_path, rec)
@@ -524,8 +538,11 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
              popsize: int | None = None, sigma0: float = 0.25, time_weight: float | None = None,
              trial_timeout: float | None = None, resume: bool = False, overwrite: bool = False,
              quiet: bool = False, progress_stream: TextIO | None = None, recheck: int = 0,
-             recheck_trials: int = 2) -> dict:
+             recheck_trials: int = 2, cluster: str | None = None) -> dict:
     """Run (or continue) a search and write its files; returns the report.
+
+    ``cluster``: the trials run on that Dask scheduler's workers
+    (:mod:`services.lab.cluster`); the records and scores are the same.
 
     ``recheck`` > 0: after the search, the ``recheck`` best training
     evaluations and the defaults run ``recheck_trials`` more trials from
@@ -558,6 +575,26 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
               "trials_per_evaluation": n, "workers": workers or os.cpu_count(), "recheck": recheck,
               "recheck_trials": recheck_trials if recheck else 0}
 
+    pool = None
+    if cluster:  # connected before any file changes: a wrong address costs nothing
+        from services.lab.cluster import ClusterPool
+
+        pool = ClusterPool(cluster, what="qnav tune")
+    try:
+        return _run_tune(config, pool, train=train, budget=budget, out=out, trials=trials, seed=seed,
+                         max_time=max_time, popsize=popsize, sigma0=sigma0, time_weight=time_weight,
+                         trial_timeout=trial_timeout, resume=resume, overwrite=overwrite, quiet=quiet,
+                         progress_stream=progress_stream, recheck=recheck, recheck_trials=recheck_trials, w=w,
+                         n=n, train_jobs=train_jobs, recheck_jobs=recheck_jobs, hold_jobs=hold_jobs,
+                         train_names=train_names, mode=mode, workers=workers)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _run_tune(config: dict, pool, *, train, budget, out, trials, seed, max_time, popsize, sigma0, time_weight,
+              trial_timeout, resume, overwrite, quiet, progress_stream, recheck, recheck_trials, w, n, train_jobs,
+              recheck_jobs, hold_jobs, train_names, mode, workers) -> dict:
     os.makedirs(out, exist_ok=True)
     paths = {k: os.path.join(out, f) for k, f in (("evals", "evals.jsonl"), ("trials", "trials.jsonl"),
                                                    ("search", "search.json"), ("config", "tune.json"))}
@@ -594,7 +631,8 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
         prog.best = max((e["score"] for e in done.values()), default=None)
         prog.update()
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
-    ev = Evaluator(out, mode=mode, workers=workers, max_time=max_time, timeout=timeout, time_weight=w, progress=prog)
+    ev = Evaluator(out, mode=mode, workers=workers, max_time=max_time, timeout=timeout, time_weight=w, progress=prog,
+                   cluster=pool)
     stopped: dict = {}
 
     def note(search: Search) -> None:

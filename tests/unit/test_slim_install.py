@@ -1,5 +1,5 @@
 """A robot's install has no extras (pyproject: viz = rerun-sdk, lab =
-matplotlib and cma): every service, the simulator, the launcher and the
+matplotlib, cma, dask and distributed): every service, the simulator, the launcher and the
 live tools must load without them; only the tools that need one import it,
 when they run."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ import tomllib
 
 from tests.support.paths import ROOT
 
-EXTRAS = ("rerun", "matplotlib", "cma", "pyarrow", "foxglove")
+EXTRAS = ("rerun", "matplotlib", "cma", "pyarrow", "foxglove", "dask", "distributed")
 
 PROBE = f"""
 import sys
@@ -36,9 +36,9 @@ def test_the_extras_are_optional_and_the_dev_group_installs_them():
     with open(f"{ROOT}/pyproject.toml", "rb") as f:
         pp = tomllib.load(f)
     core = " ".join(pp["project"]["dependencies"])
-    for pkg in ("rerun-sdk", "matplotlib", "cma"):
+    for pkg in ("rerun-sdk", "matplotlib", "cma", "dask", "distributed"):
         assert pkg not in core
     extras = pp["project"]["optional-dependencies"]
     assert any(d.startswith("rerun-sdk") for d in extras["viz"])
-    assert {d.split(">")[0] for d in extras["lab"]} == {"matplotlib", "cma"}
+    assert {d.split(">")[0] for d in extras["lab"]} == {"matplotlib", "cma", "dask", "distributed"}
     assert "qnav[viz,lab]" in pp["dependency-groups"]["dev"]  # uv run (the README's commands) gets them

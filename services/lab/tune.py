@@ -412,9 +412,9 @@ class Evaluator:
         if todo:
             try:
                 pool = self._pool()
-                results = (pool.imap_unordered(_tagged, todo, lost=_lost) if self.cluster is not None
-                           else pool.imap_unordered(_tagged, todo))
-                for (k, sha), rec in results:
+                done = (pool.imap_unordered(_tagged, todo, lost=_lost) if self.cluster is not None
+                        else pool.imap_unordered(_tagged, todo))
+                for (k, sha), rec in done:
                     rec["eval"] = cands[k].eval
                     rec["params_sha"] = sha
                     _append(self.trials_path, rec)

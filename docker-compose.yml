@@ -33,6 +33,16 @@
 # what the volume already holds; the others start once their router
 # listens.  On two machines, copy each side's certificates of one CA into
 # its volume first (deploy/README.md, "Containers on two machines").
+#
+# The `lab` profile is a Dask cluster for `qnav experiment/tune --cluster`
+# (deploy/README.md, "A cluster for experiments"): a scheduler, published on
+# the host's 127.0.0.1:8786 (QNAV_SCHEDULER_BIND, QNAV_SCHEDULER_PORT; it runs
+# whatever a client sends: publish it only to a network you trust), and
+# workers of one trial at a time each, from an image with the lab extra
+# (QNAV_EXTRAS=lab deploy/build-image.sh qnav:lab; QNAV_LAB_IMAGE):
+#
+#   docker-compose --profile lab up -d --scale worker=4
+#   qnav experiment SCENARIO... --cluster tcp://localhost:8786
 x-qnav: &qnav
   image: ${QNAV_IMAGE:-qnav:latest}
   init: true
@@ -121,6 +131,28 @@ services:
   rescuer:
     <<: *offboard
     command: [service, rescuer, --connect, tls/router-offboard:7447, --scenario, "${QNAV_SCENARIO:-scenarios/class1_single.yaml}"]
+
+  scheduler:
+    <<: *qnav
+    image: ${QNAV_LAB_IMAGE:-qnav:lab}
+    profiles: [lab]
+    volumes: []
+    command: [cluster, scheduler, --port, "8786"]
+    ports: ["${QNAV_SCHEDULER_BIND:-127.0.0.1}:${QNAV_SCHEDULER_PORT:-8786}:8786"]  # 0.0.0.0: workers elsewhere
+    healthcheck:  # listening on 8786 (0x2252)
+      test: [CMD, grep, -q, ":2252 00000000:0000 0A", /proc/net/tcp]
+      interval: 1s
+      timeout: 2s
+      retries: 120
+  worker:
+    <<: *qnav
+    image: ${QNAV_LAB_IMAGE:-qnav:lab}
+    profiles: [lab]
+    volumes: []
+    command: [cluster, worker, "tcp://scheduler:8786", --nworkers, "${QNAV_WORKER_PROCS:-1}"]
+    depends_on:
+      scheduler:
+        condition: service_healthy
 
 volumes:
   tls:

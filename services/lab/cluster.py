@@ -52,6 +52,12 @@ _FP: str | None = None
 _TRIAL_LOCK = threading.Lock()  # one trial at a time in a worker process
 
 
+class WorkerLeft(QnavError):
+    """``qnav cluster worker`` ended without being told to: exit status 1, for a restart policy."""
+
+    exit_code = 1
+
+
 class CodeMismatch(RuntimeError):
     """A worker runs other qnav code or packages than the client."""
 
@@ -338,12 +344,16 @@ def run_worker(address: str, nworkers: int | None = None, host: str | None = Non
         ends = [asyncio.ensure_future(nn.finished()) for nn in nannies]
         waiter = asyncio.ensure_future(stop.wait())
         await asyncio.wait([*ends, waiter], return_when=asyncio.FIRST_COMPLETED)
+        signalled = stop.is_set()
         waiter.cancel()
         for nn in nannies:
             try:
                 await nn.close(timeout=10)
             except Exception:
                 pass
+        if not signalled:  # the scheduler closed it or was gone too long: a restart policy starts it again
+            raise WorkerLeft(f"qnav cluster worker: a worker process left (the scheduler at {addr} closed it or "
+                             f"was unreachable for {death_timeout:g} s)")
         return 0
 
     return _run_until_signalled(main)

@@ -20,12 +20,12 @@ def compose() -> list[str] | None:
     return None
 
 
-def skip_reason() -> str | None:
-    """Why a compose run cannot happen here (None: it can)."""
+def skip_reason(image: str = IMAGE, build: str = "deploy/build-image.sh") -> str | None:
+    """Why a compose run of ``image`` cannot happen here (None: it can)."""
     if compose() is None:
         return "no docker compose here"
     if subprocess.run(["docker", "info"], capture_output=True).returncode != 0:
         return "no Docker engine answers"
-    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True).returncode != 0:
-        return f"no {IMAGE} image: build it with deploy/build-image.sh"
+    if subprocess.run(["docker", "image", "inspect", image], capture_output=True).returncode != 0:
+        return f"no {image} image: build it with {build}"
     return None

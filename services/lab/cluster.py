@@ -133,10 +133,10 @@ def normalise_address(address: str) -> str:
     if scheme not in ("tcp", "tls"):
         raise QnavError(f"--cluster {address}: the scheduler's address is tcp://HOST:PORT (or tls://), "
                         f"not {scheme}://")
+    rest = rest.strip("/")
     host, colon, port = rest.rpartition(":")
     if not colon or "]" in port:
         host, port = rest, str(DEFAULT_PORT)
-    host = host.strip("/")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise QnavError(f"--cluster {address}: not a scheduler address (give tcp://HOST:PORT, e.g. "
                         f"tcp://lab1:{DEFAULT_PORT})")

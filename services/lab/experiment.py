@@ -653,7 +653,8 @@ def _run_experiment(jobs: list[Job], paths: list[str], pool, *, trials: int, wor
     todo = [j for j in jobs if j.key not in have]
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
     config = {"scenarios": [os.path.abspath(p) for p in paths], "scenario_names": sorted({j.scenario for j in jobs}),
-              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "workers": workers or os.cpu_count(),
+              "trials": trials, "seed": seed, "mode": mode, "max_time": max_time,
+              "workers": pool.workers if pool is not None else workers or os.cpu_count(),
               "params": params or {}, "out": os.path.abspath(out), "planned": len(jobs), "cluster": cluster}
     with open(os.path.join(out, "experiment.json"), "w") as f:
         json.dump(config, f, indent=2)

@@ -573,13 +573,14 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
               "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "popsize": popsize,
               "sigma0": sigma0, "time_weight": w, "space": space_table(), "budget": budget,
               "trials_per_evaluation": n, "workers": workers or os.cpu_count(), "recheck": recheck,
-              "recheck_trials": recheck_trials if recheck else 0}
+              "recheck_trials": recheck_trials if recheck else 0, "cluster": cluster}
 
     pool = None
     if cluster:  # connected before any file changes: a wrong address costs nothing
         from services.lab.cluster import ClusterPool
 
         pool = ClusterPool(cluster, what="qnav tune")
+        config["workers"] = pool.workers  # the cluster's worker processes when it connected
     try:
         return _run_tune(config, pool, train=train, budget=budget, out=out, trials=trials, seed=seed,
                          max_time=max_time, popsize=popsize, sigma0=sigma0, time_weight=time_weight,

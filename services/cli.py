@@ -389,9 +389,12 @@ def cmd_bench(a) -> int:
 
         if a.names not in ([], ["vision"]):
             raise QnavError("--realistic is a mode of the Vision bench: qnav bench vision --realistic")
-        res = run_realistic(quick=a.quick)
+        res = run_realistic(quick=a.quick, seed=3 if a.seed is None else a.seed, n=a.frames)
         print(json.dumps({"vision-realistic": res}) if a.json else realistic_table(res))
         return 0
+    if a.seed is not None or a.frames is not None:
+        from services.runtime.errors import QnavError
+        raise QnavError("--seed and --frames are options of the realistic Vision bench: qnav bench vision --realistic")
     results = run_benches(a.names or None, quick=a.quick)
     if a.json:
         print(json.dumps(results))
@@ -651,6 +654,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--realistic", action="store_true",
                    help="vision only: frames through a real camera's defects (lens, blur, noise, JPEG, light, glare, "
                         "clutter, occlusion, perspective), per condition and combined")
+    b.add_argument("--seed", type=_count, default=None, help="with --realistic: the frames' seed (default 3)")
+    b.add_argument("--frames", type=_positive_int, default=None,
+                   help="with --realistic: frames a condition (default 300, twice that without a label)")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=cmd_bench)
 

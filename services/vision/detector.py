@@ -73,6 +73,8 @@ class DetectorParams:
     robust: bool = False              # second chances: local ink and paper levels (glare, uneven light), a smoothed pass
     smooth_sigma: float = 1.0         # the robust mode's second pass: the image smoothed with this Gaussian, px
     flat_sigma: float = 12.0          # ... and its third: the image over its local mean (a Gaussian of this), px
+    side_margin: float = 0.1          # ... and against the paper of either side alone, on the same side of half way by this
+    local_margin: float = 0.2         # ... a code sample read against local levels: this far (of the ink's depth) from half way
 
 
 @dataclass(frozen=True)
@@ -340,6 +342,7 @@ _GAP_FR = np.linspace(0.15, 0.85, 9)
 _GAP_OFFS = np.array([1.5, 3.5, 5.5, 7.5, -0.5, 0.5 - L.LEFT_QUIET_MODULES, L.CODE_GAP_CENTRE_MODULES,
                       L.RIGHT_QUIET_CENTRE_MODULES])
 _MARGIN_OFFS = np.concatenate([np.arange(9) + 0.5, [L.CODE_CENTRE_MODULES]])
+_SHEET_RIGHT_MODULES = (L.SHEET_W_M - L.QUIET_LEFT_M) / L.MODULE_M     # the sheet's right edge, 12.85
 _CODE_FR = (np.arange(L.CODE_BITS)[:, None] + np.array([0.28, 0.5, 0.72])[None, :]).ravel() / L.CODE_BITS
 
 
@@ -369,6 +372,152 @@ def _bar_ends_local(gray: np.ndarray, vs: np.ndarray, a: np.ndarray, b: float, v
         if ext is None:
             return False
         tops[i], bots[i] = ext
+    return True
+
+
+def _strip(gray: np.ndarray, vv: np.ndarray, uu: np.ndarray, half: float) -> np.ndarray:
+    """Grey levels along rows ``vv`` at columns ``uu``, each the mean of three
+    samples ``half`` px apart along the row (NaN outside the image)."""
+    if half < 1.0:
+        return _sample(gray, vv, uu)
+    return (_sample(gray, vv, uu - half) + _sample(gray, vv, uu) + _sample(gray, vv, uu + half)) / 3.0
+
+
+def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarray, m: float,
+                p: DetectorParams) -> np.ndarray | None:
+    """The robust mode's reading of the code (a highlight, a shadow, light
+    that varies across the sheet): each sample against the paper *at the code
+    column* on its own row, interpolated between the paper on either side of
+    the column (the gap before it and the right quiet zone; glare and shadows
+    vary smoothly across the sheet, not within a module), and the ink's depth
+    below the paper beside the fifth bar on that row.  Every sample must be
+    clearly ink or clearly paper, the three of a square alike; else None
+    (rejected).  Returns the (bits, 3) darkness of the samples."""
+    half = 0.25 * m
+    paper_l = _strip(gray, vv, at(L.CODE_GAP_CENTRE_MODULES), half)
+    paper_r = _strip(gray, vv, at(L.RIGHT_QUIET_CENTRE_MODULES), half)
+    ink = _strip(gray, vv, at(8.5), half)
+    if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
+        return _reject("code ambiguous")
+    w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
+    paper = (1.0 - w) * paper_l + w * paper_r
+    depth = paper_l - ink                       # how far below the paper the ink lies, on the row
+    # ... and over the sheet: a highlight that falls off steeply lifts the fifth bar's ink more than the
+    # paper beside it (so the row's depth is too small there), a shadow lowers both together (so the
+    # sheet's is too large): read with both, a sample's call made by their mean, and refused where
+    # either is not sure or the two clearly disagree
+    # either is not sure or the two clearly disagree; a row whose bar the highlight has drowned (its depth
+    # below the least contrast read) by the sheet's depth alone
+    depth_all = float(np.median(depth))
+    if depth_all < p.min_contrast:
+        return _reject("code saturated")         # saturated, or no ink beside the code
+    r_all = (paper - means) / depth_all         # about 0 on paper, about 1 on ink
+    has_row = depth >= p.min_contrast
+    r_row = np.where(has_row, (paper - means) / np.maximum(depth, 1.0), r_all)
+    r = 0.5 * (r_row + r_all)
+    sure = np.abs(r - 0.5) >= p.local_margin
+    if ((r_row - 0.5) * (r_all - 0.5) < -p.local_margin ** 2).any():
+        return _reject("code disagree")
+    # the paper of either side alone must not tell otherwise by more than a little: a square as light as
+    # the paper on one side and darker than the other's is either a highlight falling off across the
+    # column or something grey in front of the sheet (an occluder across the code and the quiet zone),
+    # which the sheet's own levels cannot tell apart
+    mid = slice(1, None, 3)                      # each square's middle sample, which decides it (below)
+    for side in (paper_l, paper_r):
+        r_side = (side[mid] - means[mid]) / depth_all
+        if ((r[mid] > 0.5) != (r_side > 0.5)).any() or (np.abs(r_side - 0.5) < p.side_margin).any():
+            return _reject("code sides disagree")
+    dark = (r > 0.5).reshape(L.CODE_BITS, 3)
+    sure = sure.reshape(L.CODE_BITS, 3)
+    # each square by its middle sample, which must be sure; the samples near its edges (blur reaches them
+    # first) may be unsure but must lie on the same side of half way, which a code column read out of
+    # place (a square's edge between its samples) would not
+    if not sure[:, 1].all():
+        return _reject("code ambiguous")
+    if (dark != dark[:, 1:2]).any():
+        return _reject("code misaligned")
+    dark = np.repeat(dark[:, 1:2], 3, axis=1)
+    return dark
+
+
+def _refine_ends(gray: np.ndarray, vs: np.ndarray, a: np.ndarray, b: float, v0: float, m: float,
+                 tops: np.ndarray, bots: np.ndarray) -> None:
+    """The robust mode's bar ends (``tops``, ``bots``: rows, refined in place):
+    each end where the bar's profile along its centre line crosses half way
+    between the bar's middle and the margin beyond that end (not the
+    threshold between bars and gaps, which a blur wider than a bar moves).
+    An end whose levels are not clearly apart, or whose crossing is not
+    within a tenth of the bar's height of the first, stays."""
+    lo = vs[0]
+    for i in range(5):
+        t, bt = tops[i], bots[i]
+        h = bt - t
+        if h < 8.0:
+            continue
+        span = np.arange(math.floor(t - 0.14 * h), math.ceil(bt + 0.14 * h) + 1, dtype=np.float64)
+        if span[0] < lo or span[-1] > vs[-1]:
+            continue
+        xs = a[i] + b * (span - v0)
+        prof = _sample(gray, span, xs)
+        if m >= 3.0:
+            prof = (prof + _sample(gray, span, xs - 1) + _sample(gray, span, xs + 1)) / 3.0
+        if np.isnan(prof).any():
+            continue
+        rel = span - t
+        inner = float(np.median(prof[(rel > 0.3 * h) & (rel < 0.7 * h)]))
+        for end, sign in ((t, -1.0), (bt, 1.0)):
+            d = sign * (span - end)                  # distance beyond this end, px
+            outer = prof[(d > 0.07 * h) & (d <= 0.14 * h)]
+            if len(outer) == 0:
+                continue
+            outer_v = float(np.median(outer))
+            if outer_v - inner < 12.0:
+                continue
+            T = 0.5 * (inner + outer_v)
+            # walk from inside the bar out over this end to the first sample at least T
+            k0 = int(np.argmin(np.abs(d + 0.1 * h)))
+            step = 1 if sign > 0 else -1
+            k = k0
+            while 0 <= k < len(span) and prof[k] < T and d[k] <= 0.14 * h:
+                k += step
+            if not (0 <= k < len(span)) or prof[k] < T:
+                continue
+            j = k - step                              # the last sample below T
+            frac = (T - prof[j]) / max(prof[k] - prof[j], 1e-6)
+            new = span[j] + step * frac
+            if abs(new - end) <= 0.1 * h:
+                if sign < 0:
+                    tops[i] = new
+                else:
+                    bots[i] = new
+
+
+_END_BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])
+_END_GAP_X = np.array([1.5, 3.5, 5.5, 7.5, L.CODE_GAP_CENTRE_MODULES])
+
+
+def _margins_local(gray: np.ndarray, margins: np.ndarray, col_at: Callable, p: DetectorParams) -> bool:
+    """The sheet's margins above and below the bars (``margins``: (2, n)
+    samples at ``_MARGIN_OFFS``) against local levels: each must be lighter
+    than its column's ink by at least ``0.5 + paper_margin`` of the depth
+    from the paper to the ink just inside that end (the bars and gaps at a
+    tenth of the bars' height from it, interpolated to the column), at 80 %
+    of the columns of each end."""
+    if np.isnan(margins).any():
+        return False
+    for e, f in enumerate((0.1, 0.9)):
+        vb, ub = col_at(_END_BAR_X, f)
+        vg, ug = col_at(_END_GAP_X, f)
+        ink, paper = _sample(gray, vb, ub), _sample(gray, vg, ug)
+        if np.isnan(ink).any() or np.isnan(paper).any():
+            return False
+        ink_c = np.interp(_MARGIN_OFFS, _END_BAR_X, ink)
+        paper_c = np.interp(_MARGIN_OFFS, _END_GAP_X, paper)
+        depth = paper_c - ink_c
+        if depth.min() < p.min_contrast:
+            return False
+        if not _light_rows(margins[e] > ink_c + (0.5 + p.paper_margin) * depth, 0.8):
+            return False
     return True
 
 
@@ -460,6 +609,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # the same ink in every bar, the same paper in every gap
     per_bar, per_gap = _median_rows(vals[:5]), _median_rows(vals[5:9])
     local = False
+    second = False            # a check passed on local levels only (the robust mode's second chance)
     if per_bar.max() - per_bar.min() > 0.3 * contrast or per_gap.max() - per_gap.min() > 0.3 * contrast:
         if not (p.robust and _lit_unevenly(per_bar, per_gap)):
             return _reject("uneven")
@@ -468,7 +618,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     if not _light_rows(light[:4], 0.7) or not _light_rows(light[5], 0.7):
         return _reject("quiet")
     code_dark = vals[13] < T
-    if code_dark.all() or not code_dark.any():
+    if (code_dark.all() or not code_dark.any()) and not p.robust:
+        # (the robust mode reads the code whole: a highlight or a shadow may leave the rows of only part of the
+        # bars' height in the group, beside one or two squares of the code)
         return _reject("code 0/31")
 
     # bar ends, along each bar's centre line (3 columns averaged if wide enough)
@@ -506,6 +658,13 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         if h_med < 4.0 or np.abs(hts - h_med).max() > 0.15 * h_med + 1.5:
             return _reject("bar heights")
         local = True
+    if p.robust:
+        # blur wider than a bar greys the bars' middles and the gaps, so the threshold between them is
+        # too dark for the bars' ends, which run from the bar's own middle to the sheet's margin: each end
+        # again, half way between those two levels
+        _refine_ends(gray, vs, a, b, v0, m, tops, bots)
+        hts = bots - tops
+        h_med = _med(hts)
     ratio = h_med / m
     if ratio < 0.78 * L.BAR_HEIGHT_MODULES or ratio > 1.25 * L.BAR_HEIGHT_MODULES / cos_min:
         return _reject("aspect")
@@ -546,8 +705,13 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # look like paper (a bar cut short by an occluder ends on something else)
     qy = 0.5 * L.QUIET_Y_M / L.BAR_HEIGHT_M
     v, u = col_at(_MARGIN_OFFS, np.array([-qy, 1.0 + qy]))
-    if not _light(_sample(gray, v, u), T + p.paper_margin * contrast, 0.8):
-        return _reject("quiet top/bottom")
+    margins = _sample(gray, v, u)
+    if not _light(margins, T + p.paper_margin * contrast, 0.8):
+        # the robust mode's second chance (light that falls across the sheet, a highlight): each margin
+        # sample against the ink and paper just inside the bars' ends at its own column and end
+        if not p.robust or not _margins_local(gray, margins, col_at, p):
+            return _reject("quiet top/bottom")
+        second = True
 
     # the code: five squares, three samples each, MSB at the top
     xc = float(xmap(L.CODE_CENTRE_MODULES))
@@ -560,6 +724,12 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     vi, ui = np.rint(vv).astype(int), np.rint(uu).astype(int)
     if vi.min() - hh < 0 or vi.max() + hh >= H or ui.min() - hw < 0 or ui.max() + hw >= W:
         return _reject("edge")
+    if p.robust:
+        # the whole right quiet zone in the frame, to the sheet's edge: a code column at the frame's edge
+        # is where a rectified frame's pixels come from furthest outside (or beyond) the lens's view
+        ue = float(xmap(_SHEET_RIGHT_MODULES)) + b * (np.array([tc, bc]) - v0)
+        if ue.max() > W - 1.0 or ue.min() < 0.0:
+            return _reject("edge")
     if hw == 0 and hh == 0:
         means = gray[vi, ui].astype(np.float32)
     else:
@@ -582,20 +752,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
                     return _reject("code misaligned")  # a square that is not uniform
                 local = True
     if local:
-        # the second chance: each sample against the ink of the fifth bar and the paper of the gap
-        # before the code at its own row (glare and shadows vary across the sheet, not within a module)
-        ink = _sample(gray, vv, xmap(8.5) + b * (vv - v0))
-        paper = _sample(gray, vv, xmap(L.CODE_GAP_CENTRE_MODULES) + b * (vv - v0))
-        c_loc = paper - ink
-        if np.isnan(c_loc).any() or c_loc.min() < p.min_contrast:
-            return _reject("code ambiguous")
-        m_loc = means.ravel()
-        t_loc = 0.5 * (ink + paper)
-        if np.abs(m_loc - t_loc).min() < 1.5 * p.cell_margin * c_loc.min():
-            return _reject("code ambiguous")
-        dark = (m_loc < t_loc).reshape(L.CODE_BITS, 3)
-        if (dark.any(1) != dark.all(1)).any():
-            return _reject("code misaligned")
+        dark = _code_local(gray, vv, lambda X: xmap(X) + b * (vv - v0), means.ravel(), m, p)
+        if dark is None:
+            return None
     code = L.bits_to_code(dark[:, 0])
     if not L.valid_code(code):
         return _reject("code invalid")
@@ -611,7 +770,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         skew=float((hts[4] - hts[0]) / h_med), contrast=contrast,
         bars_u=(float(xmap(0.0) + b * (vc - v0)), float(xmap(9.0) + b * (vc - v0))),
         ends_rms_px=float(math.sqrt(float(np.add.reduce(res_t * res_t) + np.add.reduce(res_b * res_b)) / 6.0)),
-        local_levels=local)
+        local_levels=local or second)
 
 
 def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detection]:

@@ -52,6 +52,12 @@ _FP: str | None = None
 _TRIAL_LOCK = threading.Lock()  # one trial at a time in a worker process
 
 
+class SchedulerLost(QnavError):
+    """The scheduler went away during a run: exit status 1 (the records so far are kept)."""
+
+    exit_code = 1
+
+
 class WorkerLeft(QnavError):
     """``qnav cluster worker`` ended without being told to: exit status 1, for a restart policy."""
 
@@ -158,8 +164,9 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT_S, what: str = "qnav"
         addr = normalise_address(address)
     except QnavError as e:
         raise QnavError(f"{what}: {e}") from None
-    _quiet_dask()
     from distributed import Client
+
+    _quiet_dask()  # after the import: importing distributed configures its loggers
 
     try:
         return Client(addr, timeout=timeout, set_as_default=False)
@@ -233,7 +240,7 @@ class ClusterPool:
                                 f"image)") from None
             except Exception as e:
                 if type(e).__name__ in ("CancelledError", "FutureCancelledError", "CommClosedError"):
-                    raise QnavError(f"{self.what}: lost the scheduler at {self.address} "
+                    raise SchedulerLost(f"{self.what}: lost the scheduler at {self.address} "
                                     f"({type(e).__name__}); the finished trials are kept: the same command with "
                                     f"--resume goes on") from None
                 raise

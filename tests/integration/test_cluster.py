@@ -167,6 +167,34 @@ def test_ctrl_c_cancels_the_trials_and_resume_finishes_them(scn, cluster, local,
     assert _canon(out / "trials.jsonl") == _canon(local)
 
 
+@pytest.mark.timeout(200)
+def test_a_scheduler_that_dies_ends_the_experiment_with_one_line(scn, tmp_path):
+    from distributed import Client
+
+    log = tmp_path / "scheduler.log"
+    sched = _start(["cluster", "scheduler", "--host", "127.0.0.1", "--port", "0", "--http-port", "0"],
+                   open(log, "w"))
+    try:
+        addr = wait_until(lambda: re.search(r"scheduler at (tcp://\S+):", log.read_text()), 60,
+                          "the scheduler printing its address").group(1)
+        out = tmp_path / "exp"
+        # no worker: the trials wait on the scheduler, which then dies
+        exp = subprocess.Popen(qnav_cmd(*_experiment(scn, out, addr, "--quiet")), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        with Client(addr, timeout=30, set_as_default=False) as client:
+            wait_until(lambda: client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) == TRIALS,
+                       120, "the trials queued on the scheduler")
+        os.killpg(sched.pid, signal.SIGKILL)
+        _, err = exp.communicate(timeout=120)
+    finally:
+        _end(sched)
+    lines = err.strip().splitlines()
+    assert exp.returncode == 1, err[-3000:]
+    assert lines[-1].startswith(f"qnav experiment: lost the scheduler at {addr}") and "--resume" in lines[-1]
+    assert all(line.startswith("qnav experiment: ") for line in lines), err[-3000:]  # no Dask traceback
+    assert ex.read_records(str(out / "trials.jsonl")) == []
+
+
 @pytest.mark.timeout(300)
 def test_tune_on_the_cluster_scores_as_the_local_pool(scn, cluster, tmp_path):
     addr, _ = cluster

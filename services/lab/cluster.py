@@ -52,8 +52,9 @@ _FP: str | None = None
 _TRIAL_LOCK = threading.Lock()  # one trial at a time in a worker process
 
 
-class SchedulerLost(QnavError):
-    """The scheduler went away during a run: exit status 1 (the records so far are kept)."""
+class ClusterFailed(QnavError):
+    """The scheduler went away, or a worker could not run a trial, during a run: exit status 1 (the records
+    so far are kept)."""
 
     exit_code = 1
 
@@ -213,8 +214,8 @@ class ClusterPool:
         many = sorted(a for a, i in info.items() if (i["nthreads"] or 1) > 1)
         if many:
             self.stream.write(f"{self.what}: worker(s) {', '.join(many[:4])} have more than one thread; qnav runs one "
-                              f"trial at a time in a worker process: start workers with --nworkers N --nthreads 1 "
-                              f"(qnav cluster worker does)\n")
+                              f"trial at a time in a worker process: start workers with `qnav cluster worker "
+                              f"--nworkers N` (one thread each)\n")
         return len(info)
 
     def imap_unordered(self, fn: Callable, iterable: Iterable, lost: Callable[[Any, BaseException], Any] | None = None
@@ -240,10 +241,14 @@ class ClusterPool:
                                 f"image)") from None
             except Exception as e:
                 if type(e).__name__ in ("CancelledError", "FutureCancelledError", "CommClosedError"):
-                    raise SchedulerLost(f"{self.what}: lost the scheduler at {self.address} "
-                                    f"({type(e).__name__}); the finished trials are kept: the same command with "
-                                    f"--resume goes on") from None
-                raise
+                    raise ClusterFailed(f"{self.what}: lost the scheduler at {self.address} "
+                                        f"({type(e).__name__}); the finished trials are kept: the same command "
+                                        f"with --resume goes on") from None
+                # a trial's own exceptions are records (run_job): this is the worker's, e.g. no qnav there
+                why = (str(e).strip().splitlines() or [""])[0]
+                raise ClusterFailed(f"{self.what}: a worker of {self.address} could not run a trial "
+                                    f"({type(e).__name__}: {why}); the finished trials are kept: the same "
+                                    f"command with --resume goes on") from None
             fut.release()
             yield res
         self._futures = []

@@ -2,7 +2,9 @@
 
 ``qnav experiment SCENARIO...`` runs N trials from every start of every
 scenario, in worker processes (spawned, never forked: a forked Zenoh session
-hangs), and writes into its output directory:
+hangs), or with ``--cluster`` on a Dask cluster's workers
+(:mod:`services.lab.cluster`; the same records), and writes into its output
+directory:
 
 * ``trials.jsonl``: one trial record (as ``qnav run --json`` prints it, plus
   ``trial``, the trial's index) a line, appended as each trial finishes, so an

@@ -37,7 +37,9 @@ in flight and ``--resume`` continues it (with the same or a larger budget):
 
 Trials run in spawned worker processes through :mod:`services.lab.experiment`'s
 worker (the same code path as ``qnav experiment``), in one pool kept for the
-whole search so every core stays busy across candidates.
+whole search so every core stays busy across candidates; with ``--cluster``,
+on a Dask cluster's workers instead (:mod:`services.lab.cluster`; the same
+records and scores).
 """
 from __future__ import annotations
 

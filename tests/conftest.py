@@ -7,6 +7,11 @@
   with faults), so ``uv run pytest -m unit`` runs the fast ones.
 * Hypothesis runs derandomized, so CI is repeatable (set
   HYPOTHESIS_PROFILE=explore to search with fresh random examples).
+* The session starts by compiling qnav's own modules to bytecode: the
+  suite starts hundreds of Python processes (every service of a Zenoh
+  trial is one), and where ``PYTHONDONTWRITEBYTECODE`` is set (as on the CI
+  machine) each would compile every module again.  The installed packages
+  are compiled by ``uv sync`` (``compile-bytecode`` in pyproject.toml).
 """
 import os
 import pathlib
@@ -20,6 +25,13 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 TESTS = pathlib.Path(__file__).resolve().parent
 LEVELS = ("unit", "integration", "system")
+
+
+def pytest_sessionstart(session):
+    import compileall
+
+    for pkg in ("schemas", "services", "sim", "tests"):
+        compileall.compile_dir(str(TESTS.parent / pkg), quiet=1)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -307,9 +307,10 @@ def run_scheduler(host: str | None = None, port: int = DEFAULT_PORT, http_port: 
             hp = port + 1 if http_port is None else http_port
             s = Scheduler(host=host, port=port, dashboard=False, dashboard_address=f"{host or ''}:{hp}")
             await s
-        except OSError as e:
-            raise QnavError(f"qnav cluster scheduler: cannot listen on {host or '*'}:{port} "
-                            f"({e.strerror or e})") from None
+        except (OSError, RuntimeError) as e:  # distributed wraps the OSError: "Scheduler failed to start."
+            cause = e if isinstance(e, OSError) else e.__cause__ or e
+            why = getattr(cause, "strerror", None) or (str(cause).splitlines() or [type(cause).__name__])[0]
+            raise QnavError(f"qnav cluster scheduler: cannot listen on {host or '*'}:{port} ({why})") from None
         out.write(f"qnav cluster scheduler at {s.address}: start workers with `qnav cluster worker {s.address}`, "
                   f"run trials with `qnav experiment ... --cluster {s.address}`\n")
         out.flush()

@@ -215,7 +215,7 @@ def test_tune_on_the_cluster_scores_as_the_local_pool(scn, cluster, tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_a_wrong_scheduler_address_is_one_line_and_touches_nothing(scn, tmp_path, capsys):
+def test_a_wrong_scheduler_address_is_one_line_and_touches_nothing(scn, cluster, tmp_path, capsys):
     from services.cli import main
 
     out = tmp_path / "exp"
@@ -237,3 +237,10 @@ def test_a_wrong_scheduler_address_is_one_line_and_touches_nothing(scn, tmp_path
     assert len(lines) == 1 and "no Dask scheduler at tcp://127.0.0.1:1" in lines[0], r.stderr[-2000:]
     # the command's own line ends the output; Dask's log lines are not its error
     assert r.stderr.strip().splitlines()[-1] == lines[0], r.stderr[-2000:]
+    # a scheduler on a port in use (the cluster's)
+    port = cluster[0].rsplit(":", 1)[1]
+    r = subprocess.run(qnav_cmd("cluster", "scheduler", "--host", "127.0.0.1", "--port", port, "--http-port", "0"),
+                       capture_output=True, text=True, cwd=ROOT, timeout=90)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.strip().splitlines()[-1] == f"qnav cluster scheduler: cannot listen on 127.0.0.1:{port} " \
+                                                "(Address already in use)", r.stderr[-2000:]

@@ -73,7 +73,7 @@ class DetectorParams:
     robust: bool = False              # second chances: local ink and paper levels (glare, uneven light), a smoothed pass
     smooth_sigma: float = 1.0         # the robust mode's second pass: the image smoothed with this Gaussian, px
     flat_sigma: float = 12.0          # ... and its third: the image over its local mean (a Gaussian of this), px
-    side_margin: float = 0.1          # ... and against the paper of either side alone, on the same side of half way by this
+    side_margin: float = 0.25         # ... and against the paper of either side alone, on the same side of half way by this
     local_margin: float = 0.2         # ... a code sample read against local levels: this far (of the ink's depth) from half way
 
 

@@ -368,3 +368,69 @@ def test_the_degraded_camera_is_the_simulated_one_through_a_real_camera_s_defect
     assert np.array_equal(cam.render(0, 0, 0.4, 0.0, 0.0, lm, (), np.random.default_rng(5), visibility=vis), clean)
     s = D.sightings(D.detect(worse, D.DetectorParams(robust=True)), cam.intrinsics, 0.0, 0.0)
     assert [x.code for x in s] == [14] and s[0].range_m == pytest.approx(1.8, rel=0.03)   # the box centre
+
+
+def test_the_realistic_bench_takes_a_seed_and_a_frame_count(capsys):
+    """``--seed`` and ``--frames`` choose the realistic bench's frames (a
+    second seed checks what was tuned on the first); without ``--realistic``
+    they are a one-line error."""
+    import json
+
+    from services.cli import main
+
+    assert main(["bench", "vision", "--realistic", "--seed", "21", "--frames", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)["vision-realistic"]
+    assert res["frames"] == 2 * 13 + 4 and res["conditions"]["no_label"]["frames"] == 4
+    assert main(["bench", "vision", "--seed", "21"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--realistic" in err
+
+
+def test_a_grey_wall_across_the_code_column_is_never_read_as_another_code():
+    """Something grey in front of the code column and the quiet zone beside it
+    (lit like paper on one side, darker on the other) looks like a highlight
+    falling off across the sheet; the robust mode must refuse it, not read
+    its squares as white or black ones.  Code 27 (11011): a wall over the
+    lower four squares, at greys from near the ink to two thirds of the
+    paper's (a wall nearly as light as the paper is paper to any reading:
+    both modes, before and now, read 16 through one at 0.75 of it)."""
+    from sim.camera import glare
+
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(27, 1.3, 0.0, 1.0, None, math.pi)], (), np.random.default_rng(3))
+    det = D.detect(img)[0]
+    m = det.bar_width_px
+    x0 = int(det.bars_u[1] + 0.6 * m)                 # from the gap before the code to past the sheet
+    y0 = int(det.top_v + 0.2 * det.bar_height_px)
+    paper = float(np.median(img[int(det.v), int(det.bars_u[1] + 0.5 * m)]))
+    seen = set()
+    for f in np.linspace(0.25, 0.65, 5):
+        for g in (0.0, 60.0):
+            wall = img.copy()
+            wall[y0:int(det.bottom_v + 0.4 * det.bar_height_px), x0:] = int(f * paper)
+            if g:
+                wall = glare(wall, det.bars_u[1], det.v, 20.0, g)
+            seen |= {d.code for d in D.detect(wall, D.DetectorParams(robust=True))}
+    assert seen <= {27}
+
+
+def test_the_robust_mode_s_bar_ends_keep_the_distance_under_blur_wider_than_a_bar():
+    """A small label smeared by 7 px of motion blur (its bars 4-5 px wide):
+    the bars' mid-level lies inside the bars' ends, so they came out short
+    and the distance long; the robust mode measures each end half way between
+    the bar's middle and the margin."""
+    from sim.camera import motion_blur
+
+    cam = Camera()
+    errs = {False: [], True: []}
+    for k, d in enumerate((2.4, 2.6, 2.8)):
+        img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(13, d, 0.0, 1.0, None, math.pi)], (),
+                         np.random.default_rng(k))
+        img = motion_blur(img, 7.0)
+        for robust in (False, True):
+            dets = D.detect(img, D.DetectorParams(robust=robust))
+            s = D.sightings(dets, cam.intrinsics, 0.0, 0.0)
+            assert [x.code for x in s] == [13]
+            errs[robust].append(abs(s[0].range_m - d) / d)
+    assert max(errs[True]) < 0.015
+    assert max(errs[True]) < max(errs[False])

@@ -1,7 +1,8 @@
 """The robot and its landmarks as the services know them, declared once.
 
 * the body: ``ROBOT_SIDE_M``, the side of the Pioneer 2 AT's square
-  footprint (``sim/physics.py`` builds the same 0.5 x 0.5 m box);
+  footprint (``sim/physics.py`` builds the same 0.5 x 0.5 m box), and
+  ``ROBOT_RADIUS_M``, its half diagonal;
 * the camera head's limits, from the label standard (:mod:`schemas.label`,
   the wire contract): ``PAN_LIMIT`` and ``TILT_LIMIT`` in radians;
 * the lockstep time step, ``STEP_S``;
@@ -19,7 +20,8 @@ from pydantic import Field
 
 from schemas import label as L
 
-ROBOT_SIDE_M = 0.5  # the robot's square footprint, m (its size, and the diameter obstacles are grown by)
+ROBOT_SIDE_M = 0.5  # the robot's square footprint, m
+ROBOT_RADIUS_M = math.hypot(ROBOT_SIDE_M, ROBOT_SIDE_M) / 2  # 0.354 m: the footprint's reach at any heading
 PAN_LIMIT = math.radians(L.PAN_LIMIT_DEG)  # the camera head pans within +-this, rad
 TILT_LIMIT = math.radians(L.TILT_LIMIT_DEG)  # ... and tilts within +-this
 STEP_S = 0.05  # the lockstep clock's step, simulated seconds

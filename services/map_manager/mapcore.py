@@ -48,6 +48,7 @@ DEFAULTS: dict = {
     "virtual_count": 8,
     "virtual_margin": 1.0,
     "virtual_pass": 1.0,  # a direction target passes the real landmark of a virtual edge this close, m
+    "route_metric": True,  # the cheapest path to the target counts metres as well as arcs (topo.TopoGraph.metric_path)
 }
 
 
@@ -316,7 +317,7 @@ class MapCore:
         return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"],
-                                skip=skip)
+                                skip=skip, metric=bool(self.p["route_metric"]))
 
     def quality(self, codes: list) -> float:
         """q_s = max over triples of 1 - Col (section 5.1), over the located

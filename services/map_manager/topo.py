@@ -116,6 +116,74 @@ class TopoGraph:
             path.append(prev[path[-1]])
         return dist[found], path[::-1]
 
+    def metric_path(self, start: int, goals: Iterable[int], pos: dict, origin=(0.0, 0.0), target=None,
+                    virtual_pass: float | None = None) -> tuple[float, list[int]]:
+        """Like :meth:`shortest_path`, but an arc costs its hop cost plus the
+        length, in metres, of the way through it: from ``origin`` (the robot)
+        through a point of each shared edge crossed (its midpoint; on an edge
+        with one virtual end, the point ``virtual_pass`` from its real
+        landmark) to ``target`` (the goal's position, when known).  Two ways
+        of the same hop count then differ by their length, so a robot between
+        them does not swing from one to the other as it moves.  Blocked arcs
+        make the cost infinite, as in :meth:`shortest_path`."""
+        goals = set(goals)
+        if not goals:
+            return INF, []
+
+        def portal(e):
+            a, b = e
+            if a not in pos or b not in pos:
+                return None
+            (ax, ay), (bx, by) = pos[a], pos[b]
+            if virtual_pass is not None and is_virtual(a) != is_virtual(b):
+                (rx, ry), (vx, vy) = ((bx, by), (ax, ay)) if is_virtual(a) else ((ax, ay), (bx, by))
+                L = math.hypot(vx - rx, vy - ry)
+                k = min(virtual_pass, 0.5 * L) / max(L, 1e-9)
+                return rx + k * (vx - rx), ry + k * (vy - ry)
+            return 0.5 * (ax + bx), 0.5 * (ay + by)
+
+        tgt = None if target is None else tuple(target)
+        # a node is (region, the edge it was entered by): the way so far ends on that edge's point
+        start_node = (start, None)
+        point = {start_node: tuple(origin)}
+        dist = {start_node: 0.0}
+        prev: dict = {}
+        heap = [(0.0, 0, start_node)]
+        tick = 1
+        done = set()
+        best = (INF, None)
+        while heap:
+            d, _, node = heapq.heappop(heap)
+            if node in done:
+                continue
+            done.add(node)
+            if d >= best[0] and best[1] is not None:
+                break
+            i, _ = node
+            here = point[node]
+            if i in goals:
+                total = d + (0.0 if tgt is None else math.hypot(tgt[0] - here[0], tgt[1] - here[1]))
+                if total < best[0] or best[1] is None:
+                    best = (total, node)
+                continue
+            for j, c, e in self.adj[i]:
+                q = portal(e)
+                if q is None:
+                    continue
+                nxt = (j, frozenset(e))
+                nd = d + c + math.hypot(q[0] - here[0], q[1] - here[1])
+                if nxt not in dist or nd < dist[nxt]:
+                    dist[nxt], prev[nxt], point[nxt] = nd, node, q
+                    heapq.heappush(heap, (nd, tick, nxt))
+                    tick += 1
+        if best[1] is None:
+            return INF, []
+        node, path = best[1], []
+        while node is not None:
+            path.append(node[0])
+            node = prev.get(node)
+        return best[0], path[::-1]
+
     def shared_edge(self, i: int, j: int) -> tuple:
         for k, _, e in self.adj[i]:
             if k == j:
@@ -183,7 +251,7 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
                      visible: Iterable[Hashable] = (), positions: dict | None = None,
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
                      virtual_margin: float = 1.0, graph: TopoGraph | None = None,
-                     virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = ()) -> dict:
+                     virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = (), metric: bool = False) -> dict:
     """Section 3.4.  Returns one of
     ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
     ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
@@ -191,7 +259,8 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     ``positions``: egocentric crisp positions of located landmarks (default
     the triangulation's); ``visible``: landmarks in the current sightings;
     ``skip``: landmarks not to propose when the target is in no region (the
-    robot looked from there already)."""
+    robot looked from there already); ``metric``: the cheapest path counts
+    metres as well as arcs (:meth:`TopoGraph.metric_path`)."""
     pos = tri.pos if positions is None else positions
     blocked = [frozenset(e) for e in blocked]
     g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)
@@ -202,7 +271,8 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     if start is not None:
         if start in goals:
             return {"kind": "landmark", "code": target}
-        cost, path = g.shortest_path(start, goals)
+        cost, path = (g.metric_path(start, goals, pos, target=pos.get(target), virtual_pass=virtual_pass)
+                      if metric else g.shortest_path(start, goals))
         if math.isfinite(cost) and len(path) >= 2:
             e = g.shared_edge(path[0], path[1])
             left, right = left_right(g.regions[path[0]], e, pos)
@@ -216,7 +286,8 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     goals = gb.regions_with(target)
     if start in goals:
         return {"kind": "landmark", "code": target}
-    cost, path = gb.shortest_path(start, goals)
+    cost, path = (gb.metric_path(start, goals, big.pos, target=big.pos.get(target), virtual_pass=virtual_pass)
+                  if metric else gb.shortest_path(start, goals))
     if not math.isfinite(cost) or len(path) < 2:
         return {"kind": "none", "reason": "every route to the target is blocked"}
     e = gb.shared_edge(path[0], path[1])

@@ -113,6 +113,26 @@ def avoid(obstacles, desired: float, lookahead: float, prefer_side: int = 0, ste
     return first, found[side], side
 
 
+def passes_landmark(a, b, landmarks, clearance: float) -> bool:
+    """Does the segment between landmarks ``a`` and ``b`` pass within
+    ``clearance`` of a third located landmark (between its ends)?  Such a
+    segment is two segments, not one: a wall along it would run through
+    that landmark's box, and the bumps on it belong to the shorter pair."""
+    (ax, ay), (bx, by) = landmarks[a], landmarks[b]
+    dx, dy = bx - ax, by - ay
+    L2 = dx * dx + dy * dy
+    if L2 < 1e-12:
+        return False
+    L = math.sqrt(L2)
+    for c, (cx, cy) in landmarks.items():
+        if c == a or c == b:
+            continue
+        t = ((cx - ax) * dx + (cy - ay) * dy) / L2
+        if 0.0 < t < 1.0 and abs((cx - ax) * dy - (cy - ay) * dx) / L <= clearance:
+            return True
+    return False
+
+
 def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0,
                      edges: set | None = None, min_extent: float = 0.0):
     """Pairs of landmarks (a, b) with a series of bumped points along the
@@ -128,7 +148,7 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
     what the Navigation system can use.  ``min_extent``: the run of bumps
     must span at least this far along the segment."""
     codes = sorted(landmarks)
-    cands = []
+    cands = []  # a segment through a third landmark is two (passes_landmark)
     for i, a in enumerate(codes):
         ax, ay = landmarks[a]
         for b in codes[i + 1:]:
@@ -137,7 +157,7 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
             bx, by = landmarks[b]
             dx, dy = bx - ax, by - ay
             L = math.hypot(dx, dy)
-            if L < 1e-6 or L > max_len:
+            if L < 1e-6 or L > max_len or passes_landmark(a, b, landmarks, tol):
                 continue
             on = []
             for k, (px, py) in enumerate(points):
@@ -180,7 +200,8 @@ def edge_of_bump(point, landmarks, edges, tol: float, end_margin: float = 0.1):
     the bump, so odometry drift does not enter; ``s`` is measured along the
     edge, between landmarks, so bumps made at different times and places
     compare without odometry either.  Points within ``end_margin`` of
-    either end are the landmarks' boxes, not the edge."""
+    either end are the landmarks' boxes, not the edge.  A segment that passes
+    within ``tol`` of a third landmark is never the one (:func:`passes_landmark`)."""
     px, py = point
     best = None
     for e in edges:
@@ -196,7 +217,7 @@ def edge_of_bump(point, landmarks, edges, tol: float, end_margin: float = 0.1):
         if not end_margin <= s <= L - end_margin:
             continue
         dist = abs((px - ax) * dy - (py - ay) * dx) / L
-        if dist <= tol and (best is None or dist < best[0]):
+        if dist <= tol and (best is None or dist < best[0]) and not passes_landmark(a, b, landmarks, tol):
             best = (dist, (a, b), s)
     return None if best is None else (best[1], best[2])
 

@@ -26,10 +26,13 @@ from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, Came
                               Sightings, TargetStatus)
 from services.core.fuzzy import mid
 from services.core.landmarks import Landmarks
-from services.core.robot import ROBOT_SIDE_M, half_side, label_scales_field
+from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
 from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
+
+
+GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates
 
 
 class PilotParams(BaseModel):
@@ -45,7 +48,12 @@ class PilotParams(BaseModel):
                                            description="looking ahead keeps the head's tilt up to this")
     look_bid_max: float = Field(default=0.9, ge=0, le=1, description="the look-ahead bid is clipped here")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
-    grow: float = Field(default=ROBOT_SIDE_M, ge=0, description="obstacles are grown by this much (the robot's diameter)")
+    grow: float = Field(default=GROW_M, ge=0, description="landmarks (beyond their box) and walls between them are "
+                        "grown by this much: the robot's "
+                        "circumscribed radius plus 0.1 m (the paper grows by the robot's diameter, 0.5 m here, "
+                        "which shuts gaps of 1.2-1.4 m between two landmarks that the robot passes)")
+    bump_grow: float = Field(default=ROBOT_SIDE_M, ge=0, description="bumped points are grown by this much: the "
+                             "robot's diameter, as in the paper (a bumped box's extent is unknown)")
     lookahead: float = Field(default=0.45, gt=0, description="check this far along the intended direction, m")
     avoid_bid: float = Field(default=0.95, gt=0, lt=1, description="bid to avoid: above every navigation cap, below 1")
     avoid_speed: float = Field(default=0.6, gt=0, le=1, description="speed fraction while avoiding")
@@ -174,7 +182,7 @@ class Pilot(Service):
             # a bump on the target's own box is arriving, not an obstacle
             if any(math.hypot(x - tx, y - ty) <= half + self.p.target_bump_margin for tx, ty, half in targets):
                 continue
-            out.append(Circle(x, y, self.p.grow, f"bump{i}"))
+            out.append(Circle(x, y, self.p.bump_grow, f"bump{i}"))
         for a, b in self.blocked:
             la, lb = self.landmarks.best(now, a), self.landmarks.best(now, b)
             if la is not None and lb is not None:

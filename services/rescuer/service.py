@@ -68,6 +68,10 @@ class RescuerParams(BaseModel):
     direction_speed: float = Field(default=0.8, gt=0, le=1, description="speed fraction along a direction target")
     same_direction_deg: float = Field(default=45.0, ge=0, le=180, description="a direction answered while one is "
                                       "followed, within this of it, continues it (not a new diverting target)")
+    reverse_deg: float = Field(default=120.0, ge=0, le=180, description="a direction answered while one is followed, "
+                               "this far from it or more, is a reversal ...")
+    commit_s: float = Field(default=20.0, ge=0, description="... kept out for this long after the followed direction "
+                            "was taken, unless the robot was blocked that way (0: never)")
     reply_timeout_s: float = Field(default=1.0, gt=0, description="no answer from the Map Manager this long: "
                                    "as if it had none")
     announce_period_s: float = Field(default=1.0, gt=0, description="the target is announced again this often, "
@@ -117,6 +121,8 @@ class Rescuer(Service):
         self.failed_edges: dict[frozenset, float] = {}  # edges not crossed (or avoided by the map) -> when
         self.blocked_seen: set[frozenset] = set()  # linear obstacles the Pilot reported
         self.continuing = False  # the pending request follows the route after a diverting target
+        self.direction_since = -math.inf  # when the direction followed was taken as a diverting target
+        self.ask_blocked = False  # the pending request was made because the way ahead was blocked
         self.visited: dict[int, float] = {}  # landmarks reached as diverting targets -> when
 
     # ------------------------------------------------------------ inputs
@@ -136,7 +142,7 @@ class Rescuer(Service):
             self.blocked_seen.add(frozenset((msg.a, msg.b)))
             if self.state is State.NAVIGATE and not self.reached:
                 ctx.log.info("path blocked between %d and %d: asking for a diverting target", msg.a, msg.b)
-                self.ask(ctx, failed=False)
+                self.ask(ctx, failed=False, blocked=True)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
             self.motion_wins.append((ctx.now, msg.winner == "pilot"))
             start = ctx.now - self.p.blocked_window_s - self.p.blocked_fill_s
@@ -174,9 +180,10 @@ class Rescuer(Service):
         self.visited = {c: t for c, t in self.visited.items() if now - t <= self.p.failed_memory_s}
         return tuple(sorted(set(self.visited) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
 
-    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False) -> None:
+    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False, blocked: bool = False) -> None:
         """Ask for a diverting target; ``failed``: the current one did not work;
-        ``continuing``: one was reached and this asks for the next on the route."""
+        ``continuing``: one was reached and this asks for the next on the route;
+        ``blocked``: the way ahead is blocked (a direction may then reverse)."""
         toward = None
         if failed:
             self.give_up(ctx)
@@ -185,6 +192,7 @@ class Rescuer(Service):
                     and st.target == self.current and st.heading is not None):
                 toward = wrap_atan2(st.heading)  # could not make progress that way: not across that edge
         self.continuing = continuing
+        self.ask_blocked = blocked
         self.req_id += 1
         self.pending = self.req_id
         self.pending_t = ctx.now
@@ -233,9 +241,18 @@ class Rescuer(Service):
             return
         if dt.kind == "direction" and self.current == LandmarkTarget(code=NONEXISTENT):
             heading = wrap_atan2(self.yaw + dt.heading)
-            if abs(wrap_atan2(heading - self.direction_goal)) <= math.radians(self.p.same_direction_deg):
+            turn = abs(wrap_atan2(heading - self.direction_goal))
+            if turn <= math.radians(self.p.same_direction_deg):
                 # the way the robot is already going: keep going, it is the same diverting target
                 self.direction_goal = heading
+                self.transition(ctx, State.DIRECTION)
+                return
+            if (turn >= math.radians(self.p.reverse_deg) and not self.ask_blocked
+                    and ctx.now - self.direction_since <= self.p.commit_s):
+                # the map now prefers the other way round: two ways of about the
+                # same length swap as the robot moves and sees.  Keep to the one
+                # taken (as a Bug algorithm keeps its side) until it is blocked
+                ctx.log.info("the map reverses the direction followed (%.0f deg): keeping it", math.degrees(turn))
                 self.transition(ctx, State.DIRECTION)
                 return
         t_failed = self.failed.get(target) if target is not None else None
@@ -250,6 +267,7 @@ class Rescuer(Service):
             self.transition(ctx, State.NAVIGATE)
         else:  # a direction: move that way, chasing a landmark that does not exist
             self.direction_goal = wrap_atan2(self.yaw + dt.heading)
+            self.direction_since = ctx.now
             self.announce(ctx, LandmarkTarget(code=NONEXISTENT))
             self.transition(ctx, State.DIRECTION)
 
@@ -352,7 +370,7 @@ class Rescuer(Service):
         if self.pilot_share(ctx.now) >= self.p.blocked_fraction:
             ctx.log.info("the Pilot keeps avoiding: blocked, asking for a diverting target")
             self.motion_wins.clear()
-            self.ask(ctx)
+            self.ask(ctx, blocked=True)
             return
         if st.imprecision > self.p.imprecision_threshold:
             if self.high_since is None:

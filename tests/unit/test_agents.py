@@ -8,7 +8,7 @@ import pytest
 
 from schemas.messages import (BumperContact, Decision, LandmarkSighting, LandmarkTarget, MapReply, DivertingTarget,
                               Move, Odometry, Sightings, TargetAnnouncement, TargetStatus)
-from services.core.fuzzy import Fuzzy, imprecision
+from services.core.fuzzy import Fuzzy, imprecision, wrap_atan2
 from services.pilot import Pilot
 from services.pilot.avoid import Capsule, Circle, avoid, blocks, linear_obstacles
 from services.rescuer import NONEXISTENT, Rescuer
@@ -318,6 +318,58 @@ def test_rescuer_diverting_targets_direction_device_and_turn_around():
         abs(abs(r.turn_goal - r.yaw) - math.pi) >= 2 * math.pi - math.pi / 6 - 1e-9
 
 
+def _direction_reply(h, r, heading):
+    req = h.take("map_request")[-1]
+    h.deliver("map_manager/reply", "map_manager", MapReply(
+        stamp=0, sender="map_manager", request_id=req.request_id, requester="rescuer", kind="diverting_target",
+        diverting=DivertingTarget(kind="direction", heading=heading)))
+
+
+def _phantom_lost(h, r):
+    """The phantom target's imprecision stays at 1 until the Rescuer asks again."""
+    h.advance(max(0.0, r.state_t + r.p.direction_time_s + 0.1 - h.now))
+    for _ in range(30):
+        h.tick()
+        if r.state == "asking":
+            return
+        h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=NONEXISTENT), 1.0))
+        h.advance(0.1)
+    raise AssertionError("the Rescuer did not ask again")
+
+
+def test_rescuer_keeps_a_direction_the_map_reverses_unless_blocked_that_way():
+    from schemas.messages import BlockedEdge
+
+    r = Rescuer({"target": 7, "commit_s": 20.0, "reverse_deg": 120.0})
+    h = Harness(r)
+    h.tick()  # started
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    _direction_reply(h, r, 1.0)
+    assert r.diverting == 1 and r.direction_goal == pytest.approx(1.0)
+    # the map now says the other way round (yaw is still 0): kept, not a new diverting target
+    _phantom_lost(h, r)
+    _direction_reply(h, r, 1.0 - math.pi + 0.2)
+    assert r.state == "direction" and r.diverting == 1 and r.direction_goal == pytest.approx(1.0)
+    # a turn of 90 degrees is no reversal: taken, a new diverting target
+    _phantom_lost(h, r)
+    _direction_reply(h, r, 1.0 - math.pi / 2)
+    assert r.diverting == 2 and r.direction_goal == pytest.approx(1.0 - math.pi / 2)
+    # blocked that way (a linear obstacle found): the reversal is taken
+    h.advance(r.p.direction_time_s + 0.1)
+    h.tick()
+    assert r.state == "navigate"
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=3, b=4))
+    assert r.state == "asking"
+    _direction_reply(h, r, 1.0 + math.pi / 2)
+    assert r.diverting == 3 and r.direction_goal == pytest.approx(wrap_atan2(1.0 + math.pi / 2))
+    # after commit_s, a reversal is taken too
+    h.advance(r.p.commit_s + 1.0)
+    _phantom_lost(h, r)
+    _direction_reply(h, r, wrap_atan2(1.0 + math.pi / 2 + math.pi - 0.1))
+    assert r.diverting == 4
+
+
 def test_rescuer_stops_and_scans_when_the_target_is_lost():
     r = Rescuer({"target": 7, "lost_hold_s": 0.3})
     h = Harness(r)
@@ -503,3 +555,18 @@ def test_pilot_never_steers_by_its_own_avoidance_decision():
                         action=Move(direction=0.3, speed=1.0), value=1.0)
     h.deliver("coordinator/decision", "coordinator", override)
     assert p.desired_direction(0.1) == pytest.approx(0.3)
+
+
+def test_a_bump_on_a_wall_is_put_on_the_shorter_of_two_collinear_pairs():
+    """Landmarks 29, 26 and 3 in a row (as a generated world had them): a bump
+    on the wall 29-26 lies on the line 29-3 too, but a wall from 29 to 3 would
+    run through 26's box, so the bump is 29-26's."""
+    from services.pilot.avoid import edge_of_bump, passes_landmark
+
+    lms = {29: (0.7, 1.19), 26: (2.89, 3.82), 3: (3.94, 5.13)}
+    bump = (1.8, 2.45)
+    assert passes_landmark(3, 29, lms, 0.3) and not passes_landmark(26, 29, lms, 0.3)
+    assert edge_of_bump(bump, lms, [frozenset((3, 29)), frozenset((26, 29))], 0.3)[0] == (26, 29)
+    assert edge_of_bump(bump, lms, [frozenset((3, 29))], 0.3) is None  # the map edge alone is not it
+    assert linear_obstacles([(1.4, 2.03), (1.8, 2.5), (2.2, 2.98)], lms, tol=0.3, max_gap=0.7, min_points=3) \
+        == [(26, 29)]

@@ -156,3 +156,33 @@ def test_shortest_path_prefers_cheaper_route():
     cost, path = g.shortest_path(s, [i for i, r in enumerate(g.regions) if frozenset(r) == frozenset("OEN")])
     assert cost == 2.0
     assert frozenset(g.regions[path[1]]) == frozenset("OSE")
+
+
+def test_metric_path_takes_the_shorter_of_two_routes_with_the_same_arcs():
+    # four regions around O; the robot in OWS, the goal region OEN: through ONW
+    # or through OSE, two arcs each; S is far, so the way through ONW is shorter
+    pts = {"O": (0.0, 0.0), "N": (0.0, 2.0), "E": (2.0, 0.0), "S": (0.0, -4.0), "W": (-2.0, 0.0)}
+    robot = (-0.6, -0.2)
+    ego = {k: (x - robot[0], y - robot[1]) for k, (x, y) in pts.items()}
+    t = Triangulation.from_triangles(ego, [("O", "E", "N"), ("O", "N", "W"), ("O", "W", "S"), ("O", "S", "E")])
+    g = TopoGraph(t)
+    s = g.region_of_point((0, 0))
+    goal = [i for i, r in enumerate(g.regions) if frozenset(r) == frozenset("OEN")]
+    cost, path = g.metric_path(s, goal, ego)
+    assert [frozenset(g.regions[i]) for i in path] == [frozenset("OWS"), frozenset("ONW"), frozenset("OEN")]
+    # two arcs of cost 1 plus the way through the midpoints of OW and ON
+    way = math.dist((0, 0), ego_mid(ego, "O", "W")) + math.dist(ego_mid(ego, "O", "W"), ego_mid(ego, "O", "N"))
+    assert cost == pytest.approx(2.0 + way)
+    # the target's position adds the last leg; a blocked arc makes that way infinite
+    cost_t, _ = g.metric_path(s, goal, ego, target=ego["E"])
+    assert cost_t == pytest.approx(cost + math.dist(ego_mid(ego, "O", "N"), ego["E"]))
+    gb = TopoGraph(t, blocked=[frozenset("ON"), frozenset("OE")])
+    assert gb.metric_path(s, goal, ego)[0] == INF
+    # the map's answer: E is also in OSE, next door across OS
+    got = diverting_target(t, "E", metric=True)
+    assert got["kind"] == "edge" and {got["left"], got["right"]} == {"O", "S"}
+    assert _left_of_crossing(ego, ("O", "W", "S"), got["left"], got["right"])
+
+
+def ego_mid(pos, a, b):
+    return (0.5 * (pos[a][0] + pos[b][0]), 0.5 * (pos[a][1] + pos[b][1]))

@@ -2,7 +2,8 @@
 
 One node ("topological unit") per region, an arc between two regions that
 share an edge; an arc costs 1 by default and infinity when the Pilot has
-reported an obstacle on the shared edge.  A diverting target is the edge
+reported an obstacle on the shared edge (beyond the paper, the Map Manager
+adds the metres of the way through the edges crossed: ``metric_path``).  A diverting target is the edge
 between the robot's region and the next region on the cheapest path to any
 region holding the target (Fig. 11), given as (left, right): the landmark the
 robot leaves on its left, and on its right, when crossing.  When the robot is

@@ -21,7 +21,10 @@
   (``MapRequest.skip``: reached lately without finding the target there), so a target hidden behind a landmark does not bring the
   robot back to it forever; and a direction answered while the robot
   already follows one about that way (``same_direction_deg``) continues it
-  rather than counting as a new diverting target.
+  rather than counting as a new diverting target.  A direction the map reverses
+  (``reverse_deg``) within ``commit_s`` of taking it is kept, unless the
+  robot was blocked that way: two ways round of about the same length
+  otherwise swap as the robot moves and sees, and it goes back and forth.
 
 Its bids are constant, omega, above every other navigation agent's maximum.
 

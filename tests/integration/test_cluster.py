@@ -5,7 +5,6 @@ its trial rerun on another, Ctrl-C cancels and ``--resume`` finishes, and a
 wrong scheduler address is one line and a non-zero exit."""
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -22,6 +21,7 @@ from services.launch.supervisor import qnav_cmd  # noqa: E402
 from sim.scenario import SCENARIO_DIR  # noqa: E402
 from tests.support.paths import ROOT  # noqa: E402
 from tests.support.wait import wait_until  # noqa: E402
+from tests.support.records import canonical_records  # noqa: E402
 
 TRIALS, MAX_TIME = 4, "6"  # four short class-1 trials from one start: the machinery, not the navigation
 
@@ -41,14 +41,6 @@ def _end(p: subprocess.Popen) -> None:
             p.wait()
 
 
-def _canon(path) -> list[str]:
-    """trials.jsonl's records sorted by trial, each without its wall-clock field (wall_time_s), as JSON lines."""
-    out = []
-    for line in open(path):
-        rec = json.loads(line)
-        rec.pop("wall_time_s")
-        out.append(json.dumps(rec))
-    return sorted(out)
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +129,7 @@ def test_a_worker_killed_mid_trial_has_its_trial_rerun_and_the_records_are_a_loc
     recs = ex.read_records(str(out / "trials.jsonl"))
     assert sorted(r["trial"] for r in recs) == list(range(TRIALS))  # every trial, once
     assert all(r["failure"] != "error" for r in recs), [r.get("error") for r in recs]
-    assert _canon(out / "trials.jsonl") == _canon(local)  # the local pool's records, but for wall_time_s
+    assert canonical_records(out / "trials.jsonl") == canonical_records(local)  # the local pool's records, but for wall_time_s
 
 
 @pytest.mark.timeout(400)
@@ -164,7 +156,7 @@ def test_ctrl_c_cancels_the_trials_and_resume_finishes_them(scn, cluster, local,
     recs = ex.read_records(str(out / "trials.jsonl"))
     assert recs[:len(kept)] == kept
     assert sorted(x["trial"] for x in recs) == list(range(TRIALS))
-    assert _canon(out / "trials.jsonl") == _canon(local)
+    assert canonical_records(out / "trials.jsonl") == canonical_records(local)
 
 
 @pytest.mark.timeout(200)
@@ -211,7 +203,7 @@ def test_tune_on_the_cluster_scores_as_the_local_pool(scn, cluster, tmp_path):
 
     assert [e["eval"] for e in evals(tmp_path / "c")] == [0, 1]
     assert evals(tmp_path / "c") == evals(tmp_path / "l")
-    assert _canon(tmp_path / "c" / "trials.jsonl") == _canon(tmp_path / "l" / "trials.jsonl")
+    assert canonical_records(tmp_path / "c" / "trials.jsonl") == canonical_records(tmp_path / "l" / "trials.jsonl")
 
 
 @pytest.mark.timeout(120)

@@ -21,6 +21,7 @@ import pytest
 from tests.support.compose import COMPOSE_FILE, compose as _compose, skip_reason as _skip_reason
 from tests.support.paths import ROOT
 from tests.support.wait import wait_until
+from tests.support.records import canonical_records
 
 LAB_IMAGE = os.environ.get("QNAV_LAB_IMAGE", "qnav:lab")
 _SKIP = _skip_reason(LAB_IMAGE, "QNAV_EXTRAS=lab deploy/build-image.sh qnav:lab")
@@ -32,14 +33,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _canon(path) -> list[str]:
-    """The records sorted, each without its wall-clock field (wall_time_s), as JSON lines."""
-    out = []
-    for line in open(path):
-        rec = json.loads(line)
-        rec.pop("wall_time_s")
-        out.append(json.dumps(rec))
-    return sorted(out)
 
 
 @pytest.mark.timeout(600)
@@ -90,7 +83,7 @@ def test_lab_profile_runs_an_experiment_on_its_workers_and_one_from_outside(tmp_
         recs = [json.loads(x) for x in open(out / "cluster" / "trials.jsonl")]
         assert sorted((r["start"], r["trial"]) for r in recs) == [(s, 0) for s in range(4)]
         assert all(r["failure"] != "error" for r in recs), [r.get("error") for r in recs]
-        assert _canon(out / "cluster" / "trials.jsonl") == _canon(out / "local" / "trials.jsonl")
+        assert canonical_records(out / "cluster" / "trials.jsonl") == canonical_records(out / "local" / "trials.jsonl")
         assert json.load(open(out / "cluster" / "experiment.json"))["cluster"] == "tcp://scheduler:8786"
     finally:
         subprocess.run(["docker", "rm", "-f", outside], capture_output=True, timeout=60)

@@ -19,7 +19,7 @@ from tests.support.procs import descendants, running
 from tests.support.zenoh import Alive
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(200)  # a hang guard above the waits' sum: twelve processes start on a loaded 2-core machine
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
 def test_qnav_up_stops_every_process_on_each_signal(sig):

@@ -43,6 +43,11 @@ def test_every_compose_link_is_mutual_tls_with_the_shipped_access_control():
     routers = {"router": "robot", "router-offboard": "offboard"}
     for name, svc in services.items():
         cmd = svc["command"]
+        if "lab" in svc.get("profiles", ()):
+            # the lab profile's Dask scheduler and workers are not on the Zenoh bus (deploy/README:
+            # keep the scheduler on a trusted network); docker-compose 1.29's config lists every profile
+            assert cmd[0] == "cluster" and "--connect" not in cmd, (name, cmd)
+            continue
         assert svc["environment"]["QNAV_TLS_DIR"] == "/tls", name
         if name in routers:
             assert cmd[:3] == ["router", "--zenoh-config", f"/opt/qnav/deploy/{routers[name]}/router.json5"], cmd

@@ -5,6 +5,7 @@ its trial rerun on another, Ctrl-C cancels and ``--resume`` finishes, and a
 wrong scheduler address is one line and a non-zero exit."""
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -85,8 +86,8 @@ def local(scn, tmp_path_factory):
     return out / "trials.jsonl"
 
 
-def _experiment(scn, out, addr, *more) -> list[str]:
-    return ["experiment", scn, "--trials", str(TRIALS), "--max-time", MAX_TIME, "--out", str(out), "--plots", "0",
+def _experiment(scn, out, addr, *more, trials: int = TRIALS) -> list[str]:
+    return ["experiment", scn, "--trials", str(trials), "--max-time", MAX_TIME, "--out", str(out), "--plots", "0",
             "--cluster", addr, *more]
 
 
@@ -136,7 +137,8 @@ def test_a_worker_killed_mid_trial_has_its_trial_rerun_and_the_records_are_a_loc
 def test_ctrl_c_cancels_the_trials_and_resume_finishes_them(scn, cluster, local, tmp_path):
     addr, client = cluster
     out = tmp_path / "exp"
-    exp = subprocess.Popen(qnav_cmd(*_experiment(scn, out, addr, "--quiet")), stdout=subprocess.PIPE,
+    n = 3 * TRIALS  # enough that some are still to run when the first record is in (4 all ended before Ctrl-C)
+    exp = subprocess.Popen(qnav_cmd(*_experiment(scn, out, addr, "--quiet", trials=n)), stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
     wait_until(lambda: ex.read_records(str(out / "trials.jsonl")), 240, "the first trial's record")
     exp.send_signal(signal.SIGINT)
@@ -144,19 +146,21 @@ def test_ctrl_c_cancels_the_trials_and_resume_finishes_them(scn, cluster, local,
     assert exp.returncode == 130, err[-3000:]
     assert "interrupted:" in err and "--resume" in err, err[-3000:]
     kept = ex.read_records(str(out / "trials.jsonl"))
-    assert 1 <= len(kept) < TRIALS
+    assert 1 <= len(kept) < n
 
     def tasks(dask_scheduler):
         return len(dask_scheduler.tasks)
 
     wait_until(lambda: client.run_on_scheduler(tasks) == 0, 60, "the scheduler dropping the cancelled trials")
-    r = subprocess.run(qnav_cmd(*_experiment(scn, out, addr, "--quiet", "--resume")), capture_output=True,
+    r = subprocess.run(qnav_cmd(*_experiment(scn, out, addr, "--quiet", "--resume", trials=n)), capture_output=True,
                        text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     recs = ex.read_records(str(out / "trials.jsonl"))
     assert recs[:len(kept)] == kept
-    assert sorted(x["trial"] for x in recs) == list(range(TRIALS))
-    assert canonical_records(out / "trials.jsonl") == canonical_records(local)
+    assert sorted(x["trial"] for x in recs) == list(range(n))
+    first = out / "first.jsonl"  # the trials the local pool ran too
+    first.write_text("".join(json.dumps(x) + "\n" for x in recs if x["trial"] < TRIALS))
+    assert canonical_records(first) == canonical_records(local)
 
 
 @pytest.mark.timeout(200)

@@ -19,7 +19,7 @@ from tests.support.procs import descendants, running
 from tests.support.zenoh import Alive
 
 
-@pytest.mark.timeout(200)  # a hang guard above the waits' sum: twelve processes start on a loaded 2-core machine
+@pytest.mark.timeout(260)  # a hang guard above the waits' sum: twelve processes start on a loaded 2-core machine
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
 def test_qnav_up_stops_every_process_on_each_signal(sig):
@@ -43,7 +43,7 @@ def test_qnav_up_stops_every_process_on_each_signal(sig):
         bus.close()
         bus = None
         proc.send_signal(sig)
-        rc = proc.wait(timeout=30)
+        rc = proc.wait(timeout=90)  # twelve processes to stop; on a loaded machine the first run took over 30 s
         assert rc == (-9 if sig == signal.SIGKILL else 128 + sig), proc.stderr.read()[-2000:]
         alive: list[int] = []
         end = time.monotonic() + 10  # the last children may take a moment to be reaped

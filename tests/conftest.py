@@ -7,6 +7,9 @@
   with faults), so ``uv run pytest -m unit`` runs the fast ones.
 * Hypothesis runs derandomized, so CI is repeatable (set
   HYPOTHESIS_PROFILE=explore to search with fresh random examples).
+* A session started with SIGINT ignored (in the background) takes Python's
+  default handler back, so the processes it starts see Ctrl-C as from a
+  terminal.
 * The session starts by compiling qnav's own modules to bytecode: the
   suite starts hundreds of Python processes (every service of a Zenoh
   trial is one), and where ``PYTHONDONTWRITEBYTECODE`` is set (as on the CI
@@ -29,6 +32,13 @@ LEVELS = ("unit", "integration", "system")
 
 def pytest_sessionstart(session):
     import compileall
+    import signal
+
+    # Started in the background (``cmd &``, nohup), this process inherits SIGINT ignored, and so would
+    # every qnav process the tests start: Python then installs no KeyboardInterrupt, and the tests
+    # of Ctrl-C (qnav up, qnav experiment) see it ignored.  Tests run as from a terminal.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     for pkg in ("schemas", "services", "sim", "tests"):
         compileall.compile_dir(str(TESTS.parent / pkg), quiet=1)

@@ -131,18 +131,6 @@ class TopoGraph:
         if not goals:
             return INF, []
 
-        def portal(e):
-            a, b = e
-            if a not in pos or b not in pos:
-                return None
-            (ax, ay), (bx, by) = pos[a], pos[b]
-            if virtual_pass is not None and is_virtual(a) != is_virtual(b):
-                (rx, ry), (vx, vy) = ((bx, by), (ax, ay)) if is_virtual(a) else ((ax, ay), (bx, by))
-                L = math.hypot(vx - rx, vy - ry)
-                k = min(virtual_pass, 0.5 * L) / max(L, 1e-9)
-                return rx + k * (vx - rx), ry + k * (vy - ry)
-            return 0.5 * (ax + bx), 0.5 * (ay + by)
-
         tgt = None if target is None else tuple(target)
         # a node is (region, the edge it was entered by): the way so far ends on that edge's point
         start_node = (start, None)
@@ -168,9 +156,9 @@ class TopoGraph:
                     best = (total, node)
                 continue
             for j, c, e in self.adj[i]:
-                q = portal(e)
-                if q is None:
+                if e[0] not in pos or e[1] not in pos:
                     continue
+                q = crossing_point(e, pos, virtual_pass)
                 nxt = (j, frozenset(e))
                 nd = d + c + math.hypot(q[0] - here[0], q[1] - here[1])
                 if nxt not in dist or nd < dist[nxt]:
@@ -190,6 +178,21 @@ class TopoGraph:
             if k == j:
                 return e
         raise KeyError((i, j))
+
+
+def crossing_point(edge: tuple, pos: dict, virtual_pass: float | None = None) -> tuple[float, float]:
+    """Where the way crosses ``edge``: its midpoint; on an edge with one
+    virtual end, the point ``virtual_pass`` from its real landmark towards the
+    virtual one, rather than the far midpoint (the virtual circle lies beyond
+    the walls of a bounded room)."""
+    a, b = edge
+    (ax, ay), (bx, by) = pos[a], pos[b]
+    if virtual_pass is not None and is_virtual(a) != is_virtual(b):
+        (rx, ry), (vx, vy) = ((bx, by), (ax, ay)) if is_virtual(a) else ((ax, ay), (bx, by))
+        L = math.hypot(vx - rx, vy - ry)
+        k = min(virtual_pass, 0.5 * L) / max(L, 1e-9)
+        return rx + k * (vx - rx), ry + k * (vy - ry)
+    return 0.5 * (ax + bx), 0.5 * (ay + by)
 
 
 def left_right(region: tuple, edge: tuple, pos: dict) -> tuple:
@@ -293,17 +296,7 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
         return {"kind": "none", "reason": "every route to the target is blocked"}
     e = gb.shared_edge(path[0], path[1])
     if is_virtual(e[0]) or is_virtual(e[1]):
-        (ax, ay), (bx, by) = big.pos[e[0]], big.pos[e[1]]
-        if virtual_pass is not None and is_virtual(e[0]) != is_virtual(e[1]):
-            # one real landmark: pass it at ``virtual_pass`` on the way to the
-            # virtual one, rather than head for the far midpoint (the virtual
-            # circle lies beyond the walls of a bounded room)
-            (rx, ry), (vx, vy) = ((bx, by), (ax, ay)) if is_virtual(e[0]) else ((ax, ay), (bx, by))
-            L = math.hypot(vx - rx, vy - ry)
-            k = min(virtual_pass, 0.5 * L) / max(L, 1e-9)
-            px, py = rx + k * (vx - rx), ry + k * (vy - ry)
-        else:
-            px, py = 0.5 * (ax + bx), 0.5 * (ay + by)
+        px, py = crossing_point(e, big.pos, virtual_pass)
         return {"kind": "direction", "heading": math.atan2(py, px)}
     left, right = left_right(gb.regions[path[0]], e, big.pos)
     return {"kind": "edge", "left": left, "right": right}

@@ -70,17 +70,18 @@ class CodeMismatch(RuntimeError):
 
 
 def fingerprint() -> str:
-    """A hash of qnav's Python code (the services and sim packages) and of
+    """A hash of qnav's Python code (the schemas, services and sim packages) and of
     the versions of Python and of :data:`TRAJECTORY_PACKAGES`."""
     global _FP
     if _FP is None:
         from importlib import metadata
 
+        import schemas
         import services
         import sim
 
         h = hashlib.sha256()
-        for pkg in (services, sim):
+        for pkg in (schemas, services, sim):  # the wire contract shapes a trial as much as the code
             root = os.path.dirname(os.path.abspath(pkg.__file__))
             base = os.path.dirname(root)
             files = []

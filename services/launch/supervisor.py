@@ -158,12 +158,34 @@ def _signame(rc: int) -> str:
         return f"signal {-rc}"
 
 
+# A child whose supervisor is gone has nobody to send it SIGKILL after the
+# grace period: it ends itself this long after the supervisor died, however
+# its own shutdown went (a close stuck on a link, a handler that never ran).
+ORPHAN_GRACE_S = 5.0
+_followed = False
+
+
+def _watch_parent(parent: int, grace: float) -> None:
+    """A daemon thread: once this process's parent is no longer ``parent``
+    (it died; PR_SET_PDEATHSIG has sent SIGTERM), wait ``grace`` seconds for
+    the orderly shutdown, then end the process outright (status 143, as
+    killed by SIGTERM)."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    time.sleep(grace)
+    os._exit(128 + signal.SIGTERM)
+
+
 def follow_parent() -> None:
     """In a supervised child ($QNAV_SUPERVISOR_PID set): ask the kernel for
-    SIGTERM when the supervisor dies (Linux prctl PR_SET_PDEATHSIG), and end
-    at once if it is already gone.  A no-op elsewhere."""
+    SIGTERM when the supervisor dies (Linux prctl PR_SET_PDEATHSIG), end at
+    once if it is already gone, and end outright :data:`ORPHAN_GRACE_S` after
+    it died if the orderly shutdown has not ended the process by then.  A
+    no-op elsewhere, and done once per process (a warm spare calls it, then
+    the service it becomes)."""
+    global _followed
     want = os.environ.get("QNAV_SUPERVISOR_PID")
-    if not want or not want.isdigit():
+    if not want or not want.isdigit() or _followed:
         return
     try:
         import ctypes
@@ -174,6 +196,11 @@ def follow_parent() -> None:
         return
     if os.getppid() != int(want):  # the supervisor died before the prctl: nobody would stop this process
         sys.exit(f"qnav: the supervisor (pid {want}) is gone; not starting")
+    import threading
+
+    _followed = True
+    threading.Thread(target=_watch_parent, args=(int(want), ORPHAN_GRACE_S), name="qnav-follow-parent",
+                     daemon=True).start()
 
 
 class Supervisor:

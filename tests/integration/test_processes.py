@@ -59,6 +59,40 @@ def test_qnav_up_stops_every_process_on_each_signal(sig):
 
 
 @pytest.mark.timeout(60)
+def test_an_orphan_whose_shutdown_hangs_still_ends(tmp_path):
+    """A supervised child that ignores SIGTERM (a shutdown that never ends)
+    and whose supervisor is killed outright ends by itself ORPHAN_GRACE_S
+    later: nobody is left to send it SIGKILL."""
+    import sys
+
+    from services.launch.supervisor import ORPHAN_GRACE_S
+    from tests.support.wait import wait_until
+
+    ready = tmp_path / "ready"
+    child = ("import signal, sys, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+             "from services.launch.supervisor import follow_parent; follow_parent(); "
+             f"open({str(ready)!r}, 'w').close(); time.sleep(120)")
+    parent = ("import os, subprocess, sys, time; "
+              "env = {**os.environ, 'QNAV_SUPERVISOR_PID': str(os.getpid())}; "
+              f"p = subprocess.Popen([sys.executable, '-c', {child!r}], env=env); print(p.pid, flush=True); "
+              "time.sleep(120)")
+    sup = subprocess.Popen([sys.executable, "-c", parent], cwd=ROOT, stdout=subprocess.PIPE, text=True,
+                           start_new_session=True)
+    kid = int(sup.stdout.readline())
+    try:
+        wait_until(ready.exists, timeout=30, what="the child to follow its supervisor")
+        sup.kill()
+        sup.wait()
+        assert running(kid), "the child should outlive the SIGTERM it ignores, for a while"
+        wait_until(lambda: not running(kid), timeout=ORPHAN_GRACE_S + 20, what="the orphan to end itself")
+    finally:
+        if sup.poll() is None:
+            sup.kill()
+        if running(kid):
+            os.kill(kid, signal.SIGKILL)
+
+
+@pytest.mark.timeout(60)
 def test_a_service_declares_liveliness_and_publishes_status():
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"

@@ -335,6 +335,12 @@ class MapRequest(Msg):
     skip: tuple[Code, ...] = Field(default=(), max_length=MAX_LANDMARKS,
                                    description="for a diverting target: landmarks not to propose when the target is "
                                    "in no region (reached lately without locating the target there)")
+    crossed: tuple[Code, Code] | None = Field(default=None, description="for a diverting target: the edge (left, "
+                                              "right) the robot has just crossed, leaving left on its left: near it, "
+                                              "the robot is in the region beyond it")
+    shortcut: bool = Field(default=False, description="for a diverting target: the target itself when it is located "
+                           "and the straight way to it crosses no blocked edge (asked once a diverting target is "
+                           "reached)")
 
 
 class DivertingTarget(BaseModel):

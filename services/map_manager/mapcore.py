@@ -24,7 +24,7 @@ from services.map_manager.beta import (
     loc_center_xy,
     loc_to_fuzzy,
 )
-from services.map_manager.topo import TopoGraph, diverting_target, exit_edge
+from services.map_manager.topo import TopoGraph, clear_way, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
 DEFAULTS: dict = {
@@ -49,6 +49,8 @@ DEFAULTS: dict = {
     "virtual_margin": 1.0,
     "virtual_pass": 1.0,  # a direction target passes the real landmark of a virtual edge this close, m
     "route_metric": True,  # the cheapest path to the target counts metres as well as arcs (topo.TopoGraph.metric_path)
+    "crossed_margin": 1.0,  # m: within this of the edge it just crossed, the robot is beyond it (topo.start_region)
+    "shortcut_margin": 0.5,  # m: a shortcut to the target passes a known wall's ends by at least this (topo.clear_way)
 }
 
 
@@ -277,7 +279,8 @@ class MapCore:
             self._graph_key = key
         return self._graph
 
-    def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, skip=()) -> dict:
+    def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, skip=(),
+                         crossed: tuple | None = None, shortcut: bool = False) -> dict:
         """Section 3.4: edge to cross, direction, landmark to approach or none.
 
         ``avoid``: edges the robot failed to cross lately, and ``toward``: an
@@ -286,19 +289,28 @@ class MapCore:
         only (paper 5.4: "in case the current diverting target cannot be
         reached ... ask for a new diverting target").  ``skip``: landmarks
         not to propose when the target is in no region (the robot looked from
-        there already)."""
+        there already).  ``crossed``: the edge (left, right) the robot has
+        just crossed, to the region beyond it (:func:`topo.start_region`).
+        ``shortcut``: the target itself when it is located and the straight
+        way to it crosses no blocked edge (:func:`topo.clear_way`)."""
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
             e = exit_edge(self.tri, toward, self.pos)
             if e is not None:
                 blocked.add(e)
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
-        r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip))
+        if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
+                                                         float(self.p["shortcut_margin"])):
+            r = {"kind": "landmark", "code": target}
+            if avoided:
+                r["avoided"] = avoided
+            return r
+        r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided
         return r
 
-    def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = ()) -> dict:
+    def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = (), crossed=None) -> dict:
         if not self.tri.tris:
             return diverting_target(self.tri, target, blocked, self.sighted, self.pos, skip=skip)
         missing = [v for v in self.tri.vertices if v not in self.pos]
@@ -317,7 +329,8 @@ class MapCore:
         return diverting_target(tri, target, blocked, self.sighted, self.pos,
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"],
-                                skip=skip, metric=bool(self.p["route_metric"]))
+                                skip=skip, metric=bool(self.p["route_metric"]), crossed=crossed,
+                                crossed_margin=float(self.p["crossed_margin"]))
 
     def quality(self, codes: list) -> float:
         """q_s = max over triples of 1 - Col (section 5.1), over the located

@@ -77,7 +77,7 @@ class MapManager(Service):
         if req.kind == "quality":
             return dict(request_id=req.request_id, requester=sender, kind="quality",
                         quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
-        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target, req.avoid, req.toward, req.skip)
+        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut)
         return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
 
     def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
@@ -90,8 +90,9 @@ class MapManager(Service):
             return MapSnapshot, self._last_snapshot.model_dump(exclude={"stamp", "sender", "seq"})
         return None
 
-    def diverting(self, target: int, avoid=(), toward: float | None = None, skip=()) -> DivertingTarget:
-        r = self.core.diverting_target(target, avoid, toward, skip)
+    def diverting(self, target: int, avoid=(), toward: float | None = None, skip=(), crossed=None,
+                  shortcut: bool = False) -> DivertingTarget:
+        r = self.core.diverting_target(target, avoid, toward, skip, crossed, shortcut)
         avoided = tuple((int(a), int(b)) for a, b in r.get("avoided", ()))
         kind = r.get("kind")
         if kind == "edge":

@@ -251,11 +251,43 @@ def exit_edge(tri: Triangulation, heading: float, positions: dict | None = None)
     return None if best is None else best[1]
 
 
+def _dist_to_segment(p, a, b) -> float:
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    L2 = dx * dx + dy * dy
+    k = 0.0 if L2 <= 0.0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L2))
+    return math.hypot(p[0] - ax - k * dx, p[1] - ay - k * dy)
+
+
+def start_region(g: TopoGraph, pos: dict, crossed: tuple | None = None, margin: float = 1.0) -> int | None:
+    """The robot's region: the one its position (the origin) lies in, except
+    just after it crossed the edge ``crossed`` = (left, right) (leaving left
+    on its left): within ``margin`` of that edge it is in the region beyond
+    it, whatever the point test says.  The robot's position and the
+    landmarks' are estimates: at an edge the test falls either way, and
+    the route from the region it left goes back across the edge it just
+    crossed (the robot went to and fro across a long diagonal edge)."""
+    start = g.region_of_point((0.0, 0.0))
+    if crossed is None or len(crossed) != 2:
+        return start
+    left, right = crossed
+    if left not in pos or right not in pos or _dist_to_segment((0.0, 0.0), pos[left], pos[right]) > margin:
+        return start
+    edge = frozenset((left, right))
+    for i, r in enumerate(g.regions):
+        if set(r) >= edge:
+            w = next(x for x in r if x not in edge)
+            if w in pos and orient(pos[left], pos[right], pos[w]) > 0:  # beyond the edge (see left_right)
+                return i
+    return start
+
+
 def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[frozenset] = (),
                      visible: Iterable[Hashable] = (), positions: dict | None = None,
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
                      virtual_margin: float = 1.0, graph: TopoGraph | None = None,
-                     virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = (), metric: bool = False) -> dict:
+                     virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = (), metric: bool = False,
+                     crossed: tuple | None = None, crossed_margin: float = 1.0) -> dict:
     """Section 3.4.  Returns one of
     ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
     ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
@@ -264,14 +296,15 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     the triangulation's); ``visible``: landmarks in the current sightings;
     ``skip``: landmarks not to propose when the target is in no region (the
     robot looked from there already); ``metric``: the cheapest path counts
-    metres as well as arcs (:meth:`TopoGraph.metric_path`)."""
+    metres as well as arcs (:meth:`TopoGraph.metric_path`); ``crossed``: the
+    edge (left, right) the robot has just crossed (:func:`start_region`)."""
     pos = tri.pos if positions is None else positions
     blocked = [frozenset(e) for e in blocked]
     g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)
     goals = g.regions_with(target)
     if not goals:
         return _visible_landmark(target, visible, pos, skip, blocked)
-    start = g.region_of_point((0.0, 0.0))
+    start = start_region(g, pos, crossed, crossed_margin)
     if start is not None:
         if start in goals:
             return {"kind": "landmark", "code": target}
@@ -284,7 +317,7 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     # robot in no region, or every path blocked: virtual regions (Fig. 12)
     big = enlarge(tri, (0.0, 0.0), virtual_count, virtual_margin)
     gb = TopoGraph(big, blocked, default_cost, virtual_cost)
-    start = gb.region_of_point((0.0, 0.0))
+    start = start_region(gb, big.pos, crossed, crossed_margin)
     if start is None:
         return {"kind": "none", "reason": "robot outside even the enlarged map"}
     goals = gb.regions_with(target)
@@ -300,6 +333,27 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
         return {"kind": "direction", "heading": math.atan2(py, px)}
     left, right = left_right(gb.regions[path[0]], e, big.pos)
     return {"kind": "edge", "left": left, "right": right}
+
+
+def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5) -> bool:
+    """Does the straight way from the robot (the origin) to ``goal`` cross
+    no ``blocked`` edge with both ends located, each lengthened by
+    ``margin`` at both ends (a wall reaches its landmarks' boxes, and the
+    robot has a width)?"""
+    for e in blocked:
+        if len(e) != 2:
+            continue
+        a, b = tuple(e)
+        if a not in pos or b not in pos:
+            continue
+        (ax, ay), (bx, by) = pos[a], pos[b]
+        L = math.hypot(bx - ax, by - ay)
+        if L <= 0.0:
+            continue
+        ux, uy = (bx - ax) / L * margin, (by - ay) / L * margin
+        if _crosses((0.0, 0.0), goal, (ax - ux, ay - uy), (bx + ux, by + uy)):
+            return False
+    return True
 
 
 def _crosses(p, q, a, b) -> bool:

@@ -25,6 +25,12 @@
   (``reverse_deg``) within ``commit_s`` of taking it is kept, unless the
   robot was blocked that way: two ways round of about the same length
   otherwise swap as the robot moves and sees, and it goes back and forth.
+* Beyond the paper, once linear obstacles are known: a diverting target
+  reached asks for the next one on the route (``continuing``), saying which
+  edge was just crossed (``MapRequest.crossed``: near it the map puts the
+  robot beyond it, whatever its estimate says) and asking for a
+  ``shortcut`` (the goal itself when the straight way to it crosses no known
+  wall: the paper's "back to the target" wherever that is safe).
 
 Its bids are constant, omega, above every other navigation agent's maximum.
 
@@ -185,9 +191,13 @@ class Rescuer(Service):
 
     def ask(self, ctx: Context, failed: bool = True, continuing: bool = False, blocked: bool = False) -> None:
         """Ask for a diverting target; ``failed``: the current one did not work;
-        ``continuing``: one was reached and this asks for the next on the route;
-        ``blocked``: the way ahead is blocked (a direction may then reverse)."""
+        ``continuing``: one was reached and this asks for the next on the route
+        (an edge reached is an edge crossed: the request says which, so the
+        map puts the robot beyond it); ``blocked``: the way ahead is blocked
+        (a direction may then reverse)."""
         toward = None
+        crossed = ((self.current.left, self.current.right)
+                   if continuing and isinstance(self.current, EdgeTarget) else None)
         if failed:
             self.give_up(ctx)
             st = self.status
@@ -201,7 +211,8 @@ class Rescuer(Service):
         self.pending_t = ctx.now
         self.transition(ctx, State.ASKING)
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
-                    avoid=self.avoid_edges(ctx.now), toward=toward, skip=self.skip_landmarks(ctx.now))
+                    avoid=self.avoid_edges(ctx.now), toward=toward, skip=self.skip_landmarks(ctx.now),
+                    crossed=crossed, shortcut=continuing)
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False

@@ -510,6 +510,7 @@ def test_rescuer_follows_the_route_and_avoids_what_failed():
                  _status(EdgeTarget(left=3, right=4), 0.1).model_copy(update={"at_target": True}))
     h.tick()
     req = h.take("map_request")[-1]
+    assert req.crossed == (3, 4)  # the map is told which edge was crossed, and which way
     # the same edge again (the map has not changed): not taken twice, the goal instead
     h.deliver("map_manager/reply", "map_manager", _reply(req, DivertingTarget(kind="edge", left=3, right=4)))
     assert r.current == LandmarkTarget(code=7) and r.state == "navigate"
@@ -518,7 +519,7 @@ def test_rescuer_follows_the_route_and_avoids_what_failed():
                  _status(LandmarkTarget(code=7), 0.1).model_copy(update={"heading": 0.4}))
     r.ask(h.ctx)
     req = h.take("map_request")[-1]
-    assert req.toward == pytest.approx(0.4)
+    assert req.toward == pytest.approx(0.4) and req.crossed is None
     h.deliver("map_manager/reply", "map_manager", _reply(req, DivertingTarget(
         kind="edge", left=5, right=6, avoided=((3, 9),))))
     assert r.current == EdgeTarget(left=5, right=6)

@@ -186,3 +186,56 @@ def test_metric_path_takes_the_shorter_of_two_routes_with_the_same_arcs():
 
 def ego_mid(pos, a, b):
     return (0.5 * (pos[a][0] + pos[b][0]), 0.5 * (pos[a][1] + pos[b][1]))
+
+
+def test_a_robot_that_just_crossed_an_edge_is_beyond_it_though_its_estimate_is_not():
+    # two regions either side of the long edge A-B; the goal G beyond the far side.
+    # The robot crossed A-B (from ABS towards ABG) but its estimate still puts it
+    # 0.2 m on the near side: without `crossed` the map sends it back across A-B
+    # the other way (the to and fro of a class-4 trial); with it, the robot is in ABG
+    pts = {"A": (0.0, 0.0), "B": (4.0, 0.0), "S": (2.0, -2.0), "G": (2.0, 2.0)}
+    robot = (2.0, -0.2)
+    ego = {k: (x - robot[0], y - robot[1]) for k, (x, y) in pts.items()}
+    t = Triangulation.from_triangles(ego, [("A", "B", "S"), ("A", "B", "G")])
+    g = TopoGraph(t)
+    from services.map_manager.topo import left_right, start_region
+
+    near = g.region_of_point((0, 0))
+    assert frozenset(g.regions[near]) == frozenset("ABS")
+    # the edge as the map gave it for the way out of ABS: (left, right)
+    left, right = left_right(g.regions[near], ("A", "B"), ego)
+    beyond = start_region(g, ego, crossed=(left, right))
+    assert frozenset(g.regions[beyond]) == frozenset("ABG")
+    # the other way round (crossed from ABG into ABS): the point test stands
+    assert start_region(g, ego, crossed=(right, left)) == near
+    # far from the edge (the estimate is no longer in doubt), or an edge the map lacks: the point test
+    assert start_region(g, ego, crossed=(left, right), margin=0.1) == near
+    assert start_region(g, ego, crossed=("A", "Q")) == near
+    # the target G is a corner of ABG: the map says head for it, not "cross A-B"
+    assert diverting_target(t, "G", crossed=(left, right)) == {"kind": "landmark", "code": "G"}
+    got = diverting_target(t, "G")
+    assert got["kind"] == "edge" and {got["left"], got["right"]} == {"A", "B"}
+
+
+def test_clear_way_is_blocked_by_a_known_wall_and_by_its_ends():
+    from services.map_manager.topo import clear_way
+
+    pos = {"A": (1.0, -1.0), "B": (1.0, 1.0), "G": (3.0, 0.0), "H": (1.5, 3.0)}
+    wall = [frozenset("AB")]
+    assert not clear_way(pos["G"], wall, pos)              # straight through the wall A-B
+    assert clear_way(pos["G"], [], pos)                    # no wall known
+    assert not clear_way((3.0, 3.4), wall, pos)            # past B's end by 0.3 m: within the margin
+    assert clear_way((3.0, 3.4), wall, pos, margin=0.1)
+    assert clear_way(pos["H"], wall, pos)                  # well past the end
+    assert clear_way(pos["G"], [frozenset("AQ")], pos)     # a wall with an unlocated end is not judged
+
+
+def test_a_shortcut_is_the_target_when_no_known_wall_is_in_the_way():
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore()
+    core.pos = {1: (1.0, -1.0), 2: (1.0, 1.0), 7: (3.0, 0.0), 8: (1.5, 3.0)}
+    core.blocked = {frozenset((1, 2))}
+    assert not core.tri.tris  # no regions: the answer without a shortcut is a visible landmark or none
+    assert core.diverting_target(8, shortcut=True) == {"kind": "landmark", "code": 8}
+    assert core.diverting_target(7, shortcut=True) != {"kind": "landmark", "code": 7}  # the wall 1-2 is in the way

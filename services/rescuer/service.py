@@ -60,6 +60,9 @@ class RescuerParams(BaseModel):
     imprecision_threshold: float = Field(default=0.5905, gt=0, le=1, description="I-bar: stop and scan above this")
     imprecision_ok: float = Field(default=0.25, ge=0, le=1, description="a scan ends early below this")
     lost_hold_s: float = Field(default=1.0, ge=0, description="imprecision must stay high this long")
+    lost_scans: int = Field(default=2, ge=1, description="a target lost again after this many scans for it within "
+                            "lost_window_s is given up on (a new diverting target), not scanned for again")
+    lost_window_s: float = Field(default=40.0, ge=0, description="... the window of those scans")
     scan_pans_deg: tuple[float, ...] = Field(default=(0, 30, 60, 90, 120, 150, -30, -60, -90, -120, -150, 0),
                                              description="the camera pans of a scan (30 degrees apart: the field "
                                              "of view is 45)")
@@ -133,6 +136,7 @@ class Rescuer(Service):
         self.direction_since = -math.inf  # when the direction followed was taken as a diverting target
         self.ask_blocked = False  # the pending request was made because the way ahead was blocked
         self.visited: dict[int, float] = {}  # landmarks reached as diverting targets -> when
+        self.lost_scan_times: list[float] = []  # scans for the current target, lost (reset when it changes)
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -163,6 +167,8 @@ class Rescuer(Service):
 
     # ------------------------------------------------------------ actions
     def announce(self, ctx: Context, target) -> None:
+        if target != self.current:
+            self.lost_scan_times = []
         self.current = target
         ctx.publish("target", TargetAnnouncement, target=target, goal=self.goal, diverting=self.diverting)
         self.next_announce = ctx.now + self.p.announce_period_s
@@ -391,9 +397,18 @@ class Rescuer(Service):
                 self.high_since = ctx.now
             if ctx.now - self.high_since >= self.p.lost_hold_s:
                 self.high_since = None
+                self.lost_scan_times = [t for t in self.lost_scan_times if ctx.now - t <= self.p.lost_window_s]
                 if self.current == LandmarkTarget(code=NONEXISTENT):
                     self.ask(ctx)  # the device of 5.4: the phantom target is "lost", ask again
+                elif len(self.lost_scan_times) >= self.p.lost_scans:
+                    # scanned for it, found it, lost it again as the robot moved: scanning
+                    # once more from about here would find and lose it again
+                    ctx.log.info("target %s lost again after %d scans: asking for a diverting target",
+                                 self.current, len(self.lost_scan_times))
+                    self.lost_scan_times = []
+                    self.ask(ctx)
                 else:
+                    self.lost_scan_times.append(ctx.now)
                     ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
                     self.transition(ctx, State.SCAN, ScanReason.LOST)
         else:

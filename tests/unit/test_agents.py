@@ -387,6 +387,37 @@ def test_rescuer_stops_and_scans_when_the_target_is_lost():
     assert r.state == "navigate" and r.current == LandmarkTarget(code=7)
 
 
+def test_a_target_found_and_lost_again_after_two_scans_is_given_up_on():
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3})
+    h = Harness(r)
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+
+    def lose_then_find():
+        for _ in range(5):
+            h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.8))
+            h.tick()
+            h.advance(0.1)
+        if r.state == "scan":  # the scan finds it: navigating again
+            h.deliver("target_tracker/tracking", "target_tracker", _status(LandmarkTarget(code=7), 0.0))
+            h.tick()
+            assert r.state == "navigate"
+            return "scan"
+        return r.state
+
+    h.take("map_request")
+    assert lose_then_find() == "scan"
+    assert lose_then_find() == "scan"
+    assert h.take("map_request") == []
+    # lost a third time within the window: a diverting target, not a third scan
+    assert lose_then_find() == "asking"
+    req = h.take("map_request")[-1]
+    assert req.kind == "diverting_target" and req.target == 7
+    # a new target starts the count again
+    r.announce(h.ctx, LandmarkTarget(code=3))
+    r.state = "navigate"
+    assert r.lost_scan_times == []
+
+
 def test_map_manager_answers_requests_as_topics_and_as_queries():
     from schemas import keys
     from schemas.messages import MapReply, MapRequest, MapSnapshot

@@ -50,6 +50,7 @@ DEFAULTS: dict = {
     "virtual_pass": 1.0,  # a direction target passes the real landmark of a virtual edge this close, m
     "route_metric": True,  # the cheapest path to the target counts metres as well as arcs (topo.TopoGraph.metric_path)
     "crossed_margin": 1.0,  # m: within this of the edge it just crossed, the robot is beyond it (topo.start_region)
+    "explore": "nearest",  # target in no region and not located: the visible landmark to go to (nearest, farthest)
     "shortcut_margin": 0.5,  # m: a shortcut to the target passes a known wall's ends by at least this (topo.clear_way)
 }
 
@@ -70,6 +71,8 @@ class MapCore:
             if unknown:
                 raise ValueError(f"unknown MapCore parameters: {sorted(unknown)}")
             self.p.update(params)
+        if self.p["explore"] not in ("nearest", "farthest"):
+            raise ValueError(f"MapCore explore must be 'nearest' or 'farthest', not {self.p['explore']!r}")
         p = self.p
         self.net = BetaNetwork(p["lam"], p["beta"], tuple(p["margin"]), p["phi_samples"], p["prefer_sighted"],
                                p["rel_tol"])
@@ -312,7 +315,8 @@ class MapCore:
 
     def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = (), crossed=None) -> dict:
         if not self.tri.tris:
-            return diverting_target(self.tri, target, blocked, self.sighted, self.pos, skip=skip)
+            return diverting_target(self.tri, target, blocked, self.sighted, self.pos, skip=skip,
+                                    explore=self.p["explore"])
         missing = [v for v in self.tri.vertices if v not in self.pos]
         tri = self.tri
         if missing:  # regions with unlocated corners cannot be used geometrically
@@ -321,7 +325,8 @@ class MapCore:
                 if any(v not in self.pos for v in r):
                     tri._remove(t)
             if not tri.tris:
-                return diverting_target(tri, target, blocked, self.sighted, self.pos, skip=skip)
+                return diverting_target(tri, target, blocked, self.sighted, self.pos, skip=skip,
+                                        explore=self.p["explore"])
         if tri is self.tri and cached_graph:
             g = self.graph()
         else:
@@ -330,7 +335,7 @@ class MapCore:
                                 self.p["default_cost"], self.p["virtual_cost"], self.p["virtual_count"],
                                 self.p["virtual_margin"], graph=g, virtual_pass=self.p["virtual_pass"],
                                 skip=skip, metric=bool(self.p["route_metric"]), crossed=crossed,
-                                crossed_margin=float(self.p["crossed_margin"]))
+                                crossed_margin=float(self.p["crossed_margin"]), explore=self.p["explore"])
 
     def quality(self, codes: list) -> float:
         """q_s = max over triples of 1 - Col (section 5.1), over the located

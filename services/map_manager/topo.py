@@ -287,7 +287,7 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
                      default_cost: float = 1.0, virtual_cost: float = 100.0, virtual_count: int = 8,
                      virtual_margin: float = 1.0, graph: TopoGraph | None = None,
                      virtual_pass: float | None = 1.0, skip: Iterable[Hashable] = (), metric: bool = False,
-                     crossed: tuple | None = None, crossed_margin: float = 1.0) -> dict:
+                     crossed: tuple | None = None, crossed_margin: float = 1.0, explore: str = "nearest") -> dict:
     """Section 3.4.  Returns one of
     ``{"kind": "edge", "left": a, "right": b}``, ``{"kind": "direction", "heading": rad}``,
     ``{"kind": "landmark", "code": c}``, ``{"kind": "none", "reason": str}``.
@@ -297,13 +297,15 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     ``skip``: landmarks not to propose when the target is in no region (the
     robot looked from there already); ``metric``: the cheapest path counts
     metres as well as arcs (:meth:`TopoGraph.metric_path`); ``crossed``: the
-    edge (left, right) the robot has just crossed (:func:`start_region`)."""
+    edge (left, right) the robot has just crossed (:func:`start_region`);
+    ``explore``: which visible landmark to go to when the target is in no
+    region and not located (:func:`_visible_landmark`)."""
     pos = tri.pos if positions is None else positions
     blocked = [frozenset(e) for e in blocked]
     g = graph or TopoGraph(tri, blocked, default_cost, virtual_cost)
     goals = g.regions_with(target)
     if not goals:
-        return _visible_landmark(target, visible, pos, skip, blocked)
+        return _visible_landmark(target, visible, pos, skip, blocked, explore)
     start = start_region(g, pos, crossed, crossed_margin)
     if start is not None:
         if start in goals:
@@ -363,9 +365,11 @@ def _crosses(p, q, a, b) -> bool:
     return side(p, q, a) * side(p, q, b) < 0 and side(a, b, p) * side(a, b, q) < 0
 
 
-def _visible_landmark(target, visible, pos, skip=(), blocked=()) -> dict:
+def _visible_landmark(target, visible, pos, skip=(), blocked=(), explore: str = "nearest") -> dict:
     """Target in no region: head for a visible landmark -- the one nearest
-    the target's estimated position if it is located, else the nearest one --
+    the target's estimated position if it is located, else (``explore``)
+    the nearest one or the farthest one (a search: the farthest goes where
+    the most is new to see) --
     that is not in ``skip`` (the robot looked from there already, or gave
     up on it) and whose straight way from the robot crosses no ``blocked``
     edge (a known linear obstacle)."""
@@ -379,5 +383,6 @@ def _visible_landmark(target, visible, pos, skip=(), blocked=()) -> dict:
             return {"kind": "landmark", "code": target}
         return {"kind": "none", "reason": "target in no region and no landmark in sight to go to"}
     ref = pos.get(target, (0.0, 0.0))
-    vis.sort(key=lambda v: (math.hypot(pos[v][0] - ref[0], pos[v][1] - ref[1]), repr(v)))
+    sign = -1.0 if explore == "farthest" and target not in pos else 1.0
+    vis.sort(key=lambda v: (sign * math.hypot(pos[v][0] - ref[0], pos[v][1] - ref[1]), repr(v)))
     return {"kind": "landmark", "code": vis[0]}

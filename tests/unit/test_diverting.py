@@ -239,3 +239,17 @@ def test_a_shortcut_is_the_target_when_no_known_wall_is_in_the_way():
     assert not core.tri.tris  # no regions: the answer without a shortcut is a visible landmark or none
     assert core.diverting_target(8, shortcut=True) == {"kind": "landmark", "code": 8}
     assert core.diverting_target(7, shortcut=True) != {"kind": "landmark", "code": 7}  # the wall 1-2 is in the way
+
+
+def test_an_unlocated_target_in_no_region_is_searched_for_from_the_nearest_or_the_farthest_landmark():
+    from services.map_manager.topo import _visible_landmark
+
+    pos = {1: (1.0, 0.0), 2: (4.0, 1.0), 3: (2.0, -2.0)}
+    assert _visible_landmark(9, [1, 2, 3], pos) == {"kind": "landmark", "code": 1}
+    assert _visible_landmark(9, [1, 2, 3], pos, explore="farthest") == {"kind": "landmark", "code": 2}
+    # a located target: the landmark nearest to it, whichever the search
+    pos[9] = (2.5, -2.5)
+    assert _visible_landmark(9, [1, 2, 3], pos, explore="farthest") == {"kind": "landmark", "code": 3}
+    from services.map_manager.mapcore import MapCore
+    with pytest.raises(ValueError, match="explore"):
+        MapCore({"explore": "widest"})

@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass
 from typing import Hashable, Iterable
 
+from shapely.geometry import LineString, Point
+
 from services.map_manager.triangulation import Triangulation, orient
 
 INF = math.inf
@@ -251,14 +253,6 @@ def exit_edge(tri: Triangulation, heading: float, positions: dict | None = None)
     return None if best is None else best[1]
 
 
-def _dist_to_segment(p, a, b) -> float:
-    ax, ay = a
-    dx, dy = b[0] - ax, b[1] - ay
-    L2 = dx * dx + dy * dy
-    k = 0.0 if L2 <= 0.0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L2))
-    return math.hypot(p[0] - ax - k * dx, p[1] - ay - k * dy)
-
-
 def start_region(g: TopoGraph, pos: dict, crossed: tuple | None = None, margin: float = 1.0) -> int | None:
     """The robot's region: the one its position (the origin) lies in, except
     just after it crossed the edge ``crossed`` = (left, right) (leaving left
@@ -271,7 +265,7 @@ def start_region(g: TopoGraph, pos: dict, crossed: tuple | None = None, margin: 
     if crossed is None or len(crossed) != 2:
         return start
     left, right = crossed
-    if left not in pos or right not in pos or _dist_to_segment((0.0, 0.0), pos[left], pos[right]) > margin:
+    if left not in pos or right not in pos or Point(0.0, 0.0).distance(LineString([pos[left], pos[right]])) > margin:
         return start
     edge = frozenset((left, right))
     for i, r in enumerate(g.regions):
@@ -342,6 +336,7 @@ def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5
     no ``blocked`` edge with both ends located, each lengthened by
     ``margin`` at both ends (a wall reaches its landmarks' boxes, and the
     robot has a width)?"""
+    way = LineString([(0.0, 0.0), tuple(goal)])
     for e in blocked:
         if len(e) != 2:
             continue
@@ -353,7 +348,7 @@ def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5
         if L <= 0.0:
             continue
         ux, uy = (bx - ax) / L * margin, (by - ay) / L * margin
-        if _crosses((0.0, 0.0), goal, (ax - ux, ay - uy), (bx + ux, by + uy)):
+        if way.intersects(LineString([(ax - ux, ay - uy), (bx + ux, by + uy)])):
             return False
     return True
 

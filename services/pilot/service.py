@@ -26,16 +26,13 @@ from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, Came
                               Sightings, TargetStatus)
 from services.core.fuzzy import mid
 from services.core.landmarks import Landmarks
-from services.core.robot import ROBOT_SIDE_M, half_side, label_scales_field
+from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
 from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
 
 
-# 0.40 m: half the robot's side (what it reaches from its centre line driving straight past) and 0.15 m for
-# the estimates; a gap of 0.8 m between two boxes stays open, about the narrowest the scenario generator
-# leaves (its feasibility check: the circumscribed radius, 0.354 m, plus 0.05)
-GROW_M = round(ROBOT_SIDE_M / 2 + 0.15, 2)
+GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates
 
 
 class PilotParams(BaseModel):
@@ -52,9 +49,9 @@ class PilotParams(BaseModel):
     look_bid_max: float = Field(default=0.9, ge=0, le=1, description="the look-ahead bid is clipped here")
     bid_ttl: float = Field(default=0.5, gt=0, le=10)
     grow: float = Field(default=GROW_M, ge=0, description="landmarks (beyond their box) and walls between them are "
-                        "grown by this much: half the robot's side plus 0.15 m (the paper grows by the robot's "
-                        "diameter, 0.5 m here, which shuts gaps of 1.2-1.4 m between two landmarks that the robot "
-                        "passes)")
+                        "grown by this much: the robot's "
+                        "circumscribed radius plus 0.1 m (the paper grows by the robot's diameter, 0.5 m here, "
+                        "which shuts gaps of 1.2-1.4 m between two landmarks that the robot passes)")
     bump_grow: float = Field(default=ROBOT_SIDE_M, ge=0, description="bumped points are grown by this much: the "
                              "robot's diameter, as in the paper (a bumped box's extent is unknown)")
     lookahead: float = Field(default=0.45, gt=0, description="check this far along the intended direction, m")

@@ -72,6 +72,11 @@ class RescuerParams(BaseModel):
                                                    "repeats the pans at each of these tilts (raised labels, close)")
     scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
     direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
+    search_growth: float = Field(default=1.0, ge=1.0, description="each turn-around after one with no diverting "
+                                 "target found between moves this many times longer than the one before (a search "
+                                 "that widens, not one that swings about where it started; 1, the default: the "
+                                 "paper's; 2 changed no arrival on 80 development trials)")
+    search_max_s: float = Field(default=12.0, gt=0, description="... up to this long")
     turn_tolerance_deg: float = Field(default=10.0, gt=0, description="a turn is done within this of its heading")
     turn_timeout_s: float = Field(default=8.0, gt=0, description="... or after this long")
     turn_speed: float = Field(default=0.5, gt=0, le=1, description="speed fraction of a turn")
@@ -137,6 +142,8 @@ class Rescuer(Service):
         self.ask_blocked = False  # the pending request was made because the way ahead was blocked
         self.visited: dict[int, float] = {}  # landmarks reached as diverting targets -> when
         self.lost_scan_times: list[float] = []  # scans for the current target, lost (reset when it changes)
+        self.turnarounds = 0  # turn-arounds in a row with no diverting target between
+        self.direction_s = self.p.direction_time_s  # how long the DIRECTION state moves
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -222,6 +229,9 @@ class Rescuer(Service):
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False
+        self.direction_s = self.p.direction_time_s
+        if dt is not None and dt.kind != "none":
+            self.turnarounds = 0  # the map has somewhere to go: the search starts again small
         for a, b in (dt.avoided if dt is not None else ()):
             self.failed_edges.setdefault(frozenset((a, b)), ctx.now)
         if dt is not None and dt.kind == "landmark" and dt.code == self.goal:
@@ -292,7 +302,11 @@ class Rescuer(Service):
             self.transition(ctx, State.DIRECTION)
 
     def turn_around(self, ctx: Context) -> None:
-        """Section 5.4: turn by a random angle in pi +- pi/6 (then move that way)."""
+        """Section 5.4: turn by a random angle in pi +- pi/6 (then move that
+        way: ``search_growth`` times longer than the last time, when no
+        diverting target was found since)."""
+        self.direction_s = min(self.p.search_max_s, self.p.direction_time_s * self.p.search_growth ** self.turnarounds)
+        self.turnarounds += 1
         spread = math.radians(self.p.turn_around_spread_deg)
         self.turn_goal = wrap_atan2(self.yaw + math.pi + float(ctx.rng.uniform(-spread, spread)))
         self.transition(ctx, State.TURN)
@@ -429,7 +443,7 @@ class Rescuer(Service):
         self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
 
     def _direction(self, ctx, st, on_current) -> None:
-        if ctx.now - self.state_t > self.p.direction_time_s:
+        if ctx.now - self.state_t > self.direction_s:
             self.transition(ctx, State.NAVIGATE)  # the phantom target's imprecision will wake us
             return
         self.bid(ctx, "motion", Move(direction=wrap_atan2(self.direction_goal - self.yaw), speed=self.p.direction_speed))

@@ -418,6 +418,27 @@ def test_a_target_found_and_lost_again_after_two_scans_is_given_up_on():
     assert r.lost_scan_times == []
 
 
+def test_turning_around_again_and_again_moves_farther_each_time():
+    r = Rescuer({"target": 7, "search_growth": 2.0})
+    h = Harness(r)
+    got = []
+    for _ in range(4):
+        r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
+        assert r.state == "turn"
+        got.append(r.direction_s)
+    assert got == [3.0, 6.0, 12.0, 12.0]  # doubling, up to search_max_s
+    # the map has somewhere to go: the next search starts small again
+    r.on_diverting(h.ctx, DivertingTarget(kind="landmark", code=4))
+    r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
+    assert r.direction_s == 3.0
+    # the paper's search (the default): always the same
+    r = Rescuer({"target": 7})
+    h = Harness(r)
+    for _ in range(3):
+        r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
+        assert r.direction_s == 3.0
+
+
 def test_map_manager_answers_requests_as_topics_and_as_queries():
     from schemas import keys
     from schemas.messages import MapReply, MapRequest, MapSnapshot

@@ -30,6 +30,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -196,8 +197,6 @@ def follow_parent() -> None:
         return
     if os.getppid() != int(want):  # the supervisor died before the prctl: nobody would stop this process
         sys.exit(f"qnav: the supervisor (pid {want}) is gone; not starting")
-    import threading
-
     _followed = True
     threading.Thread(target=_watch_parent, args=(int(want), ORPHAN_GRACE_S), name="qnav-follow-parent",
                      daemon=True).start()

@@ -305,10 +305,8 @@ class MapCore:
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
                                                          float(self.p["shortcut_margin"])):
             r = {"kind": "landmark", "code": target}
-            if avoided:
-                r["avoided"] = avoided
-            return r
-        r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
+        else:
+            r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided
         return r

@@ -77,7 +77,10 @@ class MapManager(Service):
         if req.kind == "quality":
             return dict(request_id=req.request_id, requester=sender, kind="quality",
                         quality=float(min(1.0, max(0.0, self.core.quality(list(req.codes))))))
-        dt = DivertingTarget(kind="none", reason="no target given") if req.target is None else self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut)
+        if req.target is None:
+            dt = DivertingTarget(kind="none", reason="no target given")
+        else:
+            dt = self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut)
         return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
 
     def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:

@@ -265,7 +265,9 @@ def start_region(g: TopoGraph, pos: dict, crossed: tuple | None = None, margin: 
     if crossed is None or len(crossed) != 2:
         return start
     left, right = crossed
-    if left not in pos or right not in pos or Point(0.0, 0.0).distance(LineString([pos[left], pos[right]])) > margin:
+    if left not in pos or right not in pos:
+        return start
+    if Point(0.0, 0.0).distance(LineString([pos[left], pos[right]])) > margin:
         return start
     edge = frozenset((left, right))
     for i, r in enumerate(g.regions):
@@ -336,7 +338,6 @@ def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5
     no ``blocked`` edge with both ends located, each lengthened by
     ``margin`` at both ends (a wall reaches its landmarks' boxes, and the
     robot has a width)?"""
-    way = LineString([(0.0, 0.0), tuple(goal)])
     for e in blocked:
         if len(e) != 2:
             continue
@@ -348,7 +349,7 @@ def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5
         if L <= 0.0:
             continue
         ux, uy = (bx - ax) / L * margin, (by - ay) / L * margin
-        if way.intersects(LineString([(ax - ux, ay - uy), (bx + ux, by + uy)])):
+        if _crosses((0.0, 0.0), goal, (ax - ux, ay - uy), (bx + ux, by + uy)):
             return False
     return True
 

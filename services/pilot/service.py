@@ -30,6 +30,7 @@ from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_s
 from services.runtime.service import Context, Service
 
 from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
+from .plan import plan
 
 
 GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates
@@ -77,6 +78,14 @@ class PilotParams(BaseModel):
     side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
     backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
+    plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
+                       "along the shortest way round every known grown obstacle (services/pilot/plan.py) instead of "
+                       "the nearer tangent of the first one, and keep to it until the straight way is clear")
+    plan_goal_m: float = Field(default=2.0, gt=0, description="the way round leads to this far along the intended "
+                               "direction (or to the target, when it is nearer in about that direction), m")
+    plan_reach_m: float = Field(default=4.0, gt=0, description="obstacles farther than this are left out, m")
+    plan_side_cost: float = Field(default=0.5, ge=0, description="a way round on the other side than the one "
+                                  "taken costs this many metres more (no swapping between two ways of one length)")
 
 
 class Pilot(Service):
@@ -109,6 +118,8 @@ class Pilot(Service):
         self.side_until = -1.0
         self.avoiding: str | None = None
         self.avoid_count = 0
+        self.planning = False
+        self.plans = 0
         self.backoff_until = -1.0
         self.backoff_dir = 0.0
         self.edge_evidence = EdgeEvidence(self.p.edge_episodes, self.p.edge_spread, self.p.edge_memory_s)
@@ -241,13 +252,24 @@ class Pilot(Service):
         self.detect_linear_obstacles(ctx)
         desired = self.desired_direction(ctx.now)
         prefer = self.side if ctx.now < self.side_until else 0
-        hit = None if desired is None else avoid(self.obstacles(ctx.now), desired, self.p.lookahead, prefer)
+        obstacles = [] if desired is None else self.obstacles(ctx.now)
+        hit = None if desired is None else avoid(obstacles, desired, self.p.lookahead, prefer)
+        way = None
+        if desired is not None and self.p.plan and (hit is not None or self.planning):
+            way = self.way_round(ctx.now, obstacles, desired, prefer)
+            self.planning = way is not None and not way.straight
+        else:
+            self.planning = False
+        if self.planning:  # the way round, counted as avoiding the obstacle first in the way
+            hit = (hit[0].key if hit is not None else self.avoiding or "way", way.direction, way.side)
+        elif hit is not None:
+            hit = (hit[0].key, hit[1], hit[2])
         if hit is not None:
-            ob, direction, side = hit
+            key, direction, side = hit
             if side:
                 self.side, self.side_until = side, ctx.now + self.p.side_hold_s
-            if self.avoiding != ob.key:
-                self.avoiding = ob.key
+            if self.avoiding != key:
+                self.avoiding = key
                 self.avoid_count += 1
             ctx.publish("bid", Bid, bidder=ctx.name, resource="motion",
                         action=Move(direction=direction, speed=self.p.avoid_speed), value=self.p.avoid_bid,
@@ -268,5 +290,22 @@ class Pilot(Service):
                         ttl=self.p.bid_ttl)
             self.bids += 1
 
+    def way_round(self, now: float, obstacles: list, desired: float, prefer: int):
+        """The shortest way round the known grown obstacles (:func:`.plan.plan`)
+        towards ``plan_goal_m`` along ``desired``, or towards the target when
+        it is located nearer than that within 30 degrees of it."""
+        gx, gy = self.p.plan_goal_m * math.cos(desired), self.p.plan_goal_m * math.sin(desired)
+        for c in self.exclude:
+            lm = self.landmarks.latest(c)
+            if lm is not None:
+                tx, ty = lm.xy
+                if math.hypot(tx, ty) < self.p.plan_goal_m and \
+                        abs(math.remainder(math.atan2(ty, tx) - desired, math.tau)) < math.radians(30):
+                    gx, gy = tx, ty
+        circles = [(ob.x, ob.y, ob.r) for ob in obstacles if isinstance(ob, Circle)]
+        capsules = [(ob.x1, ob.y1, ob.x2, ob.y2, ob.r) for ob in obstacles if isinstance(ob, Capsule)]
+        self.plans += 1
+        return plan(circles, capsules, (gx, gy), prefer, self.p.plan_side_cost, self.p.plan_reach_m)
+
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids, "avoidances": self.avoid_count}
+        return {"bids": self.bids, "avoidances": self.avoid_count, "plans": self.plans}

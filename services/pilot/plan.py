@@ -41,13 +41,17 @@ class Plan:
         return len(self.waypoints) == 1
 
 
-def _shapes(circles, capsules, extra: float) -> list:
-    out = []
-    for x, y, r in circles:
-        out.append(Point(x, y).buffer(r * OUTSET + extra, quad_segs=QUAD_SEGS))
-    for x1, y1, x2, y2, r in capsules:
-        out.append(LineString([(x1, y1), (x2, y2)]).buffer(r * OUTSET + extra, quad_segs=QUAD_SEGS))
-    return out
+def _shapes(circles, capsules, extra: float):
+    """The obstacles as polygons round their circles and capsules, unioned."""
+    parts = []
+    if circles:
+        c = np.asarray(circles, dtype=float)
+        parts.append(shapely.buffer(shapely.points(c[:, :2]), c[:, 2] * OUTSET + extra, quad_segs=QUAD_SEGS))
+    if capsules:
+        k = np.asarray(capsules, dtype=float)
+        lines = shapely.linestrings(k[:, :4].reshape(-1, 2, 2))
+        parts.append(shapely.buffer(lines, k[:, 4] * OUTSET + extra, quad_segs=QUAD_SEGS))
+    return shapely.union_all(np.concatenate(parts))
 
 
 def _seg_dist(x1: float, y1: float, x2: float, y2: float) -> float:
@@ -96,8 +100,8 @@ def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, sid
     gx, gy = goal
     if not circles and not capsules:
         return Plan(math.atan2(gy, gx), 0, math.hypot(gx, gy), ((gx, gy),))
-    base = shapely.union_all(_shapes(circles, capsules, 0.0))
-    grown = shapely.union_all(_shapes(circles, capsules, INFLATE))
+    base = _shapes(circles, capsules, 0.0)
+    grown = _shapes(circles, capsules, INFLATE)
     gx, gy = _out_of(grown, gx, gy)
     shapely.prepare(base)
     start_goal = LineString([(0.0, 0.0), (gx, gy)])

@@ -50,7 +50,7 @@ from schemas.messages import (MAX_LANDMARKS, BlockedEdge, Bid, Decision, EdgeTar
 from services.core.fuzzy import mid, wrap_atan2
 from services.runtime.service import Context, Service
 
-from .states import NONEXISTENT, ScanReason, State, as_target, pilot_share, scan_positions
+from .states import NONEXISTENT, ScanReason, State, as_target, first_looks, pilot_share, scan_positions
 
 
 class RescuerParams(BaseModel):
@@ -70,13 +70,23 @@ class RescuerParams(BaseModel):
                                  "from 0.6 m out (looking up cuts off a near label's bottom)")
     lost_scan_tilts_deg: tuple[float, ...] = Field(default=(0.0, 25.0), description="a scan for a lost target "
                                                    "repeats the pans at each of these tilts (raised labels, close)")
+    lost_first_tilts_deg: tuple[float, ...] = Field(default=(0.0, 25.0, 50.0), description="beyond the paper: a "
+                                                    "scan for a lost landmark whose heading is still estimated first "
+                                                    "looks that way at each of these tilts (a label up to 1.2 m high "
+                                                    "seen from under a metre needs 50), then scans as before; () "
+                                                    "scans only")
     scan_dwell_s: float = Field(default=0.6, gt=0, description="time at each scan position")
     direction_time_s: float = Field(default=3.0, gt=0, description="how long to move along a direction target")
-    search_growth: float = Field(default=1.0, ge=1.0, description="each turn-around after one with no diverting "
-                                 "target found between moves this many times longer than the one before (a search "
-                                 "that widens, not one that swings about where it started; 1, the default: the "
-                                 "paper's; 2 changed no arrival on 80 development trials)")
+    search_growth: float = Field(default=1.5, ge=1.0, description="beyond the paper: each turn-around after one "
+                                 "with no diverting target found between moves this many times longer than the one "
+                                 "before (a search that widens, not one that swings about where it started; 1: the "
+                                 "paper's)")
     search_max_s: float = Field(default=12.0, gt=0, description="... up to this long")
+    search_turn_deg: float = Field(default=90.0, gt=0, le=180, description="beyond the paper: a turn-around after "
+                                   "one with no diverting target found between turns by this much (always the same "
+                                   "way) instead of 180, so that with search_growth the search is a spiral that "
+                                   "covers the floor round where it started rather than a line through it (a target "
+                                   "hidden from the start behind boxes is found); 180: the paper's")
     turn_tolerance_deg: float = Field(default=10.0, gt=0, description="a turn is done within this of its heading")
     turn_timeout_s: float = Field(default=8.0, gt=0, description="... or after this long")
     turn_speed: float = Field(default=0.5, gt=0, le=1, description="speed fraction of a turn")
@@ -119,6 +129,7 @@ class Rescuer(Service):
         self.state = State.IDLE if self.goal is None else State.SCAN
         self.state_t = 0.0  # when the current state was entered
         self.scan_reason = ScanReason.INITIAL
+        self.scan_first: list[tuple[float, float]] = []
         self.yaw = 0.0  # heading integrated from odometry (for turns and direction targets)
         self.turn_goal = 0.0
         self.direction_goal = 0.0
@@ -302,13 +313,15 @@ class Rescuer(Service):
             self.transition(ctx, State.DIRECTION)
 
     def turn_around(self, ctx: Context) -> None:
-        """Section 5.4: turn by a random angle in pi +- pi/6 (then move that
-        way: ``search_growth`` times longer than the last time, when no
-        diverting target was found since)."""
+        """Section 5.4: turn by a random angle in pi +- pi/6, then move that
+        way.  Beyond the paper, when no diverting target was found since the
+        last turn-around: turn by ``search_turn_deg`` (+- the same spread) and
+        move ``search_growth`` times longer than the last time (a spiral)."""
         self.direction_s = min(self.p.search_max_s, self.p.direction_time_s * self.p.search_growth ** self.turnarounds)
+        turn = math.pi if self.turnarounds == 0 else math.radians(self.p.search_turn_deg)
         self.turnarounds += 1
         spread = math.radians(self.p.turn_around_spread_deg)
-        self.turn_goal = wrap_atan2(self.yaw + math.pi + float(ctx.rng.uniform(-spread, spread)))
+        self.turn_goal = wrap_atan2(self.yaw + turn + float(ctx.rng.uniform(-spread, spread)))
         self.transition(ctx, State.TURN)
 
     def head_for_goal(self, ctx: Context) -> None:
@@ -331,6 +344,7 @@ class Rescuer(Service):
         self.state, self.state_t = state, ctx.now
         if scan is not None:
             self.scan_reason = scan
+            self.scan_first = []
 
     def bid(self, ctx: Context, resource: str, action) -> None:
         ctx.publish("nav_bid", Bid, bidder=ctx.name, resource=resource, action=action, value=self.p.omega,
@@ -373,8 +387,8 @@ class Rescuer(Service):
 
     def _scan(self, ctx, st, on_current) -> None:
         """Stop and look around (at the start, or when the target is lost)."""
-        pans = scan_positions(self.p.scan_pans_deg, self.p.scan_tilt_deg, self.p.lost_scan_tilts_deg,
-                              self.scan_reason)
+        pans = self.scan_first + scan_positions(self.p.scan_pans_deg, self.p.scan_tilt_deg,
+                                                self.p.lost_scan_tilts_deg, self.scan_reason)
         i = int((ctx.now - self.state_t) / self.p.scan_dwell_s)
         if self.scan_reason is ScanReason.LOST and on_current and st.imprecision <= self.p.imprecision_ok:
             self.transition(ctx, State.NAVIGATE)
@@ -425,6 +439,7 @@ class Rescuer(Service):
                     self.lost_scan_times.append(ctx.now)
                     ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
                     self.transition(ctx, State.SCAN, ScanReason.LOST)
+                    self.scan_first = first_looks(st, self.p.lost_first_tilts_deg, self.p.scan_pans_deg)
         else:
             self.high_since = None
 

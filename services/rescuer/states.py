@@ -6,6 +6,7 @@ to another.  Each tick runs the behaviour of the state it is in.
 """
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 
 from schemas.messages import EdgeTarget, LandmarkTarget
@@ -44,6 +45,18 @@ def scan_positions(pans_deg, tilt_deg: float, lost_tilts_deg, reason: ScanReason
     pans reversed (no swing back)."""
     tilts = lost_tilts_deg if reason == ScanReason.LOST and lost_tilts_deg else (tilt_deg,)
     return [(p, t) for k, t in enumerate(tilts) for p in (pans_deg if k % 2 == 0 else pans_deg[::-1])]
+
+
+def first_looks(status, tilts_deg, pans_deg) -> list[tuple[float, float]]:
+    """The looks a scan for a lost landmark starts with: towards its still
+    estimated heading (``status``, the Target Tracker's), at each tilt, the
+    pan held within the scan's own pans; none for an edge or without a heading."""
+    t = status.target if status is not None else None
+    if not tilts_deg or t is None or t.kind != "landmark" or status.heading is None:
+        return []
+    lim = max(abs(p) for p in pans_deg)
+    pan = max(-lim, min(lim, math.degrees(status.heading)))
+    return [(pan, tilt) for tilt in tilts_deg]
 
 
 def pilot_share(wins: list[tuple[float, bool]], now: float, window_s: float, fill_s: float) -> tuple[list, float]:

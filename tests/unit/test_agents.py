@@ -431,12 +431,27 @@ def test_turning_around_again_and_again_moves_farther_each_time():
     r.on_diverting(h.ctx, DivertingTarget(kind="landmark", code=4))
     r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
     assert r.direction_s == 3.0
-    # the paper's search (the default): always the same
-    r = Rescuer({"target": 7})
+    # the paper's search: always the same, always turning about
+    r = Rescuer({"target": 7, "search_growth": 1.0, "search_turn_deg": 180, "turn_around_spread_deg": 0})
     h = Harness(r)
     for _ in range(3):
+        yaw = r.yaw
         r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
-        assert r.direction_s == 3.0
+        assert r.direction_s == 3.0 and abs(wrap_atan2(r.turn_goal - yaw)) == pytest.approx(math.pi)
+
+
+def test_the_default_search_is_a_widening_spiral():
+    r = Rescuer({"target": 7, "turn_around_spread_deg": 0})
+    h = Harness(r)
+    turns, legs = [], []
+    for _ in range(4):
+        yaw = r.yaw
+        r.on_diverting(h.ctx, DivertingTarget(kind="none", reason="nothing in sight"))
+        turns.append(round(math.degrees(wrap_atan2(r.turn_goal - yaw))))
+        legs.append(r.direction_s)
+        r.yaw = r.turn_goal  # the turn done
+    assert abs(turns[0]) == 180 and turns[1:] == [90, 90, 90]  # about first, then always left: a spiral
+    assert legs == [3.0, 4.5, 6.75, 10.125]
 
 
 def test_map_manager_answers_requests_as_topics_and_as_queries():
@@ -623,3 +638,36 @@ def test_a_bump_on_a_wall_is_put_on_the_shorter_of_two_collinear_pairs():
     assert edge_of_bump(bump, lms, [frozenset((3, 29))], 0.3) is None  # the map edge alone is not it
     assert linear_obstacles([(1.4, 2.03), (1.8, 2.5), (2.2, 2.98)], lms, tol=0.3, max_gap=0.7, min_points=3) \
         == [(26, 29)]
+
+
+def test_a_scan_for_a_lost_landmark_looks_where_it_should_be_first_at_each_tilt():
+    from schemas.messages import EdgeTarget
+    from services.rescuer.states import first_looks
+
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3, "scan_dwell_s": 0.5})
+    h = Harness(r)
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    lost = TargetStatus(stamp=0, sender="target_tracker", target=LandmarkTarget(code=7), imprecision=0.9,
+                        heading=math.radians(-40))
+    for _ in range(5):
+        h.deliver("target_tracker/tracking", "target_tracker", lost)
+        h.tick()
+        h.advance(0.1)
+    assert r.state == "scan"
+    seq = []
+    for _ in range(12):  # three looks of 0.5 s towards -40 degrees at the three tilts, then the paper's scan
+        h.tick()
+        for b in h.take("nav_bid"):
+            if b.resource == "camera":
+                look = (round(math.degrees(b.action.pan)), round(math.degrees(b.action.tilt)))
+                if not seq or seq[-1] != look:
+                    seq.append(look)
+        h.advance(0.25)
+    assert seq[:5] == [(-40, 0), (-40, 25), (-40, 50), (0, 0), (30, 0)]
+    # nothing first for an edge, without a heading, or when turned off; the pan held within the scan's
+    edge = TargetStatus(stamp=0, sender="t", target=EdgeTarget(left=1, right=2), imprecision=0.9, heading=0.3)
+    none = TargetStatus(stamp=0, sender="t", target=LandmarkTarget(code=7), imprecision=1.0)
+    assert first_looks(edge, (0, 25), (0, 30)) == [] and first_looks(none, (0, 25), (0, 30)) == []
+    assert first_looks(lost, (), (0, 30)) == []
+    behind = TargetStatus(stamp=0, sender="t", target=LandmarkTarget(code=7), imprecision=0.9, heading=math.pi)
+    assert first_looks(behind, (10,), (0, 150, -150)) == [(150.0, 10)]

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 import shapely
+import shapely.ops
 from shapely.geometry import LineString, Point
 
 QUAD_SEGS = 2      # a circle is an octagon...
@@ -27,6 +28,7 @@ OUTSET = 1.0 / math.cos(math.pi / (4 * QUAD_SEGS))  # ... round it, not in it (i
 INFLATE = 0.03     # the graph's corners sit this far outside the obstacles
 INSIDE_GAP = 0.02  # an obstacle the robot is in is shrunk to leave it this far outside
 SIDE_TOL = 0.05    # a corner this close to the straight way is on neither side of it
+MOST = 96          # at most this many circles, and half as many capsules, count: the nearest
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,7 @@ class Plan:
     side: int                  # +1: the way passes left of the straight way to the goal, -1 right, 0 straight
     length: float              # metres to the goal
     waypoints: tuple[tuple[float, float], ...]
+    corners: int = 0           # the visibility graph's corners (its size)
 
     @property
     def straight(self) -> bool:
@@ -71,33 +74,48 @@ def _leave_robot_out(circles, capsules):
     return [c for c in cs if c[2] > 0.05], [k for k in ks if k[4] > 0.05]
 
 
+def _nearest(obs: list, most: int, gap) -> list:
+    """At most ``most`` of the obstacles, the nearest (by ``gap``), in their own order."""
+    if len(obs) <= most:
+        return obs
+    keep = set(sorted(range(len(obs)), key=lambda i: (gap(obs[i]), i))[:most])
+    return [o for i, o in enumerate(obs) if i in keep]
+
+
 def _out_of(geom, x: float, y: float) -> tuple[float, float]:
     """A point just outside ``geom`` near (x, y) (the point itself when outside)."""
     p = Point(x, y)
     if not geom.contains(p):
         return x, y
     poly = next((g for g in getattr(geom, "geoms", (geom,)) if g.contains(p)), geom)
-    ring = poly.exterior
-    q = ring.interpolate(ring.project(p))
+    q = shapely.ops.nearest_points(poly.boundary, p)[0]
     dx, dy = q.x - x, q.y - y
     n = math.hypot(dx, dy) or 1.0
     return q.x + INFLATE * dx / n, q.y + INFLATE * dy / n
 
 
 def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, side_cost: float = 0.0,
-         reach: float = 6.0) -> Plan | None:
+         reach: float = 6.0, most: int = MOST) -> Plan | None:
     """The shortest way from the robot (the origin) to ``goal`` that enters
     none of the grown obstacles: ``circles`` (x, y, r) and ``capsules``
     (x1, y1, x2, y2, r), egocentric.  A goal inside an obstacle moves to its
-    edge.  Obstacles farther than ``reach`` are left out.  A way on the
-    other side than ``prefer_side`` (+1 left of the straight way, -1 right)
-    is taken only when it is ``side_cost`` metres shorter than the best on
-    that side, so that two ways round of about the same length do not swap
-    as the robot moves.  None when no way exists."""
-    circles = [c for c in circles if math.hypot(c[0], c[1]) - c[2] <= reach]
-    capsules = [k for k in capsules if _seg_dist(*k[:4]) - k[4] <= reach]
-    circles, capsules = _leave_robot_out(circles, capsules)
+    edge.  Obstacles farther than ``reach`` are left out, and only the
+    ``most`` nearest circles and ``most // 2`` nearest capsules count (a
+    bound on the graph: the Visual Memory holds up to 200 bumps).  An
+    obstacle the robot is in is shrunk to leave it just outside, so the way
+    out may pass as close to that bumped point as the robot is now.  Two
+    ways round of about the same length must not swap as the robot moves:
+    when the best way passes on the other side than ``prefer_side`` (+1 left
+    of the straight way, -1 right), the best way on that side is taken if it
+    is at most ``side_cost`` metres longer.  None when no way exists."""
     gx, gy = goal
+    if math.hypot(gx, gy) < 1e-6:  # at the goal already
+        return Plan(0.0, 0, 0.0, ((gx, gy),))
+    circles = _nearest([c for c in circles if math.hypot(c[0], c[1]) - c[2] <= reach], most,
+                       lambda c: math.hypot(c[0], c[1]) - c[2])
+    capsules = _nearest([k for k in capsules if _seg_dist(*k[:4]) - k[4] <= reach], most // 2,
+                        lambda k: _seg_dist(*k[:4]) - k[4])
+    circles, capsules = _leave_robot_out(circles, capsules)
     if not circles and not capsules:
         return Plan(math.atan2(gy, gx), 0, math.hypot(gx, gy), ((gx, gy),))
     base = _shapes(circles, capsules, 0.0)
@@ -137,7 +155,7 @@ def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, sid
             best = other
     path, length, side = best
     pts = tuple((float(nodes[k][0]), float(nodes[k][1])) for k in path[1:])
-    return Plan(math.atan2(pts[0][1], pts[0][0]), side, length, pts)
+    return Plan(math.atan2(pts[0][1], pts[0][0]), side, length, pts, n - 2)
 
 
 def _convex(ring, sign: float) -> np.ndarray:

@@ -296,7 +296,7 @@ class Pilot(Service):
         it is located nearer than that within 30 degrees of it."""
         gx, gy = self.p.plan_goal_m * math.cos(desired), self.p.plan_goal_m * math.sin(desired)
         for c in self.exclude:
-            lm = self.landmarks.latest(c)
+            lm = self.landmarks.best(now, c)
             if lm is not None:
                 tx, ty = lm.xy
                 if math.hypot(tx, ty) < self.p.plan_goal_m and \

@@ -56,18 +56,44 @@ def test_a_wall_capsule_is_gone_round_and_an_enclosed_goal_has_no_way():
     wall = [(1.0, -1.5, 1.0, 0.8, 0.45)]
     p = plan([], wall, (3.0, 0.0))
     assert p.side == 1 and not _enters([], wall, p.waypoints)
+    # a goal in the hole of a closed ring of obstacles: no way in
     ring = [(3.0 + 0.6 * math.cos(a), 0.6 * math.sin(a), 0.4) for a in [k * math.tau / 12 for k in range(12)]]
-    # a goal inside a closed ring of obstacles: the goal moves to the ring's edge, so a way exists to there...
-    q = plan(ring, [], (3.0, 0.0))
-    assert q is None or math.hypot(q.waypoints[-1][0] - 3.0, q.waypoints[-1][1]) > 0.5
+    assert plan(ring, [], (3.0, 0.0)) is None
+
+
+def test_a_goal_inside_an_obstacle_moves_to_its_edge():
+    p = plan([(2.0, 0.0, 0.5)], [], (2.1, 0.0))
+    end = p.waypoints[-1]
+    assert math.hypot(end[0] - 2.0, end[1]) >= 0.5 and math.hypot(end[0] - 2.1, end[1]) < 0.6
+    assert not _enters([(2.0, 0.0, 0.5)], [], p.waypoints)
+
+
+def test_a_way_inside_a_ring_bends_round_what_sticks_into_it():
+    # the robot in the hole of a ring of obstacles, a spur from the ring between it and the goal
+    ring = [(2.2 * math.cos(a), 2.2 * math.sin(a), 0.4) for a in [k * math.tau / 36 for k in range(36)]]
+    spur = [(0.9, y, 0.3) for y in (-0.4, -0.8, -1.2, -1.6)]
+    p = plan(ring + spur, [], (1.5, -1.0))
+    assert p is not None and not p.straight and p.side == 1
+    assert not _enters(ring + spur, [], p.waypoints)
 
 
 def test_the_robot_inside_a_bumped_points_circle_leaves_round_it():
-    # just bumped: the point 0.3 m ahead, grown by 0.5 m; the way to a goal behind it goes round, not back through
-    p = plan([(0.3, 0.05, 0.5)], [], (3.0, 0.0))
-    assert p is not None and not p.straight
-    assert abs(p.direction) > math.radians(30)
+    # just bumped: the point 0.3 m ahead, grown by 0.5 m; the way to a goal behind it goes round, not through
+    bump = (0.3, 0.05, 0.5)
+    p = plan([bump], [], (3.0, 0.0))
+    assert p is not None and not p.straight and abs(p.direction) > math.radians(30)
+    # never nearer the bumped point than the robot is now
     assert not _enters([(0.3, 0.05, math.hypot(0.3, 0.05) - 0.02)], [], p.waypoints)
+    assert plan([bump], [], (0.0, 0.0)).length == 0.0  # at the goal already
+
+
+def test_only_the_nearest_obstacles_count():
+    row = [(1.0, -4.0 + 0.08 * k, 0.5) for k in range(200)]  # 16 m of bumps 8 cm apart
+    p = plan(row, [], (3.0, 0.0), reach=20.0)
+    assert p is not None and not _enters(row[:96], [], p.waypoints)  # the 96 nearest count
+    assert p.corners <= 8 * 96  # the graph is bounded, however many bumps are remembered
+    few = plan(row, [], (3.0, 0.0), reach=20.0, most=10)
+    assert few.corners < p.corners and few.length < p.length
 
 
 def _pt(x, y):

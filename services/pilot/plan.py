@@ -113,8 +113,8 @@ def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, sid
         return Plan(0.0, 0, 0.0, ((gx, gy),))
     circles = _nearest([c for c in circles if math.hypot(c[0], c[1]) - c[2] <= reach], most,
                        lambda c: math.hypot(c[0], c[1]) - c[2])
-    capsules = _nearest([k for k in capsules if _seg_dist(*k[:4]) - k[4] <= reach], most // 2,
-                        lambda k: _seg_dist(*k[:4]) - k[4])
+    gap = [(k, _seg_dist(*k[:4]) - k[4]) for k in capsules]
+    capsules = [k for k, _ in _nearest([kg for kg in gap if kg[1] <= reach], most // 2, lambda kg: kg[1])]
     circles, capsules = _leave_robot_out(circles, capsules)
     if not circles and not capsules:
         return Plan(math.atan2(gy, gx), 0, math.hypot(gx, gy), ((gx, gy),))
@@ -143,8 +143,8 @@ def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, sid
     lens = np.hypot(*(nodes[ii] - nodes[jj]).T)
     g.add_weighted_edges_from((int(a), int(b), float(L)) for a, b, L in zip(ii[free], jj[free], lens[free]))
     # which side of the straight way each corner lies on (0: on it)
-    ux, uy = gx / max(math.hypot(gx, gy), 1e-9), gy / max(math.hypot(gx, gy), 1e-9)
-    off = ux * nodes[:, 1] - uy * nodes[:, 0]
+    d = max(math.hypot(gx, gy), 1e-9)
+    off = (gx * nodes[:, 1] - gy * nodes[:, 0]) / d
     sides = np.where(off > SIDE_TOL, 1, np.where(off < -SIDE_TOL, -1, 0))
     best = _shortest(g, nodes, sides)
     if best is None:
@@ -172,9 +172,9 @@ def _convex(ring, sign: float) -> np.ndarray:
 
 def _shortest(g, nodes, sides):
     """(path, length, side) from node 0 to node 1, the side being that of its
-    first corner off the straight way; None without a way."""
-    if 0 not in g or 1 not in g:
-        return None
+    first corner off the straight way; None without a way (the robot, node
+    0, and the goal, node 1, lie on the straight way: every subgraph by side
+    keeps them)."""
     try:
         length, path = nx.single_source_dijkstra(g, 0, 1, weight="weight")
     except nx.NetworkXNoPath:

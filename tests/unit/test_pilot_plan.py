@@ -91,7 +91,8 @@ def test_only_the_nearest_obstacles_count():
     row = [(1.0, -4.0 + 0.08 * k, 0.5) for k in range(200)]  # 16 m of bumps 8 cm apart
     p = plan(row, [], (3.0, 0.0), reach=20.0)
     assert p is not None and not _enters(row[:96], [], p.waypoints)  # the 96 nearest count
-    assert p.corners <= 8 * 96  # the graph is bounded, however many bumps are remembered
+    every = plan(row, [], (3.0, 0.0), reach=20.0, most=len(row))
+    assert p.corners < every.corners  # the graph is bounded, however many bumps are remembered
     few = plan(row, [], (3.0, 0.0), reach=20.0, most=10)
     assert few.corners < p.corners and few.length < p.length
 

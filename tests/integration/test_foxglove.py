@@ -40,7 +40,7 @@ def _map(robot: str, seq: int) -> list[tuple[str, bytes, None]]:
             (keys.key(robot, "map_manager", "snapshot"), snap.model_dump_json().encode(), None)]
 
 
-@pytest.mark.timeout(90)
+@pytest.mark.timeout(120)
 def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from websockets.sync.client import connect
@@ -54,7 +54,7 @@ def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
         sup.start("router", qnav_cmd("router", "--listen", ep))
         wait_port(port)
         proc = subprocess.Popen(qnav_cmd("foxglove", "qnav/fxbot/**", "--connect", ep, "--port", str(ws_port),
-                                         "--duration", "40"), cwd=ROOT, stdout=subprocess.PIPE,
+                                         "--duration", "90"), cwd=ROOT, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         while "ws://" not in (line := proc.stderr.readline()):
             assert line, "the bridge ended before it served"
@@ -72,26 +72,44 @@ def test_the_foxglove_bridge_serves_the_camera_and_typed_messages(tmp_path):
         threading.Thread(target=publish, daemon=True).start()
         chans: dict[str, dict] = {}
         got: dict[str, list[bytes]] = {}
-        with connect(f"ws://127.0.0.1:{ws_port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
-                     open_timeout=10) as ws:
-            subs: dict[int, str] = {}
-            end = time.monotonic() + 30
-            while time.monotonic() < end and not (len(got.get("qnav/fxbot/base/frame", [])) >= 3
-                                                   and len(got.get("qnav/fxbot/pilot/cmd_vel", [])) >= 3
-                                                   and len(got.get("ego/map", [])) >= 6):
-                msg = ws.recv(timeout=10)
-                if isinstance(msg, str):
-                    m = json.loads(msg)
-                    if m.get("op") == "advertise":
-                        new = []
-                        for c in m["channels"]:
-                            chans[c["topic"]] = c
-                            subs[len(subs) + 1] = c["topic"]
-                            new.append({"id": len(subs), "channelId": c["id"]})
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
-                elif msg[0] == 1:  # message data: op, subscription id, timestamp, payload
-                    sub_id, _ts = struct.unpack_from("<IQ", msg, 1)
-                    got.setdefault(subs[sub_id], []).append(msg[13:])
+        said: list[str] = []  # the server's status messages, for the failure message
+        want_n = {"qnav/fxbot/base/frame": 3, "qnav/fxbot/pilot/cmd_vel": 3, "ego/map": 6}
+
+        def short() -> bool:
+            return any(len(got.get(t, [])) < n for t, n in want_n.items())
+
+        end = time.monotonic() + 60
+        for _viewer in range(3):  # foxglove-sdk 0.30 can advertise a channel made while a viewer subscribes and
+            # then answer "Unknown channel ID" to that viewer for good; a viewer that reconnects gets it
+            with connect(f"ws://127.0.0.1:{ws_port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                         open_timeout=10) as ws:
+                subs: dict[int, str] = {}
+                subscribed: set[int] = set()  # channel ids: one subscription each, even if advertised twice
+                unknown = False
+                while time.monotonic() < end and short() and not unknown:
+                    msg = ws.recv(timeout=20)
+                    if isinstance(msg, str):
+                        m = json.loads(msg)
+                        if m.get("op") == "advertise":
+                            new = []
+                            for c in m["channels"]:
+                                chans[c["topic"]] = c
+                                if c["id"] not in subscribed:
+                                    subscribed.add(c["id"])
+                                    subs[len(subs) + 1] = c["topic"]
+                                    new.append({"id": len(subs), "channelId": c["id"]})
+                            if new:
+                                ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                        elif m.get("op") == "status":
+                            said.append(m.get("message", ""))
+                            unknown = said[-1].startswith("Unknown channel ID")
+                    elif msg[0] == 1:  # message data: op, subscription id, timestamp, payload
+                        sub_id, _ts = struct.unpack_from("<IQ", msg, 1)
+                        got.setdefault(subs[sub_id], []).append(msg[13:])
+            if not short():
+                break
+        counts = {t: len(v) for t, v in got.items()}
+        assert not short(), (counts, sorted(chans), said)
         assert "qnav/fxbot/pilot/bid" not in chans  # only invalid bids were sent
         cam = chans["qnav/fxbot/base/frame"]
         assert (cam["encoding"], cam["schemaName"]) == ("protobuf", "foxglove.RawImage")

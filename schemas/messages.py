@@ -287,6 +287,9 @@ class TargetStatus(Msg):
     heading: float | None = Field(default=None, ge=-PI, le=PI)
     distance: FuzzyMsg | None = None
     at_target: bool = False
+    tilt: float | None = Field(default=None, ge=-PI / 2, le=PI / 2,
+                               description="the camera tilt to look at the target's label from here (its elevation as "
+                               "last seen, or its measured height over the camera at the estimated distance)")
 
 
 class Arc(BaseModel):

@@ -47,16 +47,24 @@ def scan_positions(pans_deg, tilt_deg: float, lost_tilts_deg, reason: ScanReason
     return [(p, t) for k, t in enumerate(tilts) for p in (pans_deg if k % 2 == 0 else pans_deg[::-1])]
 
 
-def first_looks(status, tilts_deg, pans_deg) -> list[tuple[float, float]]:
+def first_looks(status, tilts_deg, pans_deg, tilt_tol_deg: float = 5.0) -> list[tuple[float, float]]:
     """The looks a scan for a lost landmark starts with: towards its still
     estimated heading (``status``, the Target Tracker's), at each tilt, the
-    pan held within the scan's own pans; none for an edge or without a heading."""
+    pan held within the scan's own pans; before them, at the Target
+    Tracker's tilt for the label (a close, high label lies between the
+    tilts: 25 and 50 degrees each frame only part of it), unless one of the
+    tilts is within ``tilt_tol_deg`` of it; none for an edge or without a heading."""
     t = status.target if status is not None else None
     if not tilts_deg or t is None or t.kind != "landmark" or status.heading is None:
         return []
     lim = max(abs(p) for p in pans_deg)
     pan = max(-lim, min(lim, math.degrees(status.heading)))
-    return [(pan, tilt) for tilt in tilts_deg]
+    looks = [(pan, tilt) for tilt in tilts_deg]
+    if status.tilt is not None:  # first at the height the label was seen at, if no tilt of the list frames it
+        own = round(math.degrees(status.tilt), 1)
+        if all(abs(own - t) > tilt_tol_deg for t in tilts_deg):
+            looks.insert(0, (pan, own))
+    return looks
 
 
 def pilot_share(wins: list[tuple[float, bool]], now: float, window_s: float, fill_s: float) -> tuple[list, float]:

@@ -209,7 +209,8 @@ class TargetTracker(Service):
         self.imprecision = imp
         ctx.publish("tracking", TargetStatus, target=tgt, imprecision=imp, heading=heading,
                     distance=distance.to_msg() if distance is not None else None,
-                    at_target=self.at_target and tgt is not None)
+                    at_target=self.at_target and tgt is not None,
+                    tilt=tilt if heading is not None else None)
         if tgt is None:
             return
         if self.at_target:  # arrived, or the edge is crossed: no more moving towards it

@@ -144,6 +144,9 @@ def test_target_tracker_keeps_the_camera_on_a_near_target():
         high = bool(looks) and looks[-1].value >= tt.p.approach_look_max > RiskManagerParams().gamma_r
         assert high is want, (d, looks)
     assert looks[-1].action.tilt == pytest.approx(_m.atan2(0.6, 1.5), abs=1e-6)
+    # the status carries that tilt, for the Rescuer's scan when the target is lost
+    (st,) = h.take("tracking")[-1:]
+    assert st.tilt == pytest.approx(_m.atan2(0.6, 1.5), abs=1e-6)
 
 
 # ------------------------------------------------------------ Visual Memory
@@ -671,3 +674,29 @@ def test_a_scan_for_a_lost_landmark_looks_where_it_should_be_first_at_each_tilt(
     assert first_looks(lost, (), (0, 30)) == []
     behind = TargetStatus(stamp=0, sender="t", target=LandmarkTarget(code=7), imprecision=0.9, heading=math.pi)
     assert first_looks(behind, (10,), (0, 150, -150)) == [(150.0, 10)]
+
+
+def test_a_lost_high_label_is_looked_for_first_at_the_tilt_the_target_tracker_gives():
+    from services.rescuer.states import first_looks
+
+    def lost(tilt_deg):
+        return TargetStatus(stamp=0, sender="target_tracker", target=LandmarkTarget(code=7), imprecision=0.9,
+                            heading=math.radians(-100), tilt=None if tilt_deg is None else math.radians(tilt_deg))
+
+    # a scale-2 label 0.94 m high from 0.84 m: 25 and 50 degrees each frame only part of it, 36 frames it
+    assert first_looks(lost(36), (0, 25, 50), (0, 150, -150)) == [(-100, 36), (-100, 0), (-100, 25), (-100, 50)]
+    # a tilt of the list near it already frames it: no extra look; no tilt: the list alone
+    assert first_looks(lost(27), (0, 25, 50), (0, 150, -150)) == [(-100, 0), (-100, 25), (-100, 50)]
+    assert first_looks(lost(None), (0, 25), (0, 150)) == [(-100, 0), (-100, 25)]
+    # the Rescuer's scan starts there
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3, "scan_dwell_s": 0.5})
+    h = Harness(r)
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    for _ in range(5):
+        h.deliver("target_tracker/tracking", "target_tracker", lost(36))
+        h.tick()
+        h.advance(0.1)
+    assert r.state == "scan"
+    h.tick()
+    (cam,) = [b for b in h.take("nav_bid") if b.resource == "camera"][-1:]
+    assert (round(math.degrees(cam.action.pan)), round(math.degrees(cam.action.tilt))) == (-100, 36)

@@ -182,6 +182,7 @@ class TargetTracker(Service):
         distance = None
         look_at = None
         tilt = 0.0
+        tilt_known = None  # the tilt for the target's label, when its elevation or height was measured
         if tgt is None:
             imp = 1.0
         elif tgt.kind == "landmark":
@@ -192,6 +193,8 @@ class TargetTracker(Service):
                 distance = loc.distance
                 look_at = heading
                 tilt = self.tilt_for(tgt.code, loc)
+                if loc.elevation is not None or tgt.code in self.label_heights:
+                    tilt_known = tilt
                 self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
                 if not self.at_target and self.touching(ctx.now, tgt.code, loc):
                     self.at_target = True
@@ -210,7 +213,7 @@ class TargetTracker(Service):
         ctx.publish("tracking", TargetStatus, target=tgt, imprecision=imp, heading=heading,
                     distance=distance.to_msg() if distance is not None else None,
                     at_target=self.at_target and tgt is not None,
-                    tilt=tilt if heading is not None else None)
+                    tilt=tilt_known)
         if tgt is None:
             return
         if self.at_target:  # arrived, or the edge is crossed: no more moving towards it

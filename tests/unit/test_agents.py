@@ -700,3 +700,12 @@ def test_a_lost_high_label_is_looked_for_first_at_the_tilt_the_target_tracker_gi
     h.tick()
     (cam,) = [b for b in h.take("nav_bid") if b.resource == "camera"][-1:]
     assert (round(math.degrees(cam.action.pan)), round(math.degrees(cam.action.tilt))) == (-100, 36)
+
+
+def test_the_target_status_has_no_tilt_for_a_label_never_measured():
+    tt = TargetTracker({"target": 7})
+    h = Harness(tt)
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(7, 2.0, 0.1),)))
+    h.tick()
+    (st,) = h.take("tracking")[-1:]
+    assert st.heading is not None and st.tilt is None

@@ -62,7 +62,7 @@ def first_looks(status, tilts_deg, pans_deg, tilt_tol_deg: float = 5.0) -> list[
     looks = [(pan, tilt) for tilt in tilts_deg]
     if status.tilt is not None:  # first at the height the label was seen at, if no tilt of the list frames it
         own = round(math.degrees(status.tilt), 1)
-        if all(abs(own - t) > tilt_tol_deg for t in tilts_deg):
+        if all(abs(own - tilt) > tilt_tol_deg for tilt in tilts_deg):
             looks.insert(0, (pan, own))
     return looks
 

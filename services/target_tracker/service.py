@@ -162,14 +162,15 @@ class TargetTracker(Service):
         """Equation (8)."""
         return eq.look_bid(imp, self.p.kappa2)
 
-    def tilt_for(self, code: int, loc: Sighted) -> float:
+    def tilt_for(self, code: int, loc: Sighted) -> float | None:
         """The tilt to look at a landmark: its sighting's elevation, else from
-        the label height Vision measured before and the current distance."""
+        the label height Vision measured before and the current distance;
+        None when neither was measured."""
         if loc.elevation is not None:
             return loc.elevation
         h = self.label_heights.get(code)
         if h is None:
-            return 0.0
+            return None
         return math.atan2(h, max(self.p.tilt_min_distance, loc.distance.mid))
 
     def approach_look_bid(self, distance: Fuzzy) -> float:
@@ -192,9 +193,8 @@ class TargetTracker(Service):
                 heading = wrap_angle(loc.heading.mid)
                 distance = loc.distance
                 look_at = heading
-                tilt = self.tilt_for(tgt.code, loc)
-                if loc.elevation is not None or tgt.code in self.label_heights:
-                    tilt_known = tilt
+                tilt_known = self.tilt_for(tgt.code, loc)
+                tilt = 0.0 if tilt_known is None else tilt_known
                 self.at_target = self.distance_bound(ctx.now, tgt.code) < self.arrival_distance(tgt.code)
                 if not self.at_target and self.touching(ctx.now, tgt.code, loc):
                     self.at_target = True

@@ -84,6 +84,7 @@ _TOPICS = [
     Topic("base", "camera_state", m.CameraState, doc="pan and tilt of the camera head"),
     Topic("base", "frame", m.CameraFrameHeader, binary=True, doc="grayscale camera frame",
           max_bytes=m.MAX_FRAME_PIXELS),
+    Topic("base", "labels", m.LabelDetections, doc="labels found in a frame by the camera itself (the fast sensor mode)"),
     Topic("referee", "trial", m.TrialEvent, doc="start and end of a simulated trial"),
     # executive systems
     Topic("pilot", "cmd_vel", m.MotionCommand, doc="velocity command to the robot base"),

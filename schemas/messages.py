@@ -143,6 +143,42 @@ class CameraFrameHeader(Msg):
         return label.CameraIntrinsics.from_matrix(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
 
+class LabelDetection(BaseModel):
+    """One label a camera found in one frame, in pixels of its rectified
+    image (u right, v down): what Vision's detector measures of a label."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False, defer_build=True)
+
+    code: Code
+    u: float = Field(ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE, description="the sheet's centre, column")
+    v: float = Field(ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE, description="the sheet's centre, row")
+    top_v: float = Field(ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE, description="the bars' top row at column u")
+    bottom_v: float = Field(ge=-MAX_FRAME_SIDE, le=2 * MAX_FRAME_SIDE, description="the bars' bottom row at column u")
+    bar_height_px: float = Field(gt=0.0, le=2 * MAX_FRAME_SIDE)
+    bar_width_px: float = Field(gt=0.0, le=MAX_FRAME_SIDE, description="one bar's width along the rows")
+    cos_view: float = Field(ge=0.0, le=1.0, description="cos of the angle between the label's normal and the view")
+    skew: float = Field(ge=-10.0, le=10.0, description="(last bar's height - first's) / height: > 0, left side farther")
+    contrast: float = Field(default=0.0, ge=0.0, le=255.0, description="paper minus ink, grey levels")
+    bars_u: tuple[float, float] = Field(description="the first bar's left edge and the last bar's right edge, columns")
+
+
+class LabelDetections(Msg):
+    """The labels found in one frame by a camera that finds them itself: a
+    smart camera, or the simulator's fast sensor mode (``--camera model``).
+    The frame's geometry is :class:`CameraFrameHeader`'s, without pixels."""
+
+    width: int = Field(gt=0, le=MAX_FRAME_SIDE)
+    height: int = Field(gt=0, le=MAX_FRAME_SIDE)
+    pan: Annotated[float, Field(ge=-PI, le=PI)] = Field(description="pan when the frame was taken")
+    tilt: Annotated[float, Field(ge=-PI / 2, le=PI / 2)]
+    hfov: float = Field(gt=0.0, lt=PI, description="horizontal field of view")
+    detections: tuple[LabelDetection, ...] = Field(default=(), max_length=4 * MAX_LANDMARKS,
+                                                   description="every label side found (a box shows up to two)")
+
+    def intrinsics(self) -> label.CameraIntrinsics:
+        return label.CameraIntrinsics(self.width, self.height, math.degrees(self.hfov))
+
+
 class TrialEvent(Msg):
     event: Literal["start", "end"]
     scenario: str = Field(max_length=128)

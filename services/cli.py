@@ -151,7 +151,7 @@ def cmd_run(a) -> int:
                              log_dir=log_dir, params_path=a.params)
     else:
         rec = run_trial(scenario, start=a.start, seed=a.seed, mode=a.mode, max_time=a.max_time,
-                        params=params, log_dir=log_dir)
+                        params=params, log_dir=log_dir, camera=a.camera)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "trial.json"), "w") as f:
@@ -361,6 +361,41 @@ def cmd_scenarios_generate(a) -> int:
     return 0
 
 
+def cmd_sensor_model(a) -> int:
+    from services.lab import sensor_fit
+    from sim.scenario import load_scenario
+
+    for path in a.scenarios:
+        load_scenario(path)  # a bad file: one line before any trial
+    if a.sub == "fit":
+        if os.path.isdir(a.out):
+            from services.runtime.errors import QnavError
+            raise QnavError(f"--out {a.out}: is a directory; the model is one JSON file")
+        _check_out(os.path.dirname(os.path.abspath(a.out)))
+        command = "qnav sensor-model fit " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else ""
+        fitted = sensor_fit.run_fit(a.scenarios, a.out, trials=a.trials, seed=a.seed, max_time=a.max_time,
+                                    workers=a.workers, quiet=a.quiet, command=command)
+        print(json.dumps(fitted) if a.json else f"wrote {a.out}: {fitted['labels_in_view']} label sides in view "
+              f"in {fitted['frames']} frames of {fitted['trials']} trials, {fitted['found']} found by the detector")
+        return 0
+    try:
+        res = sensor_fit.run_check(a.scenarios, a.model, trials=a.trials, seed=a.seed, max_time=a.max_time,
+                                   workers=a.workers, quiet=a.quiet)
+    except ValueError as e:
+        from services.runtime.errors import QnavError
+        raise QnavError(str(e)) from None
+    if a.json:
+        print(json.dumps(res))
+    else:
+        print(f"{res['labels']} label sides in view: {res['found']} found by the detector, "
+              f"{res['predicted']} predicted by the model")
+        for b in res["by_height"]:
+            lo, hi = b["height_px"]
+            print(f"  bars {lo:g}-{hi:g} px: {b['labels']:6d} in view, {b['found']:6d} found, "
+                  f"{b['predicted']:8.1f} predicted")
+    return 0
+
+
 def cmd_graph(a) -> int:
     from services.launch.graph import service_graph, to_dot, to_mermaid, to_text
 
@@ -419,6 +454,11 @@ def cmd_experiment(a) -> int:
         _need_extra("qnav experiment", "distributed", "lab", "for --cluster")
     _check_out(a.out)
     params = file_and_env_params(a.params)
+    if a.camera:
+        from services.launch.config import merge_params
+        from services.launch.trial import camera_params
+
+        params = merge_params(params, camera_params(a.camera))
     try:
         summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
                                  out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
@@ -466,7 +506,7 @@ def cmd_tune(a) -> int:
                      workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,
                      sigma0=a.sigma0, time_weight=a.time_weight, trial_timeout=a.trial_timeout, resume=a.resume,
                      overwrite=a.overwrite, quiet=a.quiet, recheck=a.recheck, recheck_trials=a.recheck_trials,
-                     cluster=a.cluster)
+                     cluster=a.cluster, camera=a.camera)
     except KeyboardInterrupt:
         return _interrupted(os.path.join(a.out, "evals.jsonl"), len(read_jsonl(os.path.join(a.out, "evals.jsonl"))),
                             "evaluations", "continues the search")
@@ -531,6 +571,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="directory for the trial record and service logs")
     r.add_argument("--params", help="YAML file of parameters: {service: {name: value}}")
     r.add_argument("--json", action="store_true", help="print the trial record as JSON on the last line")
+    r.add_argument("--camera", choices=("render", "model"), default=None,
+                   help="render: frames rendered for Vision to search; model: the fast sensor mode, the labels "
+                        "the detector would find from the truth (sim/sensor_model.py), for tuning and large "
+                        "experiments (default: render, or base.camera of --params)")
     r.add_argument("--ros2", nargs="?", const="generic_pan_tilt", default=None, metavar="PRESET",
                    help="through ROS 2: the simulator as the preset's ROS 2 robot, the ROS 2 bridge as qnav's base, "
                         "every part a process, in lockstep (default preset generic_pan_tilt; --mode is not used)")
@@ -679,6 +723,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--cluster", metavar="tcp://HOST:8786",
                    help="run the trials on this Dask scheduler's workers (qnav cluster scheduler/worker; the "
                         "same records as a local run); --workers is then unused")
+    e.add_argument("--camera", choices=("render", "model"), default=None,
+                   help="render: frames rendered for Vision to search; model: the fast sensor mode, the labels "
+                        "the detector would find from the truth (sim/sensor_model.py), for tuning and large "
+                        "experiments (default: render, or base.camera of --params)")
     e.set_defaults(func=cmd_experiment)
 
     t = sub.add_parser("tune", help="CMA-ES search over the agents' bidding parameters; writes best.yaml")
@@ -710,6 +758,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--cluster", metavar="tcp://HOST:8786",
                    help="run the trials on this Dask scheduler's workers (qnav cluster scheduler/worker; the "
                         "same records as a local run); --workers is then unused")
+    t.add_argument("--camera", choices=("render", "model"), default="render",
+                   help="render: frames rendered for Vision to search; model: the fast sensor mode, the labels "
+                        "the detector would find from the truth (sim/sensor_model.py), for tuning and large "
+                        "experiments (default render)")
     t.set_defaults(func=cmd_tune)
 
     cl = sub.add_parser("cluster", help="a Dask cluster for qnav experiment/tune --cluster: a scheduler, workers")
@@ -763,6 +815,29 @@ def build_parser() -> argparse.ArgumentParser:
             ("walls", _irange, "class 4: walls LO,HI (default 1,4)")):
         gen.add_argument("--" + name.replace("_", "-"), dest=name, type=typ, default=None, help=help_)
     gen.set_defaults(func=cmd_scenarios_generate)
+
+    smd = sub.add_parser("sensor-model", help="the fast sensor mode's model (--camera model): fit it to the rendered "
+                                              "camera and the detector, or check it on other trials")
+    sms = smd.add_subparsers(dest="sub", required=True)
+    for name, help_ in (("fit", "run rendered trials, pair every label in view with the detector's findings, "
+                                "write the model"),
+                        ("check", "run rendered trials and compare the detector's findings with a model's "
+                                  "predictions")):
+        q = sms.add_parser(name, help=help_)
+        q.add_argument("scenarios", nargs="+", metavar="SCENARIO")
+        if name == "fit":
+            q.add_argument("--out", required=True, metavar="JSON", help="the model file (sim/sensor_model.json is "
+                                                                        "the one shipped)")
+        else:
+            q.add_argument("--model", default=None, metavar="JSON", help="the model (default: the shipped one)")
+        q.add_argument("--trials", type=_positive_int, default=1, help="trials from every start (default 1)")
+        q.add_argument("--seed", type=_count, default=0 if name == "fit" else 1,
+                       help=f"trial seeds derive from it (default {0 if name == 'fit' else 1})")
+        q.add_argument("--max-time", type=_seconds, default=120.0, help="simulated seconds a trial (default 120)")
+        q.add_argument("--workers", type=_positive_int, default=None, help="processes (default: every core)")
+        q.add_argument("--quiet", action="store_true", help="no progress lines")
+        q.add_argument("--json", action="store_true")
+        q.set_defaults(func=cmd_sensor_model)
 
     _add_tool_parsers(sub)
     return p

@@ -483,6 +483,69 @@ class Camera:
                 j, area = max(labs, key=lambda t: t[1])      # the most head-on side
                 visibility[idx] = float(min(1.0, counts[j] / area)) if area > 1.0 else 0.0
 
+    def labels_in_view(self, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
+                       landmarks: Iterable = (), occluders: Iterable = (), light: float = 1.0,
+                       sub: int = 2) -> list[tuple[int, int, float, np.ndarray, np.ndarray, float, float]]:
+        """What :meth:`render` would draw of the labels, without drawing a
+        pixel of the image: one tuple (landmark index, code, scale, world
+        corners (4, 3) TL TR BR BL as seen from the front, pixel corners
+        (4, 2), visible fraction, paper grey level) per label side facing
+        the camera and wholly in front of it.  The visible fraction is that of
+        the sheet's area inside the frame and not hidden by anything nearer,
+        in the renderer's painter's order, on a raster ``sub`` times coarser
+        than the frame.  The fast sensor mode (``sim/sensor_model.py``)
+        reads the labels from these."""
+        sc = _scene(landmarks, occluders, cam_x, cam_y, cam_z)
+        if sc is None:
+            return []
+        W, H = self.width, self.height
+        quads, dist, subo, kind, refl, owner, codes, scales = sc
+        f, l, u = self.basis(yaw, tilt)
+        R = np.stack([f, l, u])
+        C = (quads - np.array([cam_x, cam_y, cam_z])) @ R.T
+        depth = C[..., 0]
+        any_front = (depth >= NEAR).any(axis=1)
+        all_front = (depth >= NEAR).all(axis=1)
+        z = np.maximum(depth, NEAR)
+        uv = np.stack([self.cx - self.fx * C[..., 1] / z, self.cy - self.fx * C[..., 2] / z], axis=-1)
+        on = any_front & (dist <= MAX_DRAW)
+        off = ((uv[..., 0].max(axis=1) < 0) | (uv[..., 0].min(axis=1) > W) | (uv[..., 1].max(axis=1) < 0)
+               | (uv[..., 1].min(axis=1) > H)) & all_front
+        on &= ~off
+        on &= (kind != 2) | all_front
+        if not (on & (kind == 2)).any():
+            return []
+        order = np.lexsort((subo, -dist))
+        order = order[on[order]]
+        # the raster is `sub` times coarser: pixel p of the frame is (p + 0.5) / sub - 0.5 on it
+        k = 16.0 / sub
+        pts = np.round((np.clip(uv, -4 * W, 5 * W) + 0.5 - 0.5 * sub) * k).astype(np.int32)
+        ids = np.zeros((-(-H // sub), -(-W // sub)), np.uint16)
+        labels: list[tuple[int, float]] = []
+        kind_l, front_l = kind.tolist(), all_front.tolist()
+        for i in order.tolist():
+            if kind_l[i] == 2:
+                labels.append((i, 0.0))
+                cv2.fillConvexPoly(ids, pts[i], len(labels), cv2.LINE_8, 4)
+                continue
+            if front_l[i]:
+                p = pts[i]
+            else:
+                p = self._poly(C[i])
+                if p is None:
+                    continue
+                p = np.round((p / 16.0 + 0.5 - 0.5 * sub) * k).astype(np.int32)
+            cv2.fillConvexPoly(ids, p, 65535, cv2.LINE_8, 4)
+        counts = np.bincount(ids.ravel(), minlength=len(labels) + 1)
+        grey = np.minimum(255.0, refl * 255.0 * light)
+        out = []
+        for j, (i, _) in enumerate(labels, start=1):
+            q = uv[i]
+            area = 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
+            frac = float(min(1.0, counts[j] * sub * sub / area)) if area > 1.0 else 0.0
+            out.append((int(owner[i]), int(codes[i]), float(scales[i]), quads[i], q, frac, float(grey[i])))
+        return out
+
     def _draw_label(self, img: np.ndarray, code: int, quv: np.ndarray, white: float, black: float) -> None:
         W, H = self.width, self.height
         x0 = max(0, int(math.floor(quv[:, 0].min())))

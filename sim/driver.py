@@ -11,11 +11,13 @@ pan-tilt unit's limits (paper 6.1).
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
-from schemas.messages import BumperContact, CameraCommand, CameraFrameHeader, CameraState, MotionCommand, Odometry
+from schemas.messages import (BumperContact, CameraCommand, CameraFrameHeader, CameraState, LabelDetection,
+                              LabelDetections, MotionCommand, Odometry)
 from services.core.fuzzy import Fuzzy
 from services.runtime.service import Context, Service
 from sim.camera import box_walls
@@ -31,12 +33,16 @@ class DriverParams(BaseModel):
     tilt_limit_deg: float = Field(default=L.TILT_LIMIT_DEG, gt=0, le=90, description="... and tilts within +-this")
     light_amplitude: float = Field(default=0.15, ge=0, le=0.6, description="slow variation of the room light")
     light_period_s: float = Field(default=45.0, gt=0)
+    camera: Literal["render", "model"] = Field(
+        default="render", description="render: grayscale frames on base/frame for Vision to search; model: the fast "
+        "sensor mode, the labels the detector would find (sim/sensor_model.py) on base/labels, no pixels")
+    sensor_model: str | None = Field(default=None, description="the model's file (None: sim/sensor_model.json)")
 
 
 class BaseDriver(Service):
     name = "base"
     inputs = ("pilot/cmd_vel", "vision/camera_cmd")
-    outputs = ("odom", "bumper", "camera_state", "frame")
+    outputs = ("odom", "bumper", "camera_state", "frame", "labels")
     period = None  # every tick
     Params = DriverParams
 
@@ -57,6 +63,10 @@ class BaseDriver(Service):
         self.next_frame: float | None = None
         self.trajectory: list[tuple[float, float, float]] = [world.pose]
         self.frames = 0
+        self.sensor = None
+        if self.p.camera == "model":
+            from sim.sensor_model import SensorModel
+            self.sensor = SensorModel.load(self.p.sensor_model)
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, MotionCommand):
@@ -101,8 +111,23 @@ class BaseDriver(Service):
 
     def _publish_frame(self, ctx: Context) -> None:
         x, y, yaw = self.world.pose
+        if self.sensor is not None:
+            self._publish_labels(ctx, x, y, yaw)
+            return
         img = self.camera.render(x, y, L.CAMERA_HEIGHT, yaw + self.pan, self.tilt, self.landmarks, self.occluders,
                                  rng=ctx.rng, light=self.light(ctx.now))
         self.frames += 1
         ctx.publish("frame", CameraFrameHeader, payload=img.tobytes(), width=img.shape[1], height=img.shape[0],
                     pan=self.pan, tilt=self.tilt, hfov=math.radians(self.camera.intrinsics.hfov_deg))
+
+    def _publish_labels(self, ctx: Context, x: float, y: float, yaw: float) -> None:
+        """The fast sensor mode: the labels the detector would find in this frame, from the truth."""
+        from sim.sensor_model import label_views
+
+        views = label_views(self.camera, x, y, L.CAMERA_HEIGHT, yaw + self.pan, self.tilt, self.landmarks,
+                            self.occluders, light=self.light(ctx.now))
+        found = self.sensor.detect(views, ctx.rng)
+        self.frames += 1
+        ctx.publish("labels", LabelDetections, width=self.camera.width, height=self.camera.height, pan=self.pan,
+                    tilt=self.tilt, hfov=math.radians(self.camera.intrinsics.hfov_deg),
+                    detections=tuple(LabelDetection(**d) for d in found))

@@ -721,22 +721,25 @@ def bench_sim(quick: bool = False) -> dict:
     300 simulated seconds; 20 with ``quick``), in-process and over Zenoh in
     lockstep.  Wall time counts everything a single ``qnav run`` pays: the
     in-process figure includes importing the services and building the
-    scene, the Zenoh one starting the router and the service processes."""
+    scene, the Zenoh one starting the router and the service processes.
+    The ``model_`` figures are the same trial in the fast sensor mode
+    (``--camera model``: no frames rendered or searched)."""
     from sim.scenario import SCENARIO_DIR
     from services.launch.trial import run_trial
 
     path = os.path.join(SCENARIO_DIR, BENCH_SCENARIO)
     max_time = 20.0 if quick else 300.0
     out: dict[str, Any] = {"scenario": "class4_walls", "start": 0, "seed": 1, "max_time_s": max_time}
-    for mode in ("inproc", "zenoh"):
-        t0 = time.monotonic()
-        rec = run_trial(path, start=0, seed=1, mode=mode, max_time=max_time, timeout=600.0)
-        wall = time.monotonic() - t0
-        out[f"{mode}_realtime_factor"] = round(rec["sim_time_s"] / wall, 2) if wall > 0 else None
-        out[f"{mode}_sim_s"] = rec["sim_time_s"]
-        out[f"{mode}_wall_s"] = round(wall, 3)
-        out[f"{mode}_outcome"] = "reached" if rec["reached"] else rec["failure"]
-        out[f"{mode}_sha256"] = rec["trajectory_sha256"]
-    out["same_trajectory"] = out["inproc_sha256"] == out["zenoh_sha256"]
+    for camera, pre in (("render", ""), ("model", "model_")):
+        for mode in ("inproc", "zenoh"):
+            t0 = time.monotonic()
+            rec = run_trial(path, start=0, seed=1, mode=mode, max_time=max_time, timeout=600.0, camera=camera)
+            wall = time.monotonic() - t0
+            out[f"{pre}{mode}_realtime_factor"] = round(rec["sim_time_s"] / wall, 2) if wall > 0 else None
+            out[f"{pre}{mode}_sim_s"] = rec["sim_time_s"]
+            out[f"{pre}{mode}_wall_s"] = round(wall, 3)
+            out[f"{pre}{mode}_outcome"] = "reached" if rec["reached"] else rec["failure"]
+            out[f"{pre}{mode}_sha256"] = rec["trajectory_sha256"]
+        out[f"{pre}same_trajectory"] = out[f"{pre}inproc_sha256"] == out[f"{pre}zenoh_sha256"]
     out["cpu_count"] = os.cpu_count()
     return out

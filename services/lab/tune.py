@@ -58,6 +58,8 @@ from typing import Any, Sequence, TextIO
 from services.runtime.errors import QnavError
 
 from services.lab import experiment as ex
+from services.launch.config import merge_params
+from services.launch.trial import camera_params
 
 MARGIN = 0.01  # a bid kept "above" another stays at least this much above it
 SIG_DIGITS = 4  # parameters are rounded to this many significant digits before they are evaluated
@@ -347,8 +349,9 @@ class Evaluator:
     trials.jsonl, and appends each finished evaluation to evals.jsonl."""
 
     def __init__(self, out: str, *, mode: str, workers: int | None, max_time: float, timeout: float,
-                 time_weight: float, progress: TuneProgress | None, cluster=None) -> None:
+                 time_weight: float, progress: TuneProgress | None, cluster=None, camera: str = "render") -> None:
         self.out, self.mode, self.max_time, self.timeout = out, mode, max_time, timeout
+        self.camera = camera
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.time_weight, self.progress = time_weight, progress
         self.trials_path = os.path.join(out, "trials.jsonl")
@@ -389,7 +392,8 @@ class Evaluator:
         for i, (c, sha) in enumerate(zip(cands, shas)):
             for j in c.jobs:
                 if (sha,) + j.key not in self.have:
-                    todo.append(((i, sha), (j, self.mode, self.max_time, c.params, self.timeout)))
+                    p = c.params if self.camera == "render" else merge_params(c.params, camera_params(self.camera))
+                    todo.append(((i, sha), (j, self.mode, self.max_time, p, self.timeout)))
         missing = [sum(1 for (i, _), _ in todo if i == k) for k in range(len(cands))]
         results: dict[int, dict] = {}
 
@@ -532,7 +536,7 @@ class Search:
 
 
 # ------------------------------------------------------------------ the run
-SCORE_KEYS = ("train", "trials", "seed", "mode", "max_time", "popsize", "sigma0", "time_weight", "space")
+SCORE_KEYS = ("train", "trials", "seed", "mode", "max_time", "popsize", "sigma0", "time_weight", "space", "camera")
 
 
 def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] = (), trials: int = 1,
@@ -540,8 +544,11 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
              popsize: int | None = None, sigma0: float = 0.25, time_weight: float | None = None,
              trial_timeout: float | None = None, resume: bool = False, overwrite: bool = False,
              quiet: bool = False, progress_stream: TextIO | None = None, recheck: int = 0,
-             recheck_trials: int = 2, cluster: str | None = None) -> dict:
+             recheck_trials: int = 2, cluster: str | None = None, camera: str = "render") -> dict:
     """Run (or continue) a search and write its files; returns the report.
+
+    ``camera``: ``model`` runs every trial in the fast sensor mode
+    (``sim/sensor_model.py``), ``render`` (the default) with rendered frames.
 
     ``cluster``: the trials run on that Dask scheduler's workers
     (:mod:`services.lab.cluster`); the records and scores are the same.
@@ -575,7 +582,9 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
               "trials": trials, "seed": seed, "mode": mode, "max_time": max_time, "popsize": popsize,
               "sigma0": sigma0, "time_weight": w, "space": space_table(), "budget": budget,
               "trials_per_evaluation": n, "workers": workers or os.cpu_count(), "recheck": recheck,
-              "recheck_trials": recheck_trials if recheck else 0, "cluster": cluster}
+              "recheck_trials": recheck_trials if recheck else 0, "cluster": cluster, "camera": camera}
+    if camera not in ("render", "model"):
+        raise QnavError(f"camera must be 'render' or 'model', not {camera!r}")
 
     pool = None
     if cluster:  # connected before any file changes: a wrong address costs nothing
@@ -613,7 +622,8 @@ def _run_tune(config: dict, pool, *, train, budget, out, trials, seed, max_time,
     elif os.path.exists(paths["config"]):
         with open(paths["config"]) as f:
             old = json.load(f)
-        diff = [k for k in SCORE_KEYS if old.get(k) != json.loads(json.dumps(config[k]))]
+        diff = [k for k in SCORE_KEYS
+                if old.get(k, "render" if k == "camera" else None) != json.loads(json.dumps(config[k]))]
         if diff:
             why = " (the search space or a searched parameter's default changed)" if "space" in diff else ""
             raise QnavError(f"cannot resume the search in {out}: {', '.join(diff)} differ from its tune.json"
@@ -635,7 +645,7 @@ def _run_tune(config: dict, pool, *, train, budget, out, trials, seed, max_time,
         prog.update()
     timeout = trial_timeout if trial_timeout is not None else 60.0 + 10.0 * max_time
     ev = Evaluator(out, mode=mode, workers=workers, max_time=max_time, timeout=timeout, time_weight=w, progress=prog,
-                   cluster=pool)
+                   cluster=pool, camera=config.get("camera", "render"))
     stopped: dict = {}
 
     def note(search: Search) -> None:

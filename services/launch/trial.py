@@ -39,6 +39,16 @@ class TrialError(QnavError, ValueError):
     """A trial that cannot start as asked (a start that does not exist, a bad time limit, seed or mode)."""
 
 
+CAMERAS = ("render", "model")
+
+
+def camera_params(camera: str) -> dict:
+    """The parameters that choose the simulated camera: ``render`` or ``model`` (the fast sensor mode)."""
+    if camera not in CAMERAS:
+        raise TrialError(f"camera must be 'render' or 'model', not {camera!r}")
+    return {"base": {"camera": camera}}
+
+
 def check_trial_args(scenario: Scenario, start: int, seed: int, max_time: float, mode: str | None = None) -> None:
     """Refuse, naming it, an argument no trial can run with (:class:`TrialError`)."""
     n = len(scenario.starts)
@@ -85,15 +95,20 @@ def run_trial(scenario: Scenario | str, start: int = 0, seed: int = 0, mode: str
               max_time: float = 120.0, params: dict | None = None, services: tuple[str, ...] | None = None,
               log_dir: str | None = None, timeout: float | None = None,
               taps: list[tuple[str, "Callable[[str, bytes, bytes | None], None]"]] | None = None,
-              on_build: "Callable[[Any], None] | None" = None) -> dict:
+              on_build: "Callable[[Any], None] | None" = None, camera: str | None = None) -> dict:
     """Run one trial; ``taps`` (in-process only) are extra bus subscribers
     ``(keyexpr, callback(key, payload, attachment))`` that see every message;
     ``on_build(referee)`` (in-process only) gets the referee, and through it
-    the simulator's truth, for experiments that compare beliefs with it."""
+    the simulator's truth, for experiments that compare beliefs with it.
+    ``camera``: ``render`` (frames for Vision) or ``model`` (the fast
+    sensor mode, ``sim/sensor_model.py``); None: as ``params`` say
+    (``base.camera``, default render)."""
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     check_trial_args(scenario, start, seed, max_time, mode)
     params = merge_params(scenario_params(scenario), params)
+    if camera is not None:
+        params = merge_params(params, camera_params(camera))
     if services:
         services = tuple(services)
     else:  # the default services, and an optional one the parameters name (the body-as-head executor)

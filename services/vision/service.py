@@ -17,7 +17,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas import label as L
-from schemas.messages import CameraCommand, CameraFrameHeader, Decision, LandmarkSighting, Sightings
+from schemas.messages import CameraCommand, CameraFrameHeader, Decision, LabelDetections, LandmarkSighting, Sightings
 from services.core.fuzzy import imprecision
 from services.core.robot import label_scale, label_scales_field
 from services.runtime.service import Context, Service
@@ -40,7 +40,7 @@ class VisionParams(BaseModel):
 
 class Vision(Service):
     name = "vision"
-    inputs = ("base/frame", "coordinator/decision")
+    inputs = ("base/frame", "base/labels", "coordinator/decision")
     outputs = ("sightings", "camera_cmd")
     period = 1.0  # nothing periodic but the status
     Params = VisionParams
@@ -71,6 +71,8 @@ class Vision(Service):
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, CameraFrameHeader):
             self.on_frame(ctx, msg, payload)
+        elif isinstance(msg, LabelDetections):
+            self.on_labels(ctx, msg)
         elif isinstance(msg, Decision) and msg.resource == "camera" and msg.action is not None:
             ctx.publish("camera_cmd", CameraCommand, pan=msg.action.pan, tilt=msg.action.tilt)
 
@@ -90,14 +92,32 @@ class Vision(Service):
         real = self.p.robust == "on" or (self.p.robust == "auto" and hdr.fx is not None)
         dp, rp = (self.det_params_real, self.range_params_real) if real else (self.det_params, self.range_params)
         found = D.sightings(D.detect(img, dp), K, hdr.pan, hdr.tilt, self.scale_of, rp)
+        self._report(ctx, found, K, hdr.pan, hdr.tilt)
+
+    def on_labels(self, ctx: Context, msg: LabelDetections) -> None:
+        """Labels a camera found itself (a smart camera, or the simulator's
+        fast sensor mode): ranged, confirmed and reported as Vision's own."""
+        kk = (msg.width, msg.height, msg.hfov, None, None, None, None)
+        if kk != self._K_key:
+            self._K, self._K_key = msg.intrinsics(), kk
+        K = self._K
+        self.frames += 1
+        dets = [D.Detection(code=d.code, u=d.u, v=d.v, bar_height_px=d.bar_height_px, bar_width_px=d.bar_width_px,
+                            threshold_count=len(self.det_params.thresholds), top_v=d.top_v, bottom_v=d.bottom_v,
+                            cos_view=d.cos_view, skew=d.skew, contrast=d.contrast, bars_u=d.bars_u)
+                for d in msg.detections]
+        self._report(ctx, D.sightings(dets, K, msg.pan, msg.tilt, self.scale_of, self.range_params), K,
+                     msg.pan, msg.tilt)
+
+    def _report(self, ctx: Context, found, K: L.CameraIntrinsics, pan: float, tilt: float) -> None:
         out = []
         for s in self.confirmer.update(found):
             det = s.detection
-            el = math.atan(D.elevation_tan(K, det.u, det.v, hdr.tilt))
+            el = math.atan(D.elevation_tan(K, det.u, det.v, tilt))
             out.append(LandmarkSighting(code=s.code, distance=s.distance.to_msg(), heading=s.heading.to_msg(),
                                         source="vision", imprecision=min(1.0, imprecision(s.distance, s.heading)),
                                         elevation=el))
-        ctx.publish("sightings", Sightings, sightings=tuple(out), pan=hdr.pan, tilt=hdr.tilt)
+        ctx.publish("sightings", Sightings, sightings=tuple(out), pan=pan, tilt=tilt)
 
     def status_extra(self) -> dict[str, int]:
         return {"frames": self.frames}

@@ -486,7 +486,7 @@ class TickDone(Msg):
 
 
 MODELS: tuple[type[Msg], ...] = (
-    Odometry, BumperContact, CameraState, CameraFrameHeader, TrialEvent, MotionCommand, CameraCommand,
+    Odometry, BumperContact, CameraState, CameraFrameHeader, LabelDetections, TrialEvent, MotionCommand, CameraCommand,
     Sightings, Obstacles, Bid, Decision, TargetAnnouncement, TargetStatus, MapSnapshot, BlockedEdge,
     MapRequest, MapReply, ServiceStatus, ParamRequest, ParamReply, SwapRequest, SwapReply, Tick, TickDone,
 )

@@ -135,6 +135,21 @@ def _operator(a):
 
 
 # ------------------------------------------------------------------ commands
+def _check_camera(params: dict | None, camera: str | None) -> None:
+    """``--camera model`` (or ``base.camera: model``): the sensor model must load, before any trial."""
+    from services.runtime.errors import QnavError
+
+    base = (params or {}).get("base") or {}
+    if (camera or base.get("camera")) != "model":
+        return
+    from sim.sensor_model import SensorModel
+
+    try:
+        SensorModel.load(base.get("sensor_model"))
+    except ValueError as e:
+        raise QnavError(f"--camera model: {e}") from None
+
+
 def cmd_run(a) -> int:
     from services.launch.trial import run_trial
     from sim.scenario import load_scenario
@@ -143,6 +158,10 @@ def cmd_run(a) -> int:
     scenario = load_scenario(a.scenario)
     _check_start(scenario, a.start)
     params = _check_params(a.params)
+    _check_camera(params, a.camera)
+    if a.ros2 and a.camera:
+        from services.runtime.errors import QnavError
+        raise QnavError("--camera is the simulator's own camera; with --ros2 the ROS 2 robot's camera is used")
     log_dir = os.path.join(a.out, "logs") if a.out else None
     if a.ros2:  # through the ROS 2 boundary: the simulator as a ROS 2 robot, the bridge (issue 16)
         from services.launch.ros2sim import run_ros2_trial
@@ -459,6 +478,7 @@ def cmd_experiment(a) -> int:
         from services.launch.trial import camera_params
 
         params = merge_params(params, camera_params(a.camera))
+    _check_camera(params, None)
     try:
         summary = run_experiment(a.scenarios, trials=a.trials, workers=a.workers, seed=a.seed, mode=a.mode,
                                  out=a.out, max_time=a.max_time, resume=a.resume, overwrite=a.overwrite,
@@ -501,6 +521,7 @@ def cmd_tune(a) -> int:
     if a.cluster:
         _need_extra("qnav tune", "distributed", "lab", "for --cluster")
     _check_out(a.out)
+    _check_camera(None, a.camera)
     try:
         r = run_tune(a.scenarios, budget=a.budget, out=a.out, holdout=a.holdout or (), trials=a.trials,
                      workers=a.workers, seed=a.seed, mode=a.mode, max_time=a.max_time, popsize=a.popsize,

@@ -21,6 +21,11 @@ def _sighting(code: int) -> m.LandmarkSighting:
     return m.LandmarkSighting(code=code, distance=F, heading=F, source="vision", imprecision=0.2, elevation=0.1)
 
 
+def _label(code: int, x: float = 3.0) -> m.LabelDetection:
+    return m.LabelDetection(code=code, u=x, v=x, top_v=x - 1, bottom_v=x + 1, bar_height_px=2.0, bar_width_px=0.25,
+                            cos_view=0.9, skew=0.01, contrast=40.0, bars_u=(x - 1, x + 1))
+
+
 def example(model: type[m.Msg], sender: str) -> m.Msg:
     """A valid message of ``model`` sent by ``sender``."""
     h = dict(_H, sender=sender)
@@ -29,6 +34,8 @@ def example(model: type[m.Msg], sender: str) -> m.Msg:
         m.BumperContact: lambda: m.BumperContact(**h, side="front", x=0.3, y=0.0),
         m.CameraState: lambda: m.CameraState(**h, pan=0.1, tilt=0.0),
         m.CameraFrameHeader: lambda: m.CameraFrameHeader(**h, width=8, height=6, pan=0.0, tilt=0.0, hfov=0.8),
+        m.LabelDetections: lambda: m.LabelDetections(**h, width=8, height=6, pan=0.0, tilt=0.0, hfov=0.8,
+                                                     detections=(_label(4),)),
         m.TrialEvent: lambda: m.TrialEvent(**h, event="start", scenario="x", start=0, seed=0),
         m.MotionCommand: lambda: m.MotionCommand(**h, v=0.2, w=0.1),
         m.CameraCommand: lambda: m.CameraCommand(**h, pan=0.2, tilt=0.1),
@@ -69,6 +76,14 @@ def maximal(path: str) -> m.Msg:
 
     codes = range(m.label.MIN_CODE, m.label.MAX_CODE + 1)
     many = {
+        "base/labels": lambda: m.LabelDetections(**h, width=m.MAX_FRAME_SIDE, height=m.MAX_FRAME_SIDE, pan=-3.1,
+                                                 tilt=1.2, hfov=1.2345678901234567, detections=tuple(
+            m.LabelDetection(code=30, u=-1234.5678901234567, v=-1234.5678901234567, top_v=-1234.5678901234567,
+                             bottom_v=-1234.5678901234567, bar_height_px=1234.5678901234567,
+                             bar_width_px=1234.5678901234567, cos_view=0.12345678901234567,
+                             skew=-1.2345678901234567, contrast=123.45678901234567,
+                             bars_u=(-1234.5678901234567, -1234.5678901234567))
+            for _ in range(4 * m.MAX_LANDMARKS))),
         "vision/sightings": lambda: m.Sightings(**h, sightings=tuple(sighting(c) for c in codes), pan=-3.1, tilt=1.2),
         "visual_memory/obstacles": lambda: m.Obstacles(**h, points=tuple(
             m.ObstaclePoint(x=Fb, y=Fb) for _ in range(m.MAX_OBSTACLE_POINTS))),
@@ -100,7 +115,7 @@ def maximal(path: str) -> m.Msg:
     return many[path]()
 
 
-BOUNDED_TOPICS = ("vision/sightings", "visual_memory/sightings", "map_manager/locations", "visual_memory/obstacles",
+BOUNDED_TOPICS = ("base/labels", "vision/sightings", "visual_memory/sightings", "map_manager/locations", "visual_memory/obstacles",
                   "map_manager/snapshot", "*/param_reply", "clock/tick", "*/done", "*/status", "*/map_request",
                   "map_manager/reply", "*/param")
 

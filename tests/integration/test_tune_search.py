@@ -128,3 +128,18 @@ def test_tiny_tune_writes_best_params_and_resumes(tmp_path, capsys):
     # settings that change scores cannot change on resume
     assert main([a if a != "25" else "20" for a in args] + ["--budget", "4", "--resume"]) == 2
     assert "max_time" in capsys.readouterr().err
+    assert main(args + ["--budget", "4", "--resume", "--camera", "model"]) == 2
+    assert "camera" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(120)
+def test_tune_with_the_sensor_model_runs_every_trial_in_it(tmp_path, capsys):
+    from services.cli import main
+
+    train = _one_start(tmp_path, "one_a", 0)
+    out = tmp_path / "tune"
+    assert main(["tune", train, "--budget", "1", "--max-time", "15", "--workers", "1", "--out", str(out), "--quiet",
+                 "--camera", "model"]) == 0
+    trials = _lines(out / "trials.jsonl")
+    assert trials and all(t["camera"] == "model" for t in trials), trials
+    assert json.loads((out / "tune.json").read_text())["camera"] == "model"

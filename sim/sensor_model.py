@@ -130,6 +130,11 @@ class SensorModel:
 
     def __init__(self, data: dict) -> None:
         self.data = data
+        edges = data.get("edges")
+        if edges is not None and (tuple(edges.get("height_px", ())) != HEIGHT_EDGES
+                                  or tuple(edges.get("cos_view", ())) != COS_EDGES
+                                  or tuple(edges.get("visible", ())) != VIS_EDGES):
+            raise ValueError("its bins are not this qnav's: fit it again (qnav sensor-model fit)")
         shape = (2, len(VIS_EDGES) - 1, len(HEIGHT_EDGES) - 1, len(COS_EDGES) - 1)
         self.found = np.asarray(data["found"], float).reshape(shape)
         self.seen = np.asarray(data["seen"], float).reshape(shape)

@@ -158,10 +158,12 @@ def cmd_run(a) -> int:
     scenario = load_scenario(a.scenario)
     _check_start(scenario, a.start)
     params = _check_params(a.params)
-    _check_camera(params, a.camera)
-    if a.ros2 and a.camera:
+    if not a.ros2:
+        _check_camera(params, a.camera)
+    if a.ros2 and (a.camera or ((params or {}).get("base") or {}).get("camera") not in (None, "render")):
         from services.runtime.errors import QnavError
-        raise QnavError("--camera is the simulator's own camera; with --ros2 the ROS 2 robot's camera is used")
+        raise QnavError("--camera (base.camera) is the simulator's own camera; with --ros2 the ROS 2 robot's "
+                        "camera is used")
     log_dir = os.path.join(a.out, "logs") if a.out else None
     if a.ros2:  # through the ROS 2 boundary: the simulator as a ROS 2 robot, the bridge (issue 16)
         from services.launch.ros2sim import run_ros2_trial
@@ -408,6 +410,10 @@ def cmd_sensor_model(a) -> int:
     else:
         print(f"{res['labels']} label sides in view: {res['found']} found by the detector, "
               f"{res['predicted']} predicted by the model")
+        if res["pairs"]:
+            print(f"{res['pairs']} sides in two frames running (in cells found neither always nor never): the "
+                  f"same outcome in {100 * res['same_outcome']:.1f} %, the model "
+                  f"{100 * res['same_outcome_predicted']:.1f} %")
         for b in res["by_height"]:
             lo, hi = b["height_px"]
             print(f"  bars {lo:g}-{hi:g} px: {b['labels']:6d} in view, {b['found']:6d} found, "

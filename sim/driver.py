@@ -36,7 +36,8 @@ class DriverParams(BaseModel):
     camera: Literal["render", "model"] = Field(
         default="render", description="render: grayscale frames on base/frame for Vision to search; model: the fast "
         "sensor mode, the labels the detector would find (sim/sensor_model.py) on base/labels, no pixels")
-    sensor_model: str | None = Field(default=None, description="the model's file (None: sim/sensor_model.json)")
+    sensor_model: str | None = Field(default=None, max_length=4096,
+                                     description="the model's file (None: sim/sensor_model.json)")
 
 
 class BaseDriver(Service):
@@ -64,9 +65,25 @@ class BaseDriver(Service):
         self.trajectory: list[tuple[float, float, float]] = [world.pose]
         self.frames = 0
         self.sensor = None
+        self._last_labels: dict = {}   # the sensor model's outcome per label side in view in the last frame
+        self._load_sensor()
+
+    def _load_sensor(self) -> None:
+        """The fast sensor mode's model, when ``camera`` is ``model``."""
         if self.p.camera == "model":
             from sim.sensor_model import SensorModel
             self.sensor = SensorModel.load(self.p.sensor_model)
+        else:
+            self.sensor = None
+
+    @property
+    def camera_mode(self) -> str:
+        """The camera the frames come from now: ``render`` or ``model``."""
+        return "model" if self.sensor is not None else "render"
+
+    def on_params_changed(self, ctx: Context, name: str) -> None:
+        if name in ("camera", "sensor_model"):
+            self._load_sensor()
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, MotionCommand):
@@ -126,7 +143,7 @@ class BaseDriver(Service):
 
         views = label_views(self.camera, x, y, L.CAMERA_HEIGHT, yaw + self.pan, self.tilt, self.landmarks,
                             self.occluders, light=self.light(ctx.now))
-        found = self.sensor.detect(views, ctx.rng)
+        found = self.sensor.detect(views, ctx.rng, self._last_labels)
         self.frames += 1
         ctx.publish("labels", LabelDetections, width=self.camera.width, height=self.camera.height, pan=self.pan,
                     tilt=self.tilt, hfov=math.radians(self.camera.intrinsics.hfov_deg),

@@ -128,7 +128,7 @@ class Referee(Service):
             "start": self.start_index,
             "seed": self.seed,
             "mode": mode,
-            "camera": getattr(getattr(self.driver, "p", None), "camera", "render"),
+            "camera": getattr(self.driver, "camera_mode", "render"),
             "reached": self.reached,
             "failure": self.failure if self.ended else "aborted",
             "sim_time_s": round(self.end_time, 3),

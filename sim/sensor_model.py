@@ -21,8 +21,15 @@ The model (``sim/sensor_model.json``, written by ``qnav sensor-model fit``,
   (counts per cell; a cell with few samples falls back to the coarser
   table without the viewing angle, then without the height);
 * the detector's pixel errors against the projected truth, by bar height:
-  the mean and spread of the sheet centre's column and of the bars' top and
-  bottom rows, and the spread of its viewing-angle cosine and skew.
+  the median and spread of the sheet centre's column and of the bars' top
+  and bottom rows, and the median and spread of its viewing-angle cosine and
+  skew;
+* how much a label's outcome persists from one frame to the next
+  (``stick``): the detector finds or misses a label seen from about the same
+  place in about the same way, and Vision's confirmation over frames
+  depends on it.  With probability ``stick`` a label in view in the
+  previous frame, in the same table cell, keeps that frame's outcome;
+  otherwise it is drawn from its cell's rate.
 
 Everything random comes from the ``rng`` given to :meth:`SensorModel.detect`.
 """
@@ -67,6 +74,7 @@ class LabelView:
     contrast: float        # paper minus ink, grey levels
     visible: float         # fraction of the sheet in the frame and not hidden
     framed: bool           # the bars, the code column and the quiet zone beside it wholly inside the frame
+    facing: int = 0        # which way the side faces, whole degrees (a box's sides are told apart by it)
 
     @property
     def bar_height_px(self) -> float:
@@ -100,13 +108,16 @@ def label_views(camera: Camera, cam_x: float, cam_y: float, cam_z: float, yaw: f
 
         xc, yc = 0.5 * L.SHEET_W_M, 0.5 * L.SHEET_H_M
         x_b0, x_b1 = L.QUIET_LEFT_M, L.QUIET_LEFT_M + L.BARS_W_M
+        # the first and last bar's heights at their middles, as the detector measures its skew
+        x_m0, x_m1 = x_b0 + 0.5 * L.MODULE_M, x_b1 - 0.5 * L.MODULE_M
         pts = np.array([at(xc, yc), at(xc, L.BARS_Y0_M), at(xc, L.BARS_Y1_M), at(x_b0, yc), at(x_b1, yc),
-                        at(x_b0, L.BARS_Y0_M), at(x_b0, L.BARS_Y1_M), at(x_b1, L.BARS_Y0_M), at(x_b1, L.BARS_Y1_M),
+                        at(x_m0, L.BARS_Y0_M), at(x_m0, L.BARS_Y1_M), at(x_m1, L.BARS_Y0_M), at(x_m1, L.BARS_Y1_M),
                         at(L.SHEET_W_M, L.BARS_Y0_M), at(L.SHEET_W_M, L.BARS_Y1_M)])
         uv, depth = camera.project(pts, cam_x, cam_y, cam_z, yaw, tilt)
         if not np.all(depth > 0.05) or not np.all(np.isfinite(uv)):
             continue
-        (u, v), (_, top), (_, bot) = uv[0], uv[1], uv[2]
+        u, (_, top), (_, bot) = uv[0][0], uv[1], uv[2]
+        v = 0.5 * (top + bot)            # the detector's centre row: half way between the bars' ends
         if bot - top <= 0.5:
             continue
         h0 = uv[6, 1] - uv[5, 1]
@@ -121,7 +132,8 @@ def label_views(camera: Camera, cam_x: float, cam_y: float, cam_z: float, yaw: f
         out.append(LabelView(lm, code, s, float(u), float(v), float(top), float(bot),
                              float(abs(uv[4, 0] - uv[3, 0]) / (2 * L.N_BARS - 1)), cos_view,
                              float((h1 - h0) / max(1e-9, bot - top)), (float(uv[3, 0]), float(uv[4, 0])),
-                             float(white * (1.0 - 0.07 / 0.86)), float(vis), framed))
+                             float(white * (1.0 - 0.07 / 0.86)), float(vis), framed,
+                             int(round(math.degrees(math.atan2(n[1], n[0])))) % 360))
     return out
 
 
@@ -130,35 +142,49 @@ class SensorModel:
 
     def __init__(self, data: dict) -> None:
         self.data = data
-        edges = data.get("edges")
-        if edges is not None and (tuple(edges.get("height_px", ())) != HEIGHT_EDGES
-                                  or tuple(edges.get("cos_view", ())) != COS_EDGES
-                                  or tuple(edges.get("visible", ())) != VIS_EDGES):
+        if data.get("version") != 1:
+            raise ValueError(f"version {data.get('version')!r}: this qnav reads version 1")
+        edges = data.get("edges") or {}
+        if (tuple(edges.get("height_px", ())) != HEIGHT_EDGES or tuple(edges.get("cos_view", ())) != COS_EDGES
+                or tuple(edges.get("visible", ())) != VIS_EDGES):
             raise ValueError("its bins are not this qnav's: fit it again (qnav sensor-model fit)")
         shape = (2, len(VIS_EDGES) - 1, len(HEIGHT_EDGES) - 1, len(COS_EDGES) - 1)
         self.found = np.asarray(data["found"], float).reshape(shape)
         self.seen = np.asarray(data["seen"], float).reshape(shape)
-        if np.any(self.found > self.seen) or np.any(self.found < 0):
-            raise ValueError("a sensor model's found counts must lie between 0 and its seen counts")
+        if not (np.all(np.isfinite(self.seen)) and np.all(np.isfinite(self.found))) or np.any(self.found < 0) \
+                or np.any(self.found > self.seen):
+            raise ValueError("its found counts must be finite and lie between 0 and its seen counts")
         self.p = self._rates()
         noise = data["noise"]
-        self.noise = {k: np.asarray(noise[k], float) for k in ("u", "top", "bottom")}   # (height bins, 2): mean, sd
+        nh = len(HEIGHT_EDGES) - 1
+        self.noise = {k: np.asarray(noise[k], float) for k in ("u", "top", "bottom")}   # (height bins, 2): median, sd
         for k, a in self.noise.items():
-            if a.shape != (len(HEIGHT_EDGES) - 1, 2):
-                raise ValueError(f"a sensor model's noise[{k!r}] is {len(HEIGHT_EDGES) - 1} pairs (mean, sd)")
-        self.cos_sd = float(noise["cos_sd"])
-        self.skew_sd = float(noise["skew_sd"])
+            if a.shape != (nh, 2) or not np.all(np.isfinite(a)) or np.any(a[:, 1] < 0):
+                raise ValueError(f"its noise[{k!r}] must be {nh} pairs (median, spread >= 0) of finite numbers")
+        vals = [float(noise[k]) for k in ("cos_bias", "cos_sd", "skew_bias", "skew_sd")] + [float(data["stick"])]
+        if not all(math.isfinite(v) for v in vals) or vals[1] < 0 or vals[3] < 0 or not 0.0 <= vals[4] <= 1.0:
+            raise ValueError("its cos and skew errors must be finite with spreads >= 0, and stick in [0, 1]")
+        self.cos_bias, self.cos_sd, self.skew_bias, self.skew_sd, self.stick = vals
 
     def _rates(self) -> np.ndarray:
-        """Each cell's detection rate, backed off to coarser tables where a cell has few samples."""
+        """Each cell's detection rate.  A cell with fewer than MIN_CELL
+        samples takes the rate without the viewing angle, and where that has
+        too few too, the rate of the nearest height with enough (never the
+        average over all heights: near labels would lend their rate to far
+        ones); with no height that has enough, 0."""
         f, n = self.found, self.seen
-        f3, n3 = f.sum(axis=3), n.sum(axis=3)          # without the viewing angle
-        f2, n2 = f3.sum(axis=2), n3.sum(axis=2)        # ... and the height
+        f3, n3 = f.sum(axis=3), n.sum(axis=3)          # without the viewing angle: (framed, visible, height)
+        p3 = np.zeros_like(f3)
+        nh = f3.shape[2]
+        for a in range(f3.shape[0]):
+            for b in range(f3.shape[1]):
+                ok = [h for h in range(nh) if n3[a, b, h] >= MIN_CELL]
+                for h in range(nh):
+                    if ok:
+                        k = min(ok, key=lambda j: (abs(j - h), j))
+                        p3[a, b, h] = f3[a, b, k] / n3[a, b, k]
         with np.errstate(divide="ignore", invalid="ignore"):
-            p2 = np.where(n2 > 0, f2 / n2, 0.0)
-            p3 = np.where(n3 >= MIN_CELL, f3 / n3, p2[..., None])
-            p4 = np.where(n >= MIN_CELL, f / n, p3[..., None])
-        return p4
+            return np.where(n >= MIN_CELL, f / np.maximum(n, 1), p3[..., None])
 
     @classmethod
     def load(cls, path: str | None = None) -> "SensorModel":
@@ -173,27 +199,44 @@ class SensorModel:
     def probability(self, view: LabelView) -> float:
         return float(self.p[cell(view)])
 
-    def detect(self, views: Iterable[LabelView], rng: np.random.Generator) -> list[dict]:
+    def detect(self, views: Iterable[LabelView], rng: np.random.Generator,
+               last: dict | None = None) -> list[dict]:
         """The labels the detector finds among ``views``, with its errors, as
-        :class:`schemas.messages.LabelDetection` fields.  Draws a fixed number
-        of random numbers per view, in order."""
+        :class:`schemas.messages.LabelDetection` fields.  ``last`` carries
+        each label side's cell and outcome from one frame to the next (the
+        caller keeps it; it holds only the sides in view in the last frame).
+        Draws a fixed number of random numbers per view, in order."""
         out = []
+        now: dict = {}
         for vw in views:
-            r = rng.random()
+            r, keep = rng.random(), rng.random()
             z = rng.standard_normal(5)
-            if r >= self.probability(vw):
+            c = cell(vw)
+            key = (vw.landmark, vw.facing)
+            prev = last.get(key) if last is not None else None
+            if prev is not None and prev[0] == c and keep < self.stick:
+                found = prev[1]
+            else:
+                found = r < self.p[c]
+            now[key] = (c, found)
+            if not found:
                 continue
             hb = _bin(HEIGHT_EDGES, vw.bar_height_px)
             (mu, su), (mt, st), (mb, sb) = self.noise["u"][hb], self.noise["top"][hb], self.noise["bottom"][hb]
             top = vw.top_v + mt + st * z[1]
             bot = vw.bottom_v + mb + sb * z[2]
-            if bot - top <= 1.0:
-                continue
             du = mu + su * z[0]
-            out.append({"code": vw.code, "u": vw.u + du, "v": vw.v + 0.5 * ((mt + st * z[1]) + (mb + sb * z[2])),
-                        "top_v": top, "bottom_v": bot, "bar_height_px": bot - top,
-                        "bar_width_px": max(0.1, vw.bar_width_px),
-                        "cos_view": min(1.0, max(0.0, vw.cos_view + self.cos_sd * z[3])),
-                        "skew": vw.skew + self.skew_sd * z[4],
-                        "contrast": max(0.0, vw.contrast), "bars_u": (vw.bars_u[0] + du, vw.bars_u[1] + du)})
+            d = {"code": vw.code, "u": vw.u + du, "v": 0.5 * (top + bot), "top_v": top, "bottom_v": bot,
+                 "bar_height_px": bot - top, "bar_width_px": max(0.1, vw.bar_width_px),
+                 "cos_view": min(1.0, max(0.0, vw.cos_view + self.cos_bias + self.cos_sd * z[3])),
+                 "skew": max(-10.0, min(10.0, vw.skew + self.skew_bias + self.skew_sd * z[4])),
+                 "contrast": min(255.0, max(0.0, vw.contrast)), "bars_u": (vw.bars_u[0] + du, vw.bars_u[1] + du)}
+            # what LabelDetection would refuse is what the detector cannot report: a sliver, or far off the frame
+            if d["bar_height_px"] <= 1.0 or not all(-4096.0 <= d[k] <= 8192.0 for k in ("u", "top_v", "bottom_v")) \
+                    or not all(-4096.0 <= x <= 8192.0 for x in d["bars_u"]):
+                continue
+            out.append(d)
+        if last is not None:
+            last.clear()
+            last.update(now)
         return out

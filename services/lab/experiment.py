@@ -650,6 +650,11 @@ def _run_experiment(jobs: list[Job], paths: list[str], pool, *, trials: int, wor
     if not resume and os.path.exists(tpath):
         os.remove(tpath)
         existing = []
+    camera = ((params or {}).get("base") or {}).get("camera", "render")
+    other = sorted({r.get("camera", "render") for r in existing} - {camera})
+    if other:
+        raise QnavError(f"cannot resume the experiment in {out} with --camera {camera}: its trials ran with "
+                         f"--camera {', '.join(other)}; use the same camera, or another --out")
     wanted = {j.key for j in jobs}
     have = {record_key(r) for r in existing}
     todo = [j for j in jobs if j.key not in have]

@@ -41,7 +41,9 @@ def _collect(args) -> dict:
     cells: list[tuple[int, int, int, int]] = []
     found: list[bool] = []
     resid: list[tuple[int, float, float, float, float, float]] = []
+    pairs: list[tuple[tuple[int, int, int, int], bool, bool]] = []   # a side in two frames running, in one cell
     frames = [0]
+    prev: dict = {}
 
     def on_build(referee) -> None:
         cam = referee.driver.camera
@@ -52,7 +54,9 @@ def _collect(args) -> dict:
             img = render(cam_x, cam_y, cam_z, yaw, tilt, landmarks, occluders, rng=rng, light=light, **kw)
             frames[0] += 1
             views = SM.label_views(cam, cam_x, cam_y, cam_z, yaw, tilt, landmarks, occluders, light)
+            now: dict = {}
             if not views:
+                prev.clear()
                 return img
             dets = D.detect(img, dp)
             used: set[int] = set()
@@ -64,19 +68,27 @@ def _collect(args) -> dict:
                     e = math.hypot(d.u - vw.u, d.v - vw.v)
                     if e < bd:
                         best, bd = j, e
-                cells.append(SM.cell(vw))
+                c = SM.cell(vw)
+                cells.append(c)
                 found.append(best is not None)
+                key = (vw.landmark, vw.facing)
+                now[key] = (c, best is not None)
+                if key in prev and prev[key][0] == c:
+                    pairs.append((c, prev[key][1], best is not None))
                 if best is not None:
                     used.add(best)
                     d = dets[best]
                     resid.append((SM._bin(SM.HEIGHT_EDGES, vw.bar_height_px), d.u - vw.u, d.top_v - vw.top_v,
                                   d.bottom_v - vw.bottom_v, d.cos_view - vw.cos_view, d.skew - vw.skew))
+            prev.clear()
+            prev.update(now)
             return img
 
         cam.render = wrapped
 
     rec = run_trial(path, start=start, seed=seed, max_time=max_time, on_build=on_build)
-    return {"cells": cells, "found": found, "resid": resid, "frames": frames[0], "reached": rec["reached"],
+    return {"cells": cells, "found": found, "resid": resid, "pairs": pairs, "frames": frames[0],
+            "reached": rec["reached"],
             "scenario": rec["scenario"]}
 
 
@@ -100,13 +112,14 @@ def collect(scenarios: Sequence[str], trials: int = 1, seed: int = 0, max_time: 
     if not jobs:
         raise QnavError("qnav sensor-model: no scenarios")
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    out = {"cells": [], "found": [], "resid": [], "frames": 0, "trials": 0}
+    out = {"cells": [], "found": [], "resid": [], "pairs": [], "frames": 0, "trials": 0}
     t0 = time.monotonic()
     with mp.get_context("spawn").Pool(workers) as pool:
         for r in pool.imap_unordered(_collect, jobs):
             out["cells"] += r["cells"]
             out["found"] += r["found"]
             out["resid"] += r["resid"]
+            out["pairs"] += r["pairs"]
             out["frames"] += r["frames"]
             out["trials"] += 1
             if not quiet:
@@ -139,12 +152,34 @@ def fit(samples: dict) -> dict:
             sd = float(1.4826 * np.median(np.abs(v - med)))
             rows.append([round(med, 4), round(max(0.05, sd), 4)])
         noise[k] = rows
-    for k, col in (("cos_sd", 4), ("skew_sd", 5)):
+    for k, col in (("cos", 4), ("skew", 5)):
         v = R[:, col] if len(R) else np.zeros(1)
-        noise[k] = round(float(1.4826 * np.median(np.abs(v - np.median(v)))), 4)
+        med = float(np.median(v))
+        noise[k + "_bias"] = round(med, 4)
+        noise[k + "_sd"] = round(float(1.4826 * np.median(np.abs(v - med))), 4)
     return {"version": 1, "edges": {"height_px": list(SM.HEIGHT_EDGES), "cos_view": list(SM.COS_EDGES),
                                     "visible": list(SM.VIS_EDGES)},
-            "seen": seen.ravel().tolist(), "found": found.ravel().tolist(), "noise": noise}
+            "seen": seen.ravel().tolist(), "found": found.ravel().tolist(), "noise": noise,
+            "stick": round(stickiness(samples.get("pairs", ()), seen, found), 4)}
+
+
+def stickiness(pairs, seen: np.ndarray, found: np.ndarray) -> float:
+    """How much a label side's outcome persists between frames running, in
+    its cell: s in P(same outcome) = s + (1 - s) (p^2 + (1 - p)^2), p the
+    cell's rate, over the cells whose rate lies strictly between 0 and 1
+    (elsewhere every draw agrees anyway).  0: independent frames."""
+    num = den = 0.0
+    for c, a, b in pairs:
+        n = seen[c]
+        if n <= 0:
+            continue
+        p = found[c] / n
+        if not 0.0 < p < 1.0:
+            continue
+        a0 = p * p + (1.0 - p) * (1.0 - p)
+        num += float(a == b) - a0
+        den += 1.0 - a0
+    return float(min(1.0, max(0.0, num / den))) if den > 0 else 0.0
 
 
 def check(model, samples: dict) -> dict:
@@ -156,6 +191,20 @@ def check(model, samples: dict) -> dict:
     p = np.asarray([model.p[c] for c in cells], float) if cells else np.zeros(0)
     hb = np.asarray([c[2] for c in cells], int) if cells else np.zeros(0, int)
     out = {"labels": int(len(f)), "found": int(f.sum()), "predicted": round(float(p.sum()), 1), "by_height": []}
+    # persistence: of a side seen in two frames running in one cell whose rate is neither 0 nor 1, how often
+    # the detector's outcome is the same in both, against what the model's ``stick`` gives
+    same = expect = 0.0
+    n = 0
+    for c, a, b in samples.get("pairs", ()):
+        q = float(model.p[c])
+        if 0.0 < q < 1.0:
+            a0 = q * q + (1.0 - q) * (1.0 - q)
+            same += float(a == b)
+            expect += model.stick + (1.0 - model.stick) * a0
+            n += 1
+    out["pairs"] = n
+    out["same_outcome"] = round(same / n, 4) if n else None
+    out["same_outcome_predicted"] = round(expect / n, 4) if n else None
     for h in range(len(SM.HEIGHT_EDGES) - 1):
         m = hb == h
         if m.any():
@@ -170,7 +219,8 @@ def run_fit(scenarios: Sequence[str], out: str, trials: int = 1, seed: int = 0, 
     model = fit(samples)
     model["fitted"] = {"command": command, "scenarios": len(scenarios), "trials": samples["trials"],
                        "frames": samples["frames"], "labels_in_view": len(samples["found"]),
-                       "found": int(sum(samples["found"])), "seed": seed, "max_time_s": max_time}
+                       "found": int(sum(samples["found"])), "frame_pairs": len(samples["pairs"]), "seed": seed,
+                       "max_time_s": max_time}
     d = os.path.dirname(os.path.abspath(out))
     os.makedirs(d, exist_ok=True)
     tmp = out + ".tmp"

@@ -104,6 +104,10 @@ class RescuerParams(BaseModel):
     announce_period_s: float = Field(default=1.0, gt=0, description="the target is announced again this often, "
                                      "for agents that (re)join")
     blocked_window_s: float = Field(default=15.0, gt=0, description="judge 'blocked' over this long")
+    blocked_window_wall_s: float | None = Field(default=None, gt=0, description="once the Pilot has reported a wall "
+                                                "(a blocked edge), judge 'blocked' over this long instead: the way "
+                                                "round a wall is longer than the way round a box (None: "
+                                                "blocked_window_s)")
     blocked_fraction: float = Field(default=0.85, gt=0, le=1,
                                     description="blocked when the Pilot won this share of the window's motion")
     blocked_fill_s: float = Field(default=1.0, ge=0, description="the window counts once the motion decisions "
@@ -176,7 +180,7 @@ class Rescuer(Service):
                 self.ask(ctx, failed=False, blocked=True)
         elif isinstance(msg, Decision) and msg.resource == "motion" and msg.winner is not None:
             self.motion_wins.append((ctx.now, msg.winner == "pilot"))
-            start = ctx.now - self.p.blocked_window_s - self.p.blocked_fill_s
+            start = ctx.now - self.blocked_window() - self.p.blocked_fill_s
             while self.motion_wins and self.motion_wins[0][0] < start:
                 self.motion_wins.pop(0)
         elif isinstance(msg, MapReply) and msg.requester == ctx.name and msg.request_id == self.pending:
@@ -407,9 +411,14 @@ class Rescuer(Service):
         self.bid(ctx, "motion", Stop())
         self.bid(ctx, "camera", Look(pan=math.radians(pans[i][0]), tilt=math.radians(pans[i][1])))
 
+    def blocked_window(self) -> float:
+        """How long the Pilot must keep the motion for the robot to count as blocked."""
+        w = self.p.blocked_window_wall_s
+        return w if w is not None and self.blocked_seen else self.p.blocked_window_s
+
     def pilot_share(self, now: float) -> float:
         """The Pilot's share of the motion decisions over the blocked window."""
-        self.motion_wins, share = pilot_share(self.motion_wins, now, self.p.blocked_window_s, self.p.blocked_fill_s)
+        self.motion_wins, share = pilot_share(self.motion_wins, now, self.blocked_window(), self.p.blocked_fill_s)
         return share
 
     def _navigate(self, ctx, st, on_current) -> None:

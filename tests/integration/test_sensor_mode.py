@@ -53,7 +53,8 @@ def test_sensor_model_fit_writes_a_model_that_loads_and_check_reads_it(tmp_path)
                                 "--json", "--out", str(out)), capture_output=True, text=True, timeout=240, cwd=ROOT)
     assert r.returncode == 0, r.stderr
     fitted = json.loads(r.stdout.strip().splitlines()[-1])
-    assert fitted["trials"] == len(load_scenario(CLASS1).starts) and fitted["labels_in_view"] > 0 and 0 < fitted["found"] <= fitted["labels_in_view"]
+    assert fitted["trials"] == len(load_scenario(CLASS1).starts)
+    assert fitted["labels_in_view"] > 0 and 0 < fitted["found"] <= fitted["labels_in_view"]
     m = SensorModel.load(str(out))
     assert int(m.seen.sum()) == fitted["labels_in_view"] and int(m.found.sum()) == fitted["found"]
     r = subprocess.run(qnav_cmd("sensor-model", "check", CLASS1, "--model", str(out), "--max-time", "6",
@@ -73,3 +74,15 @@ def test_sensor_model_refuses_a_directory_and_a_bad_model(tmp_path):
     r = subprocess.run(qnav_cmd("sensor-model", "check", CLASS1, "--model", str(bad), "--max-time", "2"),
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode != 0 and "bad.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_an_experiment_resumed_with_the_other_camera_is_refused(tmp_path):
+    out = tmp_path / "exp"
+    base = ["experiment", CLASS1, "--trials", "1", "--max-time", "3", "--plots", "0", "--workers", "1", "--quiet",
+            "--out", str(out)]
+    r = subprocess.run(qnav_cmd(*base, "--camera", "model"), capture_output=True, text=True, timeout=240, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    recs = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert recs and all(rec["camera"] == "model" for rec in recs)
+    r = subprocess.run(qnav_cmd(*base, "--resume"), capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode != 0 and "--camera model" in r.stderr and len(r.stderr.strip().splitlines()) == 1

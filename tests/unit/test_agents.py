@@ -709,3 +709,17 @@ def test_the_target_status_has_no_tilt_for_a_label_never_measured():
     h.tick()
     (st,) = h.take("tracking")[-1:]
     assert st.heading is not None and st.tilt is None
+
+
+def test_rescuer_judges_blocked_over_the_longer_window_once_a_wall_is_known():
+    from schemas.messages import BlockedEdge
+
+    off = Rescuer({"target": 7})
+    assert off.blocked_window() == off.p.blocked_window_s == 15.0
+    r = Rescuer({"target": 7, "blocked_window_wall_s": 25.0})
+    h = Harness(r)
+    assert r.blocked_window() == 15.0               # no wall yet: the window of a box
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    assert r.blocked_window() == 25.0
+    Harness(off).deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    assert off.blocked_window() == 15.0             # off (None): always blocked_window_s

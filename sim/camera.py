@@ -424,10 +424,12 @@ class Camera:
         img = cv2.addWeighted(img, 1.0, self._noise[oy:oy + H, ox:ox + W], 1.0, -128.0)
         return img
 
-    def _draw_scene(self, img, sc, cam_x, cam_y, cam_z, yaw, tilt, gain0, visibility) -> None:
+    def _to_draw(self, sc, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float):
+        """The scene's quads in camera coordinates (K, 4, 3), their pixel
+        corners (K, 4, 2), whether each lies wholly in front of the camera,
+        and the painter's order (far first) of those to draw."""
         W, H = self.width, self.height
-        quads, dist, sub, kind, refl, owner, codes, _scales = sc
-        n_lm = sc.n_landmarks
+        quads, dist, sub, kind = sc[0], sc[1], sc[2], sc[3]
         f, l, u = self.basis(yaw, tilt)
         R = np.stack([f, l, u])
         C = (quads - np.array([cam_x, cam_y, cam_z])) @ R.T              # (K, 4, 3)
@@ -441,10 +443,16 @@ class Camera:
                | (uv[..., 1].min(axis=1) > H)) & all_front
         on &= ~off
         on &= (kind != 2) | all_front              # labels: whole sheet in front of the camera
+        order = np.lexsort((sub, -dist))
+        return C, uv, all_front, order[on[order]]
+
+    def _draw_scene(self, img, sc, cam_x, cam_y, cam_z, yaw, tilt, gain0, visibility) -> None:
+        W, H = self.width, self.height
+        _quads, _dist, _sub, kind, refl, owner, codes, _scales = sc
+        n_lm = sc.n_landmarks
+        C, uv, all_front, order = self._to_draw(sc, cam_x, cam_y, cam_z, yaw, tilt)
         # grey levels: reflectance x light x the arena's lighting where the thing is
         grey = np.minimum(255.0, refl * 255.0 * gain0)
-        order = np.lexsort((sub, -dist))
-        order = order[on[order]]
         pts = np.round(np.clip(uv, -4 * W, 5 * W) * 16.0).astype(np.int32)
         ids = np.zeros((H, W), np.uint16) if visibility is not None else None
         label_area: dict[int, list[tuple[int, float]]] = {}
@@ -458,9 +466,7 @@ class Camera:
                 self._draw_label(img, int(codes[i]), uv[i], white, black)
                 if ids is not None:
                     lid += 1
-                    q = uv[i]
-                    area = 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
-                    label_area.setdefault(int(owner[i]), []).append((lid, area))
+                    label_area.setdefault(int(owner[i]), []).append((lid, _area(uv[i])))
                     cv2.fillConvexPoly(ids, pts[i], lid, cv2.LINE_8, 4)
                 continue
             if front_l[i]:
@@ -499,24 +505,10 @@ class Camera:
         if sc is None:
             return []
         W, H = self.width, self.height
-        quads, dist, subo, kind, refl, owner, codes, scales = sc
-        f, l, u = self.basis(yaw, tilt)
-        R = np.stack([f, l, u])
-        C = (quads - np.array([cam_x, cam_y, cam_z])) @ R.T
-        depth = C[..., 0]
-        any_front = (depth >= NEAR).any(axis=1)
-        all_front = (depth >= NEAR).all(axis=1)
-        z = np.maximum(depth, NEAR)
-        uv = np.stack([self.cx - self.fx * C[..., 1] / z, self.cy - self.fx * C[..., 2] / z], axis=-1)
-        on = any_front & (dist <= MAX_DRAW)
-        off = ((uv[..., 0].max(axis=1) < 0) | (uv[..., 0].min(axis=1) > W) | (uv[..., 1].max(axis=1) < 0)
-               | (uv[..., 1].min(axis=1) > H)) & all_front
-        on &= ~off
-        on &= (kind != 2) | all_front
-        if not (on & (kind == 2)).any():
+        quads, _dist, _sub, kind, refl, owner, codes, scales = sc
+        C, uv, all_front, order = self._to_draw(sc, cam_x, cam_y, cam_z, yaw, tilt)
+        if not (kind[order] == 2).any():
             return []
-        order = np.lexsort((subo, -dist))
-        order = order[on[order]]
         # the raster is `sub` times coarser: pixel p of the frame is (p + 0.5) / sub - 0.5 on it
         k = 16.0 / sub
         pts = np.round((np.clip(uv, -4 * W, 5 * W) + 0.5 - 0.5 * sub) * k).astype(np.int32)
@@ -540,10 +532,9 @@ class Camera:
         grey = np.minimum(255.0, refl * 255.0 * light)
         out = []
         for j, (i, _) in enumerate(labels, start=1):
-            q = uv[i]
-            area = 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
+            area = _area(uv[i])
             frac = float(min(1.0, counts[j] * sub * sub / area)) if area > 1.0 else 0.0
-            out.append((int(owner[i]), int(codes[i]), float(scales[i]), quads[i], q, frac, float(grey[i])))
+            out.append((int(owner[i]), int(codes[i]), float(scales[i]), quads[i], uv[i], frac, float(grey[i])))
         return out
 
     def _draw_label(self, img: np.ndarray, code: int, quv: np.ndarray, white: float, black: float) -> None:
@@ -570,6 +561,11 @@ class Camera:
         roi = img[y0:y1, x0:x1].copy()
         cv2.warpPerspective(lit, M, (x1 - x0, y1 - y0), dst=roi, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
         img[y0:y1, x0:x1] = roi
+
+
+def _area(q: np.ndarray) -> float:
+    """The area of a pixel quad (4, 2)."""
+    return 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
 
 
 # ------------------------------------------------- a real camera's defects

@@ -364,8 +364,9 @@ class Camera:
                 out.append(a + t * (b - a))
         return np.array(out) if out else np.zeros((0, 3))
 
-    def _poly(self, c: np.ndarray):
-        """Pixel polygon (int32, 4 fractional bits) of a camera-frame polygon, or None."""
+    def _poly(self, c: np.ndarray, sub: int = 1):
+        """Pixel polygon (int32, 4 fractional bits) of a camera-frame polygon, or None; ``sub`` > 1: on a
+        raster ``sub`` times coarser than the frame (see :meth:`labels_in_view`)."""
         if np.all(c[:, 0] < NEAR):
             return None
         if np.any(c[:, 0] < NEAR):
@@ -377,7 +378,10 @@ class Camera:
         if (uv[:, 0].max() < 0 or uv[:, 0].min() > self.width or uv[:, 1].max() < 0 or uv[:, 1].min() > self.height):
             return None
         uv = np.clip(uv, -4 * self.width, 5 * self.width)
-        return np.round(uv * 16.0).astype(np.int32)
+        q = np.round(uv * 16.0)
+        if sub == 1:
+            return q.astype(np.int32)
+        return np.round((q / 16.0 + 0.5 - 0.5 * sub) * (16.0 / sub)).astype(np.int32)
 
     def render(self, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
                landmarks: Iterable = (), occluders: Iterable = (), rng: np.random.Generator | None = None,
@@ -510,28 +514,22 @@ class Camera:
         if not (kind[order] == 2).any():
             return []
         # the raster is `sub` times coarser: pixel p of the frame is (p + 0.5) / sub - 0.5 on it
-        k = 16.0 / sub
-        pts = np.round((np.clip(uv, -4 * W, 5 * W) + 0.5 - 0.5 * sub) * k).astype(np.int32)
+        pts = np.round((np.clip(uv, -4 * W, 5 * W) + 0.5 - 0.5 * sub) * (16.0 / sub)).astype(np.int32)
         ids = np.zeros((-(-H // sub), -(-W // sub)), np.uint16)
-        labels: list[tuple[int, float]] = []
+        labels: list[int] = []
         kind_l, front_l = kind.tolist(), all_front.tolist()
         for i in order.tolist():
             if kind_l[i] == 2:
-                labels.append((i, 0.0))
+                labels.append(i)
                 cv2.fillConvexPoly(ids, pts[i], len(labels), cv2.LINE_8, 4)
                 continue
-            if front_l[i]:
-                p = pts[i]
-            else:
-                p = self._poly(C[i])
-                if p is None:
-                    continue
-                p = np.round((p / 16.0 + 0.5 - 0.5 * sub) * k).astype(np.int32)
-            cv2.fillConvexPoly(ids, p, 65535, cv2.LINE_8, 4)
+            p = pts[i] if front_l[i] else self._poly(C[i], sub)
+            if p is not None:
+                cv2.fillConvexPoly(ids, p, 65535, cv2.LINE_8, 4)
         counts = np.bincount(ids.ravel(), minlength=len(labels) + 1)
         grey = np.minimum(255.0, refl * 255.0 * light)
         out = []
-        for j, (i, _) in enumerate(labels, start=1):
+        for j, i in enumerate(labels, start=1):
             area = _area(uv[i])
             frac = float(min(1.0, counts[j] * sub * sub / area)) if area > 1.0 else 0.0
             out.append((int(owner[i]), int(codes[i]), float(scales[i]), quads[i], uv[i], frac, float(grey[i])))

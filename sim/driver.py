@@ -21,6 +21,7 @@ from schemas.messages import (BumperContact, CameraCommand, CameraFrameHeader, C
 from services.core.fuzzy import Fuzzy
 from services.runtime.service import Context, Service
 from sim.camera import box_walls
+from sim.sensor_model import SensorModel, label_views
 
 
 class DriverParams(BaseModel):
@@ -71,7 +72,6 @@ class BaseDriver(Service):
     def _load_sensor(self) -> None:
         """The fast sensor mode's model, when ``camera`` is ``model``."""
         if self.p.camera == "model":
-            from sim.sensor_model import SensorModel
             self.sensor = SensorModel.load(self.p.sensor_model)
         else:
             self.sensor = None
@@ -139,8 +139,6 @@ class BaseDriver(Service):
 
     def _publish_labels(self, ctx: Context, x: float, y: float, yaw: float) -> None:
         """The fast sensor mode: the labels the detector would find in this frame, from the truth."""
-        from sim.sensor_model import label_views
-
         views = label_views(self.camera, x, y, L.CAMERA_HEIGHT, yaw + self.pan, self.tilt, self.landmarks,
                             self.occluders, light=self.light(ctx.now))
         found = self.sensor.detect(views, ctx.rng, self._last_labels)

@@ -81,14 +81,14 @@ class LabelView:
         return self.bottom_v - self.top_v
 
 
-def _bin(edges: tuple[float, ...], x: float) -> int:
+def bin_of(edges: tuple[float, ...], x: float) -> int:
     return max(0, min(len(edges) - 2, bisect.bisect_right(edges, x) - 1))
 
 
 def cell(view: LabelView) -> tuple[int, int, int, int]:
     """The model's table cell of a view: (framed, visible bin, height bin, cos bin)."""
-    return (int(view.framed), _bin(VIS_EDGES, view.visible), _bin(HEIGHT_EDGES, view.bar_height_px),
-            _bin(COS_EDGES, view.cos_view))
+    return (int(view.framed), bin_of(VIS_EDGES, view.visible), bin_of(HEIGHT_EDGES, view.bar_height_px),
+            bin_of(COS_EDGES, view.cos_view))
 
 
 def label_views(camera: Camera, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
@@ -221,7 +221,7 @@ class SensorModel:
             now[key] = (c, found)
             if not found:
                 continue
-            hb = _bin(HEIGHT_EDGES, vw.bar_height_px)
+            hb = bin_of(HEIGHT_EDGES, vw.bar_height_px)
             (mu, su), (mt, st), (mb, sb) = self.noise["u"][hb], self.noise["top"][hb], self.noise["bottom"][hb]
             top = vw.top_v + mt + st * z[1]
             bot = vw.bottom_v + mb + sb * z[2]

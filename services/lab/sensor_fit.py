@@ -78,7 +78,7 @@ def _collect(args) -> dict:
                 if best is not None:
                     used.add(best)
                     d = dets[best]
-                    resid.append((SM._bin(SM.HEIGHT_EDGES, vw.bar_height_px), d.u - vw.u, d.top_v - vw.top_v,
+                    resid.append((SM.bin_of(SM.HEIGHT_EDGES, vw.bar_height_px), d.u - vw.u, d.top_v - vw.top_v,
                                   d.bottom_v - vw.bottom_v, d.cos_view - vw.cos_view, d.skew - vw.skew))
             prev.clear()
             prev.update(now)

@@ -583,8 +583,7 @@ def run_tune(train: list[str], *, budget: int, out: str, holdout: Sequence[str] 
               "sigma0": sigma0, "time_weight": w, "space": space_table(), "budget": budget,
               "trials_per_evaluation": n, "workers": workers or os.cpu_count(), "recheck": recheck,
               "recheck_trials": recheck_trials if recheck else 0, "cluster": cluster, "camera": camera}
-    if camera not in ("render", "model"):
-        raise QnavError(f"camera must be 'render' or 'model', not {camera!r}")
+    camera_params(camera)  # refuses a camera that is neither
 
     pool = None
     if cluster:  # connected before any file changes: a wrong address costs nothing

@@ -35,7 +35,7 @@ def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
     scales = {str(lm.code): lm.scale for lm in scenario.landmarks if lm.scale != 1.0}
     return {"rescuer": {"target": scenario.target}, "target_tracker": {"label_scales": scales},
             "vision": {"label_scales": scales}, "pilot": {"label_scales": scales},
-            "visual_memory": {"label_scales": scales}}
+            "visual_memory": {"label_scales": scales}, "map_manager": {"label_scales": scales}}
 
 
 def merge_params(*layers: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]]:

@@ -24,6 +24,7 @@ from services.map_manager.beta import (
     loc_center_xy,
     loc_to_fuzzy,
 )
+from services.core import plan as waypath
 from services.map_manager.topo import TopoGraph, clear_way, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
@@ -52,6 +53,13 @@ DEFAULTS: dict = {
     "crossed_margin": 1.0,  # m: within this of the edge it just crossed, the robot is beyond it (topo.start_region)
     "explore": "nearest",  # target in no region and not located: the visible landmark to go to (nearest, farthest)
     "shortcut_margin": 0.5,  # m: a shortcut to the target passes a known wall's ends by at least this (topo.clear_way)
+    "route": "metric",  # once a wall is known and the target located: the shortest way round the located landmarks
+                        # and known walls, the unknown taken as free (beyond the paper), or "topological": the paper's
+                        # route over the regions (3.4)
+    "route_grow": 0.45,  # m: the metric route keeps the robot's centre this far from a landmark's box or a wall
+    "route_reach": 20.0,  # m: obstacles farther than this are left out of the metric route
+    "route_bumps": False,  # the metric route goes round the bumped points the Visual Memory remembers too
+    "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
 }
 
 
@@ -64,20 +72,24 @@ class MapCore:
 
     ``params`` overrides :data:`DEFAULTS`."""
 
-    def __init__(self, params: dict | None = None):
+    def __init__(self, params: dict | None = None, half_side=None):
         self.p = dict(DEFAULTS)
         if params:
             unknown = set(params) - set(DEFAULTS)
             if unknown:
                 raise ValueError(f"unknown MapCore parameters: {sorted(unknown)}")
             self.p.update(params)
+        if self.p["route"] not in ("topological", "metric"):
+            raise ValueError(f"MapCore route must be 'topological' or 'metric', not {self.p['route']!r}")
         if self.p["explore"] not in ("nearest", "farthest"):
             raise ValueError(f"MapCore explore must be 'nearest' or 'farthest', not {self.p['explore']!r}")
         p = self.p
+        self.half_side = half_side or (lambda code: 0.15)  # half the side of a landmark's box, m
         self.net = BetaNetwork(p["lam"], p["beta"], tuple(p["margin"]), p["phi_samples"], p["prefer_sighted"],
                                p["rel_tol"])
         self.tri = Triangulation()
         self.blocked: set[frozenset] = set()
+        self.bumps: list[tuple[float, float]] = []  # egocentric bumped points (the Visual Memory's), for the metric route
         self.sighted: list[Hashable] = []
         self.pos: dict[Hashable, tuple[float, float]] = {}
         self._loc_cache: dict | None = None
@@ -305,11 +317,40 @@ class MapCore:
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
                                                          float(self.p["shortcut_margin"])):
             r = {"kind": "landmark", "code": target}
+        elif (self.p["route"] == "metric" and target in self.pos
+              and (r := self._metric(target, blocked)) is not None):
+            pass
         else:
             r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided
         return r
+
+    def _metric(self, target, blocked: set) -> dict | None:
+        """Beyond the paper: the shortest way to the located ``target`` round
+        the located landmarks' boxes and the ``blocked`` edges with both ends
+        located (walls), grown by ``route_grow``, the unknown taken as free
+        (as a planner in an unknown world does, D* Lite's freespace
+        assumption): the target itself when the straight way is free, else
+        the direction of the way's first leg.  None (the paper's route) while
+        no wall is known, or when no way exists."""
+        grow, pos = float(self.p["route_grow"]), self.pos
+        walls = [tuple(e) for e in blocked if len(e) == 2 and all(v in pos for v in e)]
+        if not walls:
+            return None
+        circles = [(x, y, self.half_side(c) + grow) for c, (x, y) in pos.items() if c != target]
+        if self.p["route_bumps"]:
+            tx, ty = pos[target]
+            near = 1.5 * self.half_side(target) + 0.35  # a bump on the target's own box is arriving, not an obstacle
+            bg = float(self.p["route_bump_grow"])
+            circles += [(x, y, bg) for x, y in self.bumps if math.hypot(x - tx, y - ty) > near]
+        capsules = [(*pos[a], *pos[b], grow) for a, b in walls]
+        way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]))
+        if way is None:
+            return None
+        if way.straight:
+            return {"kind": "landmark", "code": target}
+        return {"kind": "direction", "heading": way.direction, "reason": "metric route"}
 
     def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = (), crossed=None) -> dict:
         if not self.tri.tris:

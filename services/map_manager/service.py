@@ -15,9 +15,10 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import (Arc, BlockedEdge, DivertingTarget, LandmarkSighting, MapReply, MapRequest, MapSnapshot,
-                              Sightings)
-from services.core.fuzzy import Fuzzy, imprecision, wrap_atan2
+                              Obstacles, Sightings)
+from services.core.fuzzy import Fuzzy, imprecision, mid, wrap_atan2
 from services.core.landmarks import Landmarks
+from services.core.robot import half_side, label_scales_field
 from services.map_manager.mapcore import DEFAULTS, MapCore
 from services.runtime.service import Context, Service
 
@@ -28,11 +29,13 @@ class MapManagerParams(BaseModel):
     memory_fresh_s: float = Field(default=0.5, gt=0, description="... a Visual Memory one")
     snapshot_period_s: float = Field(default=1.0, gt=0, description="publish the snapshot at least this often")
     core: dict = Field(default_factory=dict, description=f"MapCore parameters: {', '.join(sorted(DEFAULTS))}")
+    label_scales: dict[str, float] = label_scales_field()
 
 
 class MapManager(Service):
     name = "map_manager"
-    inputs = ("vision/sightings", "visual_memory/sightings", "pilot/blocked_edge", "*/map_request")
+    inputs = ("vision/sightings", "visual_memory/sightings", "visual_memory/obstacles", "pilot/blocked_edge",
+              "*/map_request")
     outputs = ("locations", "reply", "snapshot")
     period = 0.1
     Params = MapManagerParams
@@ -40,7 +43,7 @@ class MapManager(Service):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
-        self.core = MapCore(self.p.core)
+        self.core = MapCore(self.p.core, half_side=lambda code: half_side(code, self.p.label_scales))
         # each message is a whole viewframe of its stream
         self.landmarks = Landmarks({"vision": "vision_fresh_s", "memory": "memory_fresh_s"}, params=self.p, frames=True)
         self.requests: list[tuple[str, MapRequest]] = []
@@ -51,6 +54,8 @@ class MapManager(Service):
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):
             self.landmarks.take(ctx.now, topic, msg.sightings)
+        elif isinstance(msg, Obstacles):
+            self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
         elif isinstance(msg, MapRequest):

@@ -30,7 +30,7 @@ from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_s
 from services.runtime.service import Context, Service
 
 from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
-from .plan import plan
+from services.core.plan import plan
 
 
 GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates
@@ -79,7 +79,7 @@ class PilotParams(BaseModel):
     backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
     plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
-                       "along the shortest way round every known grown obstacle (services/pilot/plan.py) instead of "
+                       "along the shortest way round every known grown obstacle (services/core/plan.py) instead of "
                        "the nearer tangent of the first one, and keep to it until the straight way is clear")
     plan_goal_m: float = Field(default=2.0, gt=0, description="the way round leads to this far along the intended "
                                "direction (or to the target, when it is nearer in about that direction), m")

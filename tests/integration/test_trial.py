@@ -99,10 +99,11 @@ def test_class4_walls_are_found_mapped_and_gone_round(name, start):
                                         lambda k, p, a: snaps.append(MapSnapshot.model_validate_json(p)))])
     assert rec["reached"], rec
     assert rec["diverting_targets"] >= 1
-    last = snaps[-1]
-    assert last.blocked, "no blocked edge in the map"
-    inf_arcs = {frozenset(a.edge) for a in last.arcs if a.cost is None}
-    assert {frozenset(e) for e in last.blocked} & inf_arcs, "a blocked edge without an infinite-cost arc"
+    assert snaps[-1].blocked, "no blocked edge in the map"
+    # while both its landmarks are in the map, a blocked edge's arc costs infinity (by the end of the trial
+    # they may have been dropped from the map, no longer located)
+    assert any({frozenset(e) for e in s.blocked} & {frozenset(a.edge) for a in s.arcs if a.cost is None}
+               for s in snaps), "a blocked edge never had an infinite-cost arc"
 
 
 @pytest.mark.timeout(300)

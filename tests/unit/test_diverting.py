@@ -253,3 +253,42 @@ def test_an_unlocated_target_in_no_region_is_searched_for_from_the_nearest_or_th
     from services.map_manager.mapcore import MapCore
     with pytest.raises(ValueError, match="explore"):
         MapCore({"explore": "widest"})
+
+
+def test_the_metric_route_goes_round_the_shorter_end_of_a_known_wall():
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore({"route_bumps": True})
+    # a wall 1-2 across the way to the target 7; its end at 2 (left) is nearer the straight way
+    core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
+    core.blocked = {frozenset((1, 2))}
+    got = core.diverting_target(7)
+    assert got["kind"] == "direction" and got["heading"] > math.atan2(0.8, 1.5)  # left of landmark 2, round its end
+    # the wall's other end nearer: round 1, to the right
+    core.pos = {1: (1.5, -0.8), 2: (1.5, 3.0), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
+    got = core.diverting_target(7)
+    assert got["kind"] == "direction" and got["heading"] < math.atan2(-0.8, 1.5)
+    # bumped points that lengthen the wall past 1 (the arena's wall, say): round 2 again
+    core.bumps = [(1.5, -1.3 - 0.5 * i) for i in range(6)]
+    got = core.diverting_target(7)
+    assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
+    core.p["route_bumps"] = False
+    assert core.diverting_target(7)["heading"] < 0
+    # a bump on the target's own box is not in the way
+    core.p["route_bumps"] = True
+    core.bumps = [(3.6, 0.0)]
+    assert core.diverting_target(7)["heading"] < 0
+    core.bumps = []
+    # no wall in the way: the target itself; no wall known, or the target unlocated: the paper's route
+    assert core.diverting_target(8) == {"kind": "landmark", "code": 8}
+    core.blocked = set()
+    assert core.diverting_target(7).get("reason") != "metric route"
+    core.blocked = {frozenset((1, 2))}
+    assert core.diverting_target(9).get("reason") != "metric route"
+    # the paper's route
+    core = MapCore({"route": "topological"})
+    core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
+    core.blocked = {frozenset((1, 2))}
+    assert core.diverting_target(7).get("reason") != "metric route"
+    with pytest.raises(ValueError, match="route"):
+        MapCore({"route": "straight"})

@@ -106,3 +106,26 @@ def test_queries_and_parameters():
     c = Harness(Coordinator())
     assert c.set_param("caps.teleop", 0.5) == "caps"
     assert c.service.arbiter.caps["teleop"] == 0.5            # on_params_changed ran
+
+
+def test_the_map_managers_metric_route_uses_the_walls_reported_and_the_bumps_remembered():
+    from schemas.messages import BlockedEdge, MapReply, ObstaclePoint, Obstacles
+
+    h = Harness(MapManager({"core": {"route_bumps": True}, "label_scales": {"4": 2.0}}))
+    # a wall 1-2 across the way to the target 4, its end at 2 nearer the straight way
+    view = tuple(LandmarkSighting(code=c, distance=Fuzzy.around(d, 0.02).to_msg(),
+                                  heading=Fuzzy.around(a, 0.01).to_msg(), source="vision")
+                 for c, d, a in [(1, 3.35, -1.11), (2, 1.70, 0.49), (3, 6.0, 1.2), (4, 4.0, 0.0)])
+    h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=view))
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    h.tick()
+    ask = MapRequest(stamp=0, sender="rescuer", request_id=1, kind="diverting_target", target=4)
+    rep = h.query("map_request", ask)
+    assert isinstance(rep, MapReply) and rep.diverting.kind == "direction" and rep.diverting.heading > 0.49
+    # bumps remembered beyond 2 (a wall the map does not know): round 1 instead
+    pts = tuple(ObstaclePoint(x=Fuzzy.around(1.5, 0.05).to_msg(), y=Fuzzy.around(1.3 + 0.4 * i, 0.05).to_msg())
+                for i in range(8))
+    h.deliver("visual_memory/obstacles", "visual_memory", Obstacles(stamp=0, sender="visual_memory", points=pts))
+    h.tick()
+    assert len(h.service.core.bumps) == 8
+    assert h.query("map_request", ask).diverting.heading < 0

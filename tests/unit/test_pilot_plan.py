@@ -1,4 +1,4 @@
-"""The Pilot's way round the known grown obstacles (services/pilot/plan.py)."""
+"""The Pilot's way round the known grown obstacles (services.core.plan.py)."""
 from __future__ import annotations
 
 import math
@@ -10,7 +10,7 @@ from shapely.geometry import LineString, Point
 from schemas.messages import Decision, Move, Obstacles, ObstaclePoint
 from services.core.fuzzy import Fuzzy
 from services.pilot import Pilot
-from services.pilot.plan import plan
+from services.core.plan import plan
 from services.runtime.testing import Harness
 
 pytestmark = pytest.mark.unit

@@ -1,4 +1,4 @@
-"""A way round the obstacles the Pilot knows (beyond the paper's 4.1).
+"""A way round known grown obstacles (beyond the paper's 4.1 and 3.4).
 
 The paper's avoidance is tangential: when the intended direction would
 enter a grown obstacle within the look-ahead, move along the nearer
@@ -9,6 +9,9 @@ scribbles in front of the row until the trial ends.  Here the same grown
 obstacles (circles and capsules, egocentric) are unioned and the shortest
 way round them to a goal point is found on their visibility graph, as a
 local planner does on its costmap.  The Pilot follows the first leg.
+The Map Manager's metric route (``route: metric``) uses the same search
+over the whole known world: landmarks, walls and bumped points, to the
+target.
 
 Pure geometry with shapely and networkx; no transport, no clock.
 """

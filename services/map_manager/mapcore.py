@@ -25,6 +25,7 @@ from services.map_manager.beta import (
     loc_to_fuzzy,
 )
 from services.core import plan as waypath
+from services.core.robot import box_half_side
 from services.map_manager.topo import TopoGraph, clear_way, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
@@ -84,7 +85,7 @@ class MapCore:
         if self.p["explore"] not in ("nearest", "farthest"):
             raise ValueError(f"MapCore explore must be 'nearest' or 'farthest', not {self.p['explore']!r}")
         p = self.p
-        self.half_side = half_side or (lambda code: 0.15)  # half the side of a landmark's box, m
+        self.half_side = half_side or (lambda code: box_half_side())  # half the side of a landmark's box, m
         self.net = BetaNetwork(p["lam"], p["beta"], tuple(p["margin"]), p["phi_samples"], p["prefer_sighted"],
                                p["rel_tol"])
         self.tri = Triangulation()
@@ -314,13 +315,13 @@ class MapCore:
             if e is not None:
                 blocked.add(e)
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
+        r = None
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
                                                          float(self.p["shortcut_margin"])):
             r = {"kind": "landmark", "code": target}
-        elif (self.p["route"] == "metric" and target in self.pos
-              and (r := self._metric(target, blocked)) is not None):
-            pass
-        else:
+        elif self.p["route"] == "metric" and target in self.pos:
+            r = self._metric(target, blocked)
+        if r is None:
             r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided

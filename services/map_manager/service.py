@@ -55,7 +55,8 @@ class MapManager(Service):
         if isinstance(msg, Sightings):
             self.landmarks.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, Obstacles):
-            self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
+            if self.core.p["route_bumps"]:  # only the metric route's bumps option reads them
+                self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
         elif isinstance(msg, MapRequest):

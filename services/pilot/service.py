@@ -26,11 +26,11 @@ from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, Came
                               Sightings, TargetStatus)
 from services.core.fuzzy import mid
 from services.core.landmarks import Landmarks
+from services.core.plan import plan
 from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
 from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
-from services.core.plan import plan
 
 
 GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates

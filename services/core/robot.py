@@ -50,6 +50,18 @@ def half_side(code: int, scales: Mapping[str, float]) -> float:
     return box_half_side(label_scale(scales, code))
 
 
+def frame_distance(scale: float = 1.0, margin: float = 0.0) -> float:
+    """The distance from a landmark's box centre beyond which the camera,
+    pointed at it head-on to within ``margin`` rad, frames the whole of its
+    label's bars and code column (what Vision needs to read it): the sheet's
+    half width against the horizontal half field of view less the margin,
+    plus half the box.  Closer, a lost label cannot be found by looking."""
+    half_fov = math.radians(L.CAMERA_HFOV_DEG) / 2 - margin
+    if half_fov <= 0:
+        raise ValueError(f"margin {margin} rad leaves no field of view")
+    return box_half_side(scale) + 0.5 * L.SHEET_W_M * scale / math.tan(half_fov)
+
+
 def clip_pan(pan: float) -> float:
     """A pan the camera head can reach."""
     return max(-PAN_LIMIT, min(PAN_LIMIT, pan))

@@ -33,7 +33,7 @@ def scenario_params(scenario: Scenario) -> dict[str, dict[str, Any]]:
     """What the services are told of a scenario: only what a user tells a
     real robot (the target's code, which labels are printed larger)."""
     scales = {str(lm.code): lm.scale for lm in scenario.landmarks if lm.scale != 1.0}
-    return {"rescuer": {"target": scenario.target}, "target_tracker": {"label_scales": scales},
+    return {"rescuer": {"target": scenario.target, "label_scales": scales}, "target_tracker": {"label_scales": scales},
             "vision": {"label_scales": scales}, "pilot": {"label_scales": scales},
             "visual_memory": {"label_scales": scales}, "map_manager": {"label_scales": scales}}
 

@@ -25,6 +25,12 @@
   (``reverse_deg``) within ``commit_s`` of taking it is kept, unless the
   robot was blocked that way: two ways round of about the same length
   otherwise swap as the robot moves and sees, and it goes back and forth.
+* Beyond the paper: a landmark target lost closer than its label can be
+  framed from (:func:`~services.core.robot.frame_distance`: a double-size
+  label's bars and code fill the 45-degree view at about a metre) is not
+  scanned for from there, where no look can read it: the robot turns away,
+  backs off to that distance, turns back towards where it believes the
+  landmark is, and scans from there, looking that way first (``reframe``).
 * Beyond the paper, once linear obstacles are known: a diverting target
   reached asks for the next one on the route (``continuing``), saying which
   edge was just crossed (``MapRequest.crossed``: near it the map puts the
@@ -48,6 +54,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.messages import (MAX_LANDMARKS, BlockedEdge, Bid, Decision, EdgeTarget, LandmarkTarget, Look, MapReply, MapRequest, Move,
                               Odometry, Stop, TargetAnnouncement, TargetStatus)
 from services.core.fuzzy import mid, wrap_atan2
+from services.core.robot import frame_distance, label_scale, label_scales_field
 from services.runtime.service import Context, Service
 
 from .states import NONEXISTENT, ScanReason, State, as_target, first_looks, pilot_share, scan_positions
@@ -114,6 +121,16 @@ class RescuerParams(BaseModel):
                                   "held cover it to within this")
     failed_memory_s: float = Field(default=60.0, ge=0, description="a diverting target given up on is not taken "
                                    "again for this long: turn around instead")
+    reframe: bool = Field(default=True, description="beyond the paper: a landmark target lost closer than its "
+                          "label can be framed from is backed off from before the scan (see the module doc)")
+    reframe_margin_deg: float = Field(default=8.0, ge=0, lt=22.5, description="... the pointing error a look at "
+                                      "the believed heading must allow: the frame distance is for a view this "
+                                      "narrower than the camera's")
+    reframe_slack_m: float = Field(default=0.25, ge=0, description="... backing off to this beyond the frame "
+                                   "distance, m")
+    reframe_timeout_s: float = Field(default=12.0, gt=0, description="... each of its turn, move and turn back "
+                                     "ends after this long")
+    label_scales: dict[str, float] = label_scales_field()
     bid_ttl: float = Field(default=0.5, gt=0, le=10, description="time-to-live of each bid, s")
 
 
@@ -135,6 +152,12 @@ class Rescuer(Service):
         self.scan_reason = ScanReason.INITIAL
         self.scan_first: list[tuple[float, float]] = []
         self.yaw = 0.0  # heading integrated from odometry (for turns and direction targets)
+        self.x = self.y = 0.0  # position integrated from odometry (for backing off to reframe a label)
+        self.reframe_xy: tuple[float, float] = (0.0, 0.0)  # where the lost landmark is believed to be
+        self.reframe_d = 0.0  # the distance from it to back off to
+        self.reframe_phase = ""  # "away", "back", "face"
+        self.reframes = 0
+        self.reframed = False  # backed off since the target was last found
         self.turn_goal = 0.0
         self.direction_goal = 0.0
         self.status: TargetStatus | None = None
@@ -163,6 +186,8 @@ class Rescuer(Service):
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Odometry):
+            dx, dy, c, s = mid(msg.dx), mid(msg.dy), math.cos(self.yaw), math.sin(self.yaw)
+            self.x, self.y = self.x + c * dx - s * dy, self.y + s * dx + c * dy  # the step is in the frame before it
             self.yaw = wrap_atan2(self.yaw + mid(msg.dyaw))
         elif isinstance(msg, TargetStatus):
             self.status = msg
@@ -346,6 +371,8 @@ class Rescuer(Service):
         if (state is State.SCAN) != (scan is not None):
             raise ValueError(f"a scan, and only a scan, has a reason: {state}, {scan}")
         self.state, self.state_t = state, ctx.now
+        if state is State.NAVIGATE:
+            self.reframed = False
         if scan is not None:
             self.scan_reason = scan
             self.scan_first = []
@@ -397,6 +424,8 @@ class Rescuer(Service):
         if self.scan_reason is ScanReason.LOST and on_current and st.imprecision <= self.p.imprecision_ok:
             self.transition(ctx, State.NAVIGATE)
             return
+        if self.scan_reason is ScanReason.LOST and on_current and self.start_reframe(ctx, st):
+            return  # an estimate came during the scan: too close to frame from here
         if i >= len(pans):
             if self.scan_reason is ScanReason.INITIAL:
                 self.announce(ctx, LandmarkTarget(code=self.goal))
@@ -446,11 +475,69 @@ class Rescuer(Service):
                     self.ask(ctx)
                 else:
                     self.lost_scan_times.append(ctx.now)
+                    if self.start_reframe(ctx, st):
+                        return
                     ctx.log.info("target %s lost (imprecision %.2f): scanning", self.current, st.imprecision)
                     self.transition(ctx, State.SCAN, ScanReason.LOST)
                     self.scan_first = first_looks(st, self.p.lost_first_tilts_deg, self.p.scan_pans_deg)
         else:
             self.high_since = None
+
+    def start_reframe(self, ctx: Context, st: TargetStatus) -> bool:
+        """Back off from a lost landmark believed closer than its label can be
+        framed from (see the module doc); False when it is not."""
+        t = self.current
+        if (not self.p.reframe or self.reframed or not isinstance(t, LandmarkTarget) or t.code == NONEXISTENT
+                or st.heading is None or st.distance is None):
+            return False
+        d = mid(st.distance)
+        need = frame_distance(label_scale(self.p.label_scales, t.code), math.radians(self.p.reframe_margin_deg))
+        if d >= need:
+            return False
+        bearing = wrap_atan2(self.yaw + st.heading)
+        self.reframe_xy = (self.x + d * math.cos(bearing), self.y + d * math.sin(bearing))
+        self.reframe_d = need + self.p.reframe_slack_m
+        self.reframe_phase = "away"
+        self.reframed = True  # once until the target is found again (or another announced)
+        self.reframes += 1
+        ctx.log.info("target %s lost %.2f m away, too close to frame its label: backing off to %.2f m",
+                     t, d, self.reframe_d)
+        self.transition(ctx, State.REFRAME)
+        return True
+
+    def _reframe(self, ctx, st, on_current) -> None:
+        """Turn away from the believed landmark, back off to the frame
+        distance, turn back towards it, then scan, looking that way first."""
+        tx, ty = self.reframe_xy
+        away = math.atan2(self.y - ty, self.x - tx)
+        timed_out = ctx.now - self.state_t > self.p.reframe_timeout_s
+        tol = math.radians(self.p.turn_tolerance_deg)
+        if self.reframe_phase == "away":
+            err = wrap_atan2(away - self.yaw)
+            if abs(err) <= tol or timed_out:
+                self.reframe_phase, self.state_t = "back", ctx.now
+            else:
+                self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
+                return
+        if self.reframe_phase == "back":
+            if math.hypot(self.x - tx, self.y - ty) >= self.reframe_d or timed_out:
+                self.reframe_phase, self.state_t = "face", ctx.now
+            else:
+                self.bid(ctx, "motion", Move(direction=wrap_atan2(away - self.yaw), speed=self.p.direction_speed))
+                return
+        err = wrap_atan2(away + math.pi - self.yaw)
+        if abs(err) > tol and not timed_out:
+            self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
+            return
+        ctx.log.info("backed off from %s: scanning", self.current)
+        self.transition(ctx, State.SCAN, ScanReason.LOST)
+        # look at it first: at the Target Tracker's tilt for its label (if measured), then the lost tilts
+        pan = wrap_atan2(away + math.pi - self.yaw)
+        tilts = list(self.p.lost_first_tilts_deg)
+        if st is not None and st.tilt is not None and on_current:
+            tilts.insert(0, round(math.degrees(st.tilt), 1))
+        lim = max(abs(p) for p in self.p.scan_pans_deg)
+        self.scan_first = [(max(-lim, min(lim, math.degrees(pan))), tilt) for tilt in tilts]
 
     def _asking(self, ctx, st, on_current) -> None:
         self.bid(ctx, "motion", Stop())
@@ -474,7 +561,7 @@ class Rescuer(Service):
 
     # what each state does at a tick (DONE does nothing)
     BEHAVIOUR: ClassVar[dict[State, Callable]] = {State.IDLE: _idle, State.SCAN: _scan, State.NAVIGATE: _navigate, State.ASKING: _asking,
-                 State.TURN: _turn, State.DIRECTION: _direction}
+                 State.TURN: _turn, State.DIRECTION: _direction, State.REFRAME: _reframe}
 
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids, "diverting_targets": self.diverting}
+        return {"bids": self.bids, "diverting_targets": self.diverting, "reframes": self.reframes}

@@ -21,6 +21,7 @@ class State(StrEnum):
     ASKING = "asking"        # stopped, waiting for the Map Manager's diverting target
     TURN = "turn"            # turning around (section 5.4), then DIRECTION
     DIRECTION = "direction"  # moving along a direction, chasing the non-existent landmark
+    REFRAME = "reframe"      # backing off from a lost landmark too close to frame, then SCAN
     DONE = "done"            # the goal is reached
 
 

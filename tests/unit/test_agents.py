@@ -421,6 +421,65 @@ def test_a_target_found_and_lost_again_after_two_scans_is_given_up_on():
     assert r.lost_scan_times == []
 
 
+def _lost_near(r, h, d, heading, tilt=None):
+    """The goal's status: lost (imprecision 0.8), believed ``d`` m away at ``heading``."""
+    st = TargetStatus(stamp=0, sender="target_tracker", target=LandmarkTarget(code=7), imprecision=0.8,
+                      heading=heading, distance=Fuzzy.around(d, 0.3).to_msg(), tilt=tilt)
+    for _ in range(5):
+        h.deliver("target_tracker/tracking", "target_tracker", st)
+        h.tick()
+        h.advance(0.1)
+    return st
+
+
+def test_a_target_lost_too_close_to_frame_is_backed_off_from_then_looked_at():
+    from services.core.robot import frame_distance
+
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3, "label_scales": {"7": 2.0}})
+    h = Harness(r)
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    st = _lost_near(r, h, 0.8, 0.5, tilt=0.6)
+    assert r.state == "reframe"
+    # a base that does what the motion bids say: turns in place beyond 35 degrees, else drives and steers
+    x = y = yaw = 0.0
+    tx, ty = 0.8 * math.cos(0.5), 0.8 * math.sin(0.5)
+    for _ in range(600):
+        if r.state != "reframe":
+            break
+        h.deliver("target_tracker/tracking", "target_tracker", st)
+        h.tick()
+        moves = [b.action for b in h.take("nav_bid") if b.resource == "motion"]
+        if r.state != "reframe":
+            break  # turned back: the scan starts
+        assert moves and all(m.kind == "move" for m in moves)
+        m = moves[-1]
+        if abs(m.direction) > math.radians(35):
+            step, turn = 0.0, math.copysign(0.1, m.direction)
+        else:
+            step, turn = 0.05 * m.speed, 0.5 * m.direction
+        h.deliver("base/odom", "base", odom(dx=step, dyaw=turn))
+        x, y, yaw = x + step * math.cos(yaw), y + step * math.sin(yaw), wrap_atan2(yaw + turn)
+        h.advance(0.1)
+    assert r.state == "scan" and r.scan_reason == "lost"
+    need = frame_distance(2.0, math.radians(r.p.reframe_margin_deg))
+    assert math.hypot(x - tx, y - ty) >= need  # far enough out for a look to frame the label
+    facing = abs(wrap_atan2(math.atan2(ty - y, tx - x) - yaw))
+    assert facing <= math.radians(r.p.turn_tolerance_deg) + 0.1  # and facing where it is believed to be
+    # the scan looks that way first, at the label's own tilt
+    pan, tilt = r.scan_first[0]
+    assert abs(pan) <= r.p.turn_tolerance_deg + 6 and tilt == pytest.approx(math.degrees(0.6), abs=0.1)
+    assert r.reframes == 1
+
+
+@pytest.mark.parametrize("scale,d,params", [(1.0, 0.9, {}), (2.0, 1.6, {}), (2.0, 0.8, {"reframe": False})])
+def test_a_target_lost_where_its_label_can_be_framed_is_scanned_for_at_once(scale, d, params):
+    r = Rescuer({"target": 7, "lost_hold_s": 0.3, "label_scales": {"7": scale}, **params})
+    h = Harness(r)
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    _lost_near(r, h, d, 0.5)
+    assert r.state == "scan" and r.reframes == 0
+
+
 def test_turning_around_again_and_again_moves_farther_each_time():
     r = Rescuer({"target": 7, "search_growth": 2.0})
     h = Harness(r)

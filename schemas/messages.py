@@ -380,6 +380,8 @@ class MapRequest(Msg):
     shortcut: bool = Field(default=False, description="for a diverting target: the target itself when it is located "
                            "and the straight way to it crosses no blocked edge (asked once a diverting target is "
                            "reached)")
+    blocked: bool = Field(default=False, description="for a diverting target: asked because the way ahead is "
+                          "blocked (the Pilot reported a wall, or kept avoiding)")
 
 
 class DivertingTarget(BaseModel):

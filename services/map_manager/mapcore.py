@@ -59,7 +59,10 @@ DEFAULTS: dict = {
                         # route over the regions (3.4)
     "route_grow": 0.45,  # m: the metric route keeps the robot's centre this far from a landmark's box or a wall
     "route_reach": 20.0,  # m: obstacles farther than this are left out of the metric route
-    "route_bumps": False,  # the metric route goes round the bumped points the Visual Memory remembers too
+    "route_bumps": False,  # the metric route goes round the bumped points the Visual Memory remembers too:
+                           # True always, "blocked" for route_bumps_hold_s after a request saying the way was
+                           # blocked, False never (both measured, neither a clear gain: README)
+    "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
 }
 
@@ -82,6 +85,8 @@ class MapCore:
             self.p.update(params)
         if self.p["route"] not in ("topological", "metric"):
             raise ValueError(f"MapCore route must be 'topological' or 'metric', not {self.p['route']!r}")
+        if self.p["route_bumps"] not in (True, False, "blocked"):
+            raise ValueError(f"MapCore route_bumps must be true, false or 'blocked', not {self.p['route_bumps']!r}")
         if self.p["explore"] not in ("nearest", "farthest"):
             raise ValueError(f"MapCore explore must be 'nearest' or 'farthest', not {self.p['explore']!r}")
         p = self.p
@@ -296,7 +301,7 @@ class MapCore:
         return self._graph
 
     def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, skip=(),
-                         crossed: tuple | None = None, shortcut: bool = False) -> dict:
+                         crossed: tuple | None = None, shortcut: bool = False, bumps: bool = False) -> dict:
         """Section 3.4: edge to cross, direction, landmark to approach or none.
 
         ``avoid``: edges the robot failed to cross lately, and ``toward``: an
@@ -308,7 +313,9 @@ class MapCore:
         there already).  ``crossed``: the edge (left, right) the robot has
         just crossed, to the region beyond it (:func:`topo.start_region`).
         ``shortcut``: the target itself when it is located and the straight
-        way to it crosses no blocked edge (:func:`topo.clear_way`)."""
+        way to it crosses no blocked edge (:func:`topo.clear_way`).  ``bumps``:
+        the metric route goes round the remembered bumps too (with
+        ``route_bumps`` true it always does)."""
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
             e = exit_edge(self.tri, toward, self.pos)
@@ -320,27 +327,28 @@ class MapCore:
                                                          float(self.p["shortcut_margin"])):
             r = {"kind": "landmark", "code": target}
         elif self.p["route"] == "metric" and target in self.pos:
-            r = self._metric(target, blocked)
+            r = self._metric(target, blocked, bumps or self.p["route_bumps"] is True)
         if r is None:
             r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided
         return r
 
-    def _metric(self, target, blocked: set) -> dict | None:
+    def _metric(self, target, blocked: set, bumps: bool = False) -> dict | None:
         """Beyond the paper: the shortest way to the located ``target`` round
         the located landmarks' boxes and the ``blocked`` edges with both ends
         located (walls), grown by ``route_grow``, the unknown taken as free
         (as a planner in an unknown world does, D* Lite's freespace
         assumption): the target itself when the straight way is free, else
-        the direction of the way's first leg.  None (the paper's route) while
-        no wall is known, or when no way exists."""
+        the direction of the way's first leg; round the remembered bumps too
+        when ``bumps`` (grown by ``route_bump_grow``).  None (the paper's
+        route) while no wall is known, or when no way exists."""
         grow, pos = float(self.p["route_grow"]), self.pos
         walls = [tuple(e) for e in blocked if len(e) == 2 and all(v in pos for v in e)]
         if not walls:
             return None
         circles = [(x, y, self.half_side(c) + grow) for c, (x, y) in pos.items() if c != target]
-        if self.p["route_bumps"]:
+        if bumps:
             tx, ty = pos[target]
             near = 1.5 * self.half_side(target) + 0.35  # a bump on the target's own box is arriving, not an obstacle
             bg = float(self.p["route_bump_grow"])

@@ -12,6 +12,8 @@ Pilot's blocked-edge reports.
 """
 from __future__ import annotations
 
+import math
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.messages import (Arc, BlockedEdge, DivertingTarget, LandmarkSighting, MapReply, MapRequest, MapSnapshot,
@@ -50,12 +52,13 @@ class MapManager(Service):
         self._last_snapshot: MapSnapshot | None = None
         self._snapshot_due = 0.0
         self.answered = 0
+        self.bumps_until = -math.inf  # route_bumps "blocked": the metric route goes round bumps until then
 
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Sightings):
             self.landmarks.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, Obstacles):
-            if self.core.p["route_bumps"]:  # only the metric route's bumps option reads them
+            if self.core.p["route_bumps"]:  # only the metric route's bumps options read them
                 self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
@@ -74,11 +77,18 @@ class MapManager(Service):
                                         imprecision=min(1.0, imprecision(d, h))))
         ctx.publish("locations", Sightings, sightings=tuple(out))
         for sender, req in self.requests:
-            self.answer(ctx, sender, req)
+            self.answer(ctx, sender, req, self.use_bumps(ctx.now, req))
         self.requests.clear()
         self.publish_snapshot(ctx)
 
-    def reply_fields(self, sender: str, req: MapRequest) -> dict:
+    def use_bumps(self, now: float, req: MapRequest) -> bool:
+        """route_bumps "blocked": a request saying the way was blocked starts
+        ``route_bumps_hold_s`` in which the metric route goes round bumps."""
+        if req.kind == "diverting_target" and req.blocked:
+            self.bumps_until = now + float(self.core.p["route_bumps_hold_s"])
+        return now <= self.bumps_until
+
+    def reply_fields(self, sender: str, req: MapRequest, bumps: bool = False) -> dict:
         self.answered += 1
         if req.kind == "quality":
             return dict(request_id=req.request_id, requester=sender, kind="quality",
@@ -86,22 +96,22 @@ class MapManager(Service):
         if req.target is None:
             dt = DivertingTarget(kind="none", reason="no target given")
         else:
-            dt = self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut)
+            dt = self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut, bumps)
         return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
 
-    def answer(self, ctx: Context, sender: str, req: MapRequest) -> None:
-        ctx.publish("reply", MapReply, **self.reply_fields(sender, req))
+    def answer(self, ctx: Context, sender: str, req: MapRequest, bumps: bool = False) -> None:
+        ctx.publish("reply", MapReply, **self.reply_fields(sender, req, bumps))
 
     def on_query(self, ctx: Context, name: str, request):
         if name == "map_request":
-            return MapReply, self.reply_fields(request.sender, request)
+            return MapReply, self.reply_fields(request.sender, request, self.use_bumps(ctx.now, request))
         if name == "snapshot" and self._last_snapshot is not None:
             return MapSnapshot, self._last_snapshot.model_dump(exclude={"stamp", "sender", "seq"})
         return None
 
     def diverting(self, target: int, avoid=(), toward: float | None = None, skip=(), crossed=None,
-                  shortcut: bool = False) -> DivertingTarget:
-        r = self.core.diverting_target(target, avoid, toward, skip, crossed, shortcut)
+                  shortcut: bool = False, bumps: bool = False) -> DivertingTarget:
+        r = self.core.diverting_target(target, avoid, toward, skip, crossed, shortcut, bumps)
         avoided = tuple((int(a), int(b)) for a, b in r.get("avoided", ()))
         kind = r.get("kind")
         if kind == "edge":

@@ -265,7 +265,7 @@ class Rescuer(Service):
         self.transition(ctx, State.ASKING)
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
                     avoid=self.avoid_edges(ctx.now), toward=toward, skip=self.skip_landmarks(ctx.now),
-                    crossed=crossed, shortcut=continuing)
+                    crossed=crossed, shortcut=continuing, blocked=blocked)
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False

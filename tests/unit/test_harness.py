@@ -129,3 +129,36 @@ def test_the_map_managers_metric_route_uses_the_walls_reported_and_the_bumps_rem
     h.tick()
     assert len(h.service.core.bumps) == 8
     assert h.query("map_request", ask).diverting.heading < 0
+
+
+def test_the_metric_route_can_go_round_bumps_only_after_the_way_was_blocked():
+    from schemas.messages import BlockedEdge, ObstaclePoint, Obstacles
+
+    h = Harness(MapManager({"core": {"route_bumps": "blocked"}, "label_scales": {"4": 2.0}}))
+    view = tuple(LandmarkSighting(code=c, distance=Fuzzy.around(d, 0.02).to_msg(),
+                                  heading=Fuzzy.around(a, 0.01).to_msg(), source="vision")
+                 for c, d, a in [(1, 3.35, -1.11), (2, 1.70, 0.49), (3, 6.0, 1.2), (4, 4.0, 0.0)])
+    pts = tuple(ObstaclePoint(x=Fuzzy.around(1.5, 0.05).to_msg(), y=Fuzzy.around(1.3 + 0.4 * i, 0.05).to_msg())
+                for i in range(8))
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+
+    def ask(i, blocked=False):
+        # the same view and bumps, fresh
+        h.deliver("vision/sightings", "vision", Sightings(stamp=h.now, sender="vision", sightings=view))
+        h.deliver("visual_memory/obstacles", "visual_memory",
+                  Obstacles(stamp=h.now, sender="visual_memory", points=pts))
+        h.tick()
+        req = MapRequest(stamp=h.now, sender="rescuer", request_id=i, kind="diverting_target", target=4,
+                         blocked=blocked)
+        h.deliver("rescuer/map_request", "rescuer", req)
+        h.tick()
+        return h.take("reply")[-1].diverting
+
+    assert ask(1).heading > 0.49               # the bumps left out: round 2, the nearer end of the known wall
+    assert ask(2, blocked=True).heading < 0    # blocked that way: round the bumps too, by 1
+    h.advance(30.0)
+    assert ask(3).heading < 0                  # ... for route_bumps_hold_s after
+    h.advance(31.0)
+    assert ask(4).heading > 0.49
+    with pytest.raises(ValueError, match="route_bumps"):
+        MapManager({"core": {"route_bumps": "sometimes"}})

@@ -510,23 +510,26 @@ class Rescuer(Service):
         distance, turn back towards it, then scan, looking that way first."""
         tx, ty = self.reframe_xy
         away = math.atan2(self.y - ty, self.x - tx)
-        timed_out = ctx.now - self.state_t > self.p.reframe_timeout_s
         tol = math.radians(self.p.turn_tolerance_deg)
+
+        def timed_out() -> bool:  # each phase has its own time
+            return ctx.now - self.state_t > self.p.reframe_timeout_s
+
         if self.reframe_phase == "away":
             err = wrap_atan2(away - self.yaw)
-            if abs(err) <= tol or timed_out:
+            if abs(err) <= tol or timed_out():
                 self.reframe_phase, self.state_t = "back", ctx.now
             else:
                 self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
                 return
         if self.reframe_phase == "back":
-            if math.hypot(self.x - tx, self.y - ty) >= self.reframe_d or timed_out:
+            if math.hypot(self.x - tx, self.y - ty) >= self.reframe_d or timed_out():
                 self.reframe_phase, self.state_t = "face", ctx.now
             else:
                 self.bid(ctx, "motion", Move(direction=wrap_atan2(away - self.yaw), speed=self.p.direction_speed))
                 return
         err = wrap_atan2(away + math.pi - self.yaw)
-        if abs(err) > tol and not timed_out:
+        if abs(err) > tol and not timed_out():
             self.bid(ctx, "motion", Move(direction=err, speed=self.p.turn_speed))
             return
         ctx.log.info("backed off from %s: scanning", self.current)

@@ -133,8 +133,19 @@ def passes_landmark(a, b, landmarks, clearance: float) -> bool:
     return False
 
 
+def line_distance(point, landmarks, pair) -> float:
+    """How far ``point`` is from the line through the landmarks of ``pair``."""
+    (ax, ay), (bx, by) = landmarks[pair[0]], landmarks[pair[1]]
+    dx, dy = bx - ax, by - ay
+    L = math.hypot(dx, dy)
+    if L < 1e-9:
+        return math.dist(point, (ax, ay))
+    return abs((point[0] - ax) * dy - (point[1] - ay) * dx) / L
+
+
 def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: int, max_len: float = 5.0,
-                     edges: set | None = None, min_extent: float = 0.0):
+                     edges: set | None = None, min_extent: float = 0.0, prefer: set | None = None,
+                     prefer_margin: float = 0.0):
     """Pairs of landmarks (a, b) with a series of bumped points along the
     segment between them, consecutive points closer than ``max_gap``
     (paper 4.1).  ``points``: [(x, y)]; ``landmarks``: {code: (x, y)}.
@@ -146,7 +157,9 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
     ``edges`` (frozensets of two codes), when given, are the only pairs
     considered: the edges of the topological map, where a blocked arc is
     what the Navigation system can use.  ``min_extent``: the run of bumps
-    must span at least this far along the segment."""
+    must span at least this far along the segment.  ``prefer`` (frozensets):
+    pairs taken first when their bumps lie, on average, within
+    ``prefer_margin`` of as near their segment as the nearer pair's."""
     codes = sorted(landmarks)
     cands = []  # a segment through a third landmark is two (passes_landmark)
     for i, a in enumerate(codes):
@@ -179,7 +192,10 @@ def linear_obstacles(points, landmarks, tol: float, max_gap: float, min_points: 
             # the run must extend along the edge: a wall that only crosses the
             # edge leaves bumps near one point of it
             if len(best) >= min_points and best[-1][0] - best[0][0] >= min_extent:
-                cands.append((-len(best), sum(d for _, d, _ in best) / len(best), (a, b), {k for _, _, k in best}))
+                mean = sum(d for _, d, _ in best) / len(best)
+                if prefer is not None and frozenset((a, b)) in prefer:
+                    mean -= prefer_margin
+                cands.append((-len(best), mean, (a, b), {k for _, _, k in best}))
     cands.sort()
     out, used = [], set()
     for _, _, pair, ks in cands:

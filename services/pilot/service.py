@@ -19,6 +19,7 @@ equation (5), ``(dist_since_last_look / max_dist_not_looking)^exp``.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -30,7 +31,7 @@ from services.core.plan import plan
 from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
-from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, linear_obstacles
+from .avoid import Capsule, Circle, EdgeEvidence, avoid, edge_of_bump, line_distance, linear_obstacles
 
 
 GROW_M = round(ROBOT_RADIUS_M + 0.1, 2)  # 0.45 m: the footprint at any heading, and 0.1 m for the estimates
@@ -75,6 +76,14 @@ class PilotParams(BaseModel):
                                 "between any two located landmarks at most this far apart (a wall between two "
                                 "landmarks need not be an edge of the map yet: the Map Manager then makes it "
                                 "one); 0: map edges only")
+    wall_pairs: Literal["edges", "nearest"] = Field(default="nearest", description="which landmark pair a wall "
+                                                    "of bumps is put between: 'edges', a map edge when one is near "
+                                                    "(any pair only when none is); 'nearest', the pair whose line "
+                                                    "runs nearest the bumps, a map edge or not, unless a map edge "
+                                                    "is within pair_margin of as near (beyond the paper: a wall "
+                                                    "between two landmarks that are no edge of the map was put on "
+                                                    "an edge from one of its ends that passes near it)")
+    pair_margin: float = Field(default=0.1, ge=0, description="... m")
     side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
     backoff_s: float = Field(default=0.5, ge=0, description="after a bump, back away from it this long")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
@@ -222,12 +231,17 @@ class Pilot(Service):
         is on a landmark's own box."""
         lms = self.fresh_landmarks(ctx.now)
         hit = edge_of_bump((x, y), lms, self.map_edges, self.p.line_tol) if self.map_edges else None
-        if hit is None and self.p.pair_max_len > 0 and not any(
+        nearest = self.p.wall_pairs == "nearest"
+        if (hit is None or nearest) and self.p.pair_max_len > 0 and not any(
                 math.dist((x, y), xy) <= math.sqrt(2.0) * half_side(c, self.p.label_scales) for c, xy in lms.items()):
             codes = sorted(lms)
             pairs = [frozenset((a, b)) for i, a in enumerate(codes) for b in codes[i + 1:]
                      if math.dist(lms[a], lms[b]) <= self.p.pair_max_len]
-            hit = edge_of_bump((x, y), lms, pairs, self.p.line_tol)
+            other = edge_of_bump((x, y), lms, pairs, self.p.line_tol)
+            if hit is None or (other is not None and frozenset(other[0]) not in self.map_edges
+                               and line_distance((x, y), lms, other[0]) + self.p.pair_margin
+                               < line_distance((x, y), lms, hit[0])):
+                hit = other
         if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):
             self.report_blocked(ctx, *hit[0], how="bumps along the edge")
 
@@ -244,8 +258,11 @@ class Pilot(Service):
             return
         self.points_changed = False
         lms = self.fresh_landmarks(ctx.now)
+        any_pair = self.p.wall_pairs == "nearest" and self.p.pair_max_len > 0
         for a, b in linear_obstacles(self.points, lms, self.p.line_tol, self.p.line_gap, self.p.line_min_bumps,
-                                     edges=self.map_edges, min_extent=self.p.edge_spread):
+                                     max_len=self.p.pair_max_len if any_pair else 5.0,
+                                     edges=None if any_pair else self.map_edges, min_extent=self.p.edge_spread,
+                                     prefer=self.map_edges if any_pair else None, prefer_margin=self.p.pair_margin):
             self.report_blocked(ctx, a, b, how="remembered bumps in a row")
 
     def on_tick(self, ctx: Context) -> None:

@@ -253,6 +253,14 @@ def test_linear_obstacle_from_a_series_of_bumps_between_two_landmarks():
     assert linear_obstacles(bumps[:2], lms, tol=0.3, max_gap=0.7, min_points=3) == []
     spread = [(1.0, -0.9), (1.0, 0.0), (1.0, 0.9)]  # gaps of 0.9 m: separate obstacles
     assert linear_obstacles(spread, lms, tol=0.3, max_gap=0.7, min_points=3) == []
+    # a pair from one end that passes near the same bumps (0.05-0.25 m off): the nearer line is the wall,
+    # unless the other is preferred (a map edge) by more than the difference
+    lms = {1: (1.0, -1.0), 2: (1.0, 1.0), 4: (1.5, 1.5)}
+    bumps = [(1.0, -0.6), (1.02, -0.2), (1.0, 0.2)]
+    assert linear_obstacles(bumps, lms, tol=0.3, max_gap=0.7, min_points=3) == [(1, 2)]
+    pref = {frozenset((1, 4))}
+    assert linear_obstacles(bumps, lms, tol=0.3, max_gap=0.7, min_points=3, prefer=pref, prefer_margin=0.05) == [(1, 2)]
+    assert linear_obstacles(bumps, lms, tol=0.3, max_gap=0.7, min_points=3, prefer=pref, prefer_margin=0.5) == [(1, 4)]
 
 
 def test_pilot_look_ahead_bid_equation_5():
@@ -615,6 +623,28 @@ def test_pilot_reports_a_wall_between_landmarks_that_are_no_map_edge():
     assert _bump_between(h, 3.0, 0.25) == [(3, 4)]       # the Map Manager makes it an edge
     _, h = _wall_pilot(pair_max_len=0)                     # map edges only: not seen
     assert _bump_between(h, 0.0, -0.25) == [] and _bump_between(h, 3.0, 0.25) == []
+
+
+@pytest.mark.parametrize("pairs,expected", [("nearest", (3, 4)), ("edges", (3, 5))])
+def test_a_wall_goes_between_the_landmarks_whose_line_runs_nearest_its_bumps(pairs, expected):
+    """A wall 3-4 (x = 0.3) and a map edge 3-5 from one of its ends that
+    passes 0.17-0.25 m from its bumps: the wall is 3-4, no edge of the map."""
+    from schemas.messages import MapSnapshot
+
+    p = Pilot({"wall_pairs": pairs})
+    h = Harness(p)
+    h.deliver("map_manager/snapshot", "map_manager", MapSnapshot(
+        stamp=0, sender="map_manager", regions=((3, 5, 6),), arcs=(), beta_units=(), blocked=(), located=(3, 5, 6),
+        refused=0))
+    got = []
+    for t, y in ((0.0, -0.3), (3.0, 0.1)):
+        h.now = t
+        h.deliver("vision/sightings", "vision", Sightings(stamp=t, sender="vision", sightings=tuple(
+            sighting(c, math.hypot(x, yy), math.atan2(yy, x)) for c, x, yy in ((3, 0.3, -1.0), (4, 0.3, 1.0),
+                                                                            (5, 0.9, 2.0)))))
+        h.deliver("base/bumper", "base", BumperContact(stamp=t, sender="base", side="front", x=0.27, y=y))
+        got += [(b.a, b.b) for b in h.take("blocked_edge")]
+    assert got == [expected]
 
 
 def test_bumps_on_a_landmark_box_are_no_wall_between_landmarks():

@@ -76,7 +76,7 @@ class PilotParams(BaseModel):
                                 "between any two located landmarks at most this far apart (a wall between two "
                                 "landmarks need not be an edge of the map yet: the Map Manager then makes it "
                                 "one); 0: map edges only")
-    wall_pairs: Literal["edges", "nearest"] = Field(default="nearest", description="which landmark pair a wall "
+    wall_pairs: Literal["edges", "nearest"] = Field(default="edges", description="which landmark pair a wall "
                                                     "of bumps is put between: 'edges', a map edge when one is near "
                                                     "(any pair only when none is); 'nearest', the pair whose line "
                                                     "runs nearest the bumps, a map edge or not, unless a map edge "

@@ -84,6 +84,8 @@ class MapManager(Service):
     def use_bumps(self, now: float, req: MapRequest) -> bool:
         """route_bumps "blocked": a request saying the way was blocked starts
         ``route_bumps_hold_s`` in which the metric route goes round bumps."""
+        if self.core.p["route_bumps"] != "blocked":
+            return False  # never (False), or always, which the core's own option says (True)
         if req.kind == "diverting_target" and req.blocked:
             self.bumps_until = now + float(self.core.p["route_bumps_hold_s"])
         return now <= self.bumps_until

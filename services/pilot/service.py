@@ -238,8 +238,8 @@ class Pilot(Service):
             pairs = [frozenset((a, b)) for i, a in enumerate(codes) for b in codes[i + 1:]
                      if math.dist(lms[a], lms[b]) <= self.p.pair_max_len]
             other = edge_of_bump((x, y), lms, pairs, self.p.line_tol)
-            if hit is None or (other is not None and frozenset(other[0]) not in self.map_edges
-                               and line_distance((x, y), lms, other[0]) + self.p.pair_margin
+            # (hit is the nearest map edge: a nearer pair is no map edge)
+            if hit is None or (other is not None and line_distance((x, y), lms, other[0]) + self.p.pair_margin
                                < line_distance((x, y), lms, hit[0])):
                 hit = other
         if hit is not None and self.edge_evidence.add(hit[0], hit[1], ctx.now):

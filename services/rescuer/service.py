@@ -534,8 +534,9 @@ class Rescuer(Service):
             return
         ctx.log.info("backed off from %s: scanning", self.current)
         self.transition(ctx, State.SCAN, ScanReason.LOST)
-        # look at it first: at the Target Tracker's tilt for its label (if measured), then the lost tilts
-        pan = wrap_atan2(away + math.pi - self.yaw)
+        # look at it first (the pan is what is left of the turn back): at the Target Tracker's tilt for its
+        # label (if measured), then the lost tilts
+        pan = err
         tilts = list(self.p.lost_first_tilts_deg)
         if st is not None and st.tilt is not None and on_current:
             tilts.insert(0, round(math.degrees(st.tilt), 1))

@@ -563,7 +563,11 @@ class Camera:
 
 def _area(q: np.ndarray) -> float:
     """The area of a pixel quad (4, 2)."""
-    return 0.5 * abs(float(np.dot(q[:, 0], np.roll(q[:, 1], 1)) - np.dot(q[:, 1], np.roll(q[:, 0], 1))))
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * abs(float(np.dot(x, y[_PREV]) - np.dot(y, x[_PREV])))
+
+
+_PREV = np.array([3, 0, 1, 2])  # np.roll(., 1) of a quad's four corners
 
 
 # ------------------------------------------------- a real camera's defects

@@ -91,6 +91,20 @@ def cell(view: LabelView) -> tuple[int, int, int, int]:
             bin_of(COS_EDGES, view.cos_view))
 
 
+# the sheet points a view is measured at (metres on the sheet, from its top
+# left): centre; the bars' top and bottom on the centre line; the bars' left
+# and right ends at mid height; the first and last bar's top and bottom at
+# their middles (as the detector measures its skew); the sheet's right edge
+# at the bars' top and bottom
+_XC, _YC = 0.5 * L.SHEET_W_M, 0.5 * L.SHEET_H_M
+_XB0, _XB1 = L.QUIET_LEFT_M, L.QUIET_LEFT_M + L.BARS_W_M
+_XM0, _XM1 = _XB0 + 0.5 * L.MODULE_M, _XB1 - 0.5 * L.MODULE_M
+_VIEW_XS = np.array([_XC, _XC, _XC, _XB0, _XB1, _XM0, _XM0, _XM1, _XM1, L.SHEET_W_M, L.SHEET_W_M])
+_VIEW_YS = np.array([_YC, L.BARS_Y0_M, L.BARS_Y1_M, _YC, _YC, L.BARS_Y0_M, L.BARS_Y1_M, L.BARS_Y0_M, L.BARS_Y1_M,
+                     L.BARS_Y0_M, L.BARS_Y1_M])
+_DOWN = np.array([0.0, 0.0, -1.0])
+
+
 def label_views(camera: Camera, cam_x: float, cam_y: float, cam_z: float, yaw: float, tilt: float,
                 landmarks: Iterable = (), occluders: Iterable = (), light: float = 1.0) -> list[LabelView]:
     """Every label side facing the camera, measured from the truth."""
@@ -101,18 +115,8 @@ def label_views(camera: Camera, cam_x: float, cam_y: float, cam_z: float, yaw: f
         tl, tr = q[0], q[1]
         r = tr - tl
         r = r / max(1e-9, math.hypot(r[0], r[1]))
-        down = np.array([0.0, 0.0, -1.0])
-
-        def at(x_m: float, y_m: float) -> np.ndarray:
-            return tl + r * (x_m * s) + down * (y_m * s)
-
-        xc, yc = 0.5 * L.SHEET_W_M, 0.5 * L.SHEET_H_M
-        x_b0, x_b1 = L.QUIET_LEFT_M, L.QUIET_LEFT_M + L.BARS_W_M
-        # the first and last bar's heights at their middles, as the detector measures its skew
-        x_m0, x_m1 = x_b0 + 0.5 * L.MODULE_M, x_b1 - 0.5 * L.MODULE_M
-        pts = np.array([at(xc, yc), at(xc, L.BARS_Y0_M), at(xc, L.BARS_Y1_M), at(x_b0, yc), at(x_b1, yc),
-                        at(x_m0, L.BARS_Y0_M), at(x_m0, L.BARS_Y1_M), at(x_m1, L.BARS_Y0_M), at(x_m1, L.BARS_Y1_M),
-                        at(L.SHEET_W_M, L.BARS_Y0_M), at(L.SHEET_W_M, L.BARS_Y1_M)])
+        xs, ys = _VIEW_XS * s, _VIEW_YS * s
+        pts = tl + r * xs[:, None] + _DOWN * ys[:, None]
         uv, depth = camera.project(pts, cam_x, cam_y, cam_z, yaw, tilt)
         if not np.all(depth > 0.05) or not np.all(np.isfinite(uv)):
             continue

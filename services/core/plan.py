@@ -140,7 +140,7 @@ def plan(circles, capsules, goal: tuple[float, float], prefer_side: int = 0, sid
     keep = ~((ii == 0) & (jj == 1))  # the straight way is known to be blocked
     ii, jj = ii[keep], jj[keep]
     segs = shapely.linestrings(np.stack([nodes[ii], nodes[jj]], axis=1))
-    free = ~shapely.intersects(segs, base)
+    free = ~shapely.intersects(base, segs)  # base first: its prepared form is used
     g = nx.Graph()
     g.add_nodes_from(range(n))
     lens = np.hypot(*(nodes[ii] - nodes[jj]).T)

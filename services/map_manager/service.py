@@ -58,7 +58,7 @@ class MapManager(Service):
         if isinstance(msg, Sightings):
             self.landmarks.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, Obstacles):
-            if self.core.p["route_bumps"]:  # only the metric route's bumps options read them
+            if self.core.p["route_bumps"] or self.core.p["bump_walls"]:  # only the metric route reads them
                 self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)

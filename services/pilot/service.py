@@ -28,6 +28,7 @@ from schemas.messages import (BlockedEdge, Bid, BumperContact, MapSnapshot, Came
 from services.core.fuzzy import mid
 from services.core.landmarks import Landmarks
 from services.core.plan import plan
+from services.core.walls import bump_walls
 from services.core.robot import ROBOT_RADIUS_M, ROBOT_SIDE_M, half_side, label_scales_field
 from services.runtime.service import Context, Service
 
@@ -90,6 +91,11 @@ class PilotParams(BaseModel):
     plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
                        "along the shortest way round every known grown obstacle (services/core/plan.py) instead of "
                        "the nearer tangent of the first one, and keep to it until the straight way is clear")
+    bump_walls: bool = Field(default=True, description="beyond the paper: a row of bumped points off every "
+                             "landmark's box and known wall is a wall, lengthened at both ends up to a located "
+                             "landmark (services/core/walls.py), avoided as walls between landmarks are")
+    bump_wall_min_span: float = Field(default=0.5, ge=0, description="... the row spans at least this, m")
+    bump_wall_extend: float = Field(default=2.0, ge=0, description="... and goes on this far beyond it, m")
     plan_goal_m: float = Field(default=2.0, gt=0, description="the way round leads to this far along the intended "
                                "direction (or to the target, when it is nearer in about that direction), m")
     plan_reach_m: float = Field(default=4.0, gt=0, description="obstacles farther than this are left out, m")
@@ -203,10 +209,20 @@ class Pilot(Service):
             if any(math.hypot(x - tx, y - ty) <= half + self.p.target_bump_margin for tx, ty, half in targets):
                 continue
             out.append(Circle(x, y, self.p.bump_grow, f"bump{i}"))
+        walls = []
         for a, b in self.blocked:
             la, lb = self.landmarks.best(now, a), self.landmarks.best(now, b)
             if la is not None and lb is not None:
                 out.append(Capsule(*la.xy, *lb.xy, self.p.grow, f"edge{a}-{b}"))
+                walls.append((*la.xy, *lb.xy))
+        if self.p.bump_walls and len(self.points) >= 3:
+            lms = {c: (*lm.xy, half_side(c, self.p.label_scales)) for c, lm in self.landmarks.view(now).items()}
+            for c in self.exclude:
+                if c not in lms and (lm := self.landmarks.latest(c)) is not None:
+                    lms[c] = (*lm.xy, half_side(c, self.p.label_scales))
+            for i, w in enumerate(bump_walls(self.points, lms, walls, min_span=self.p.bump_wall_min_span,
+                                             extend=self.p.bump_wall_extend)):
+                out.append(Capsule(*w, self.p.grow, f"wall{i}"))
         return out
 
     def desired_direction(self, now: float) -> float | None:

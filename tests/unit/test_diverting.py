@@ -272,8 +272,13 @@ def test_the_metric_route_goes_round_the_shorter_end_of_a_known_wall():
     core.bumps = [(1.5, -1.3 - 0.5 * i) for i in range(6)]
     got = core.diverting_target(7)
     assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
+    # without them as points, the same bumps in a row are a wall found by bumping (services/core/walls.py)
     core.p["route_bumps"] = False
+    got = core.diverting_target(7)
+    assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
+    core.p["bump_walls"] = False
     assert core.diverting_target(7)["heading"] < 0
+    core.p["bump_walls"] = True
     # a bump on the target's own box is not in the way
     core.p["route_bumps"] = True
     core.bumps = [(3.6, 0.0)]

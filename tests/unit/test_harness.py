@@ -134,7 +134,7 @@ def test_the_map_managers_metric_route_uses_the_walls_reported_and_the_bumps_rem
 def test_the_metric_route_can_go_round_bumps_only_after_the_way_was_blocked():
     from schemas.messages import BlockedEdge, ObstaclePoint, Obstacles
 
-    h = Harness(MapManager({"core": {"route_bumps": "blocked"}, "label_scales": {"4": 2.0}}))
+    h = Harness(MapManager({"core": {"route_bumps": "blocked", "bump_walls": False}, "label_scales": {"4": 2.0}}))
     view = tuple(LandmarkSighting(code=c, distance=Fuzzy.around(d, 0.02).to_msg(),
                                   heading=Fuzzy.around(a, 0.01).to_msg(), source="vision")
                  for c, d, a in [(1, 3.35, -1.11), (2, 1.70, 0.49), (3, 6.0, 1.2), (4, 4.0, 0.0)])

@@ -273,7 +273,7 @@ def test_the_metric_route_goes_round_the_shorter_end_of_a_known_wall():
     got = core.diverting_target(7)
     assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
     # without them as points, the same bumps in a row are a wall found by bumping (services/core/walls.py)
-    core.p["route_bumps"] = False
+    core.p["route_bumps"], core.p["bump_walls"] = False, True
     got = core.diverting_target(7)
     assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
     core.p["bump_walls"] = False

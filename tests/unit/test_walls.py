@@ -91,7 +91,7 @@ def test_the_pilot_goes_round_a_bumped_wall_past_its_end_not_past_its_last_bump(
 def test_the_metric_route_goes_round_a_bumped_wall_beyond_its_bumps():
     # a known wall between landmarks 1 and 2 south of the robot makes the route metric;
     # the target 3 is ahead, past a room wall the robot bumped at x = 1.5 near y = 0
-    core = MapCore()
+    core = MapCore({"bump_walls": True})
     core.pos = {1: (-1.0, -1.0), 2: (1.0, -1.0), 3: (4.0, 0.0)}
     core.blocked = {frozenset((1, 2))}
     core.bumps = [(1.5, y) for y in (-0.4, -0.2, 0.0, 0.2, 0.4)]

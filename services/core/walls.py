@@ -49,7 +49,7 @@ def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points:
     ``extend`` at each end, but stopped at a located landmark whose box its
     line runs through (within ``half * sqrt(2) + stop_margin`` of its
     centre)."""
-    P = np.asarray([p for p in points], dtype=float).reshape(-1, 2)
+    P = np.asarray(list(points), dtype=float).reshape(-1, 2)
     if len(P) < min_points:
         return []
     keep = np.ones(len(P), dtype=bool)

@@ -197,17 +197,19 @@ class Pilot(Service):
     def obstacles(self, now: float) -> list:
         """The grown obstacles (paper Fig. 15)."""
         out: list = []
-        for code, lm in self.landmarks.view(now).items():
+        view = self.landmarks.view(now)
+        for code, lm in view.items():
             if code in self.exclude:
                 continue
             x, y = lm.xy
             half = half_side(code, self.p.label_scales)
             out.append(Circle(x, y, self.p.grow + half, f"lm{code}"))
-        targets = [(*lm.xy, half_side(c, self.p.label_scales))
-                   for c in self.exclude if (lm := self.landmarks.latest(c)) is not None]
+        targets = {c: (*lm.xy, half_side(c, self.p.label_scales))
+                   for c in self.exclude if (lm := self.landmarks.latest(c)) is not None}
         for i, (x, y) in enumerate(self.points):
             # a bump on the target's own box is arriving, not an obstacle
-            if any(math.hypot(x - tx, y - ty) <= half + self.p.target_bump_margin for tx, ty, half in targets):
+            if any(math.hypot(x - tx, y - ty) <= half + self.p.target_bump_margin
+                   for tx, ty, half in targets.values()):
                 continue
             out.append(Circle(x, y, self.p.bump_grow, f"bump{i}"))
         walls = []
@@ -216,11 +218,9 @@ class Pilot(Service):
             if la is not None and lb is not None:
                 out.append(Capsule(*la.xy, *lb.xy, self.p.grow, f"edge{a}-{b}"))
                 walls.append((*la.xy, *lb.xy))
-        if self.p.bump_walls and len(self.points) >= 3:
-            lms = {c: (*lm.xy, half_side(c, self.p.label_scales)) for c, lm in self.landmarks.view(now).items()}
-            for c in self.exclude:
-                if c not in lms and (lm := self.landmarks.latest(c)) is not None:
-                    lms[c] = (*lm.xy, half_side(c, self.p.label_scales))
+        if self.p.bump_walls and self.points:
+            # a bump on any located landmark's box, the target's included, is on no wall
+            lms = {**targets, **{c: (*lm.xy, half_side(c, self.p.label_scales)) for c, lm in view.items()}}
             for i, w in enumerate(bump_walls(self.points, lms, walls, min_span=self.p.bump_wall_min_span,
                                              extend=self.p.bump_wall_extend)):
                 out.append(Capsule(*w, self.p.grow, f"wall{i}"))

@@ -278,7 +278,6 @@ def test_the_metric_route_goes_round_the_shorter_end_of_a_known_wall():
     assert got["kind"] == "direction" and got["heading"] > math.atan2(3.0, 1.5)
     core.p["bump_walls"] = False
     assert core.diverting_target(7)["heading"] < 0
-    core.p["bump_walls"] = True
     # a bump on the target's own box is not in the way
     core.p["route_bumps"] = True
     core.bumps = [(3.6, 0.0)]

@@ -33,7 +33,8 @@ def _seg_dist(px, py, ax, ay, bx, by):
 
 def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points: int = 3,
                min_span: float = 0.5, max_gap: float = 1.0, extend: float = 2.0, box_margin: float = 0.15,
-               stop_margin: float = 0.05, most: int = 80, max_walls: int = 4) -> list[Segment]:
+               stop_margin: float = 0.05, most: int = 80, max_walls: int = 4, anchors: dict | None = None,
+               near: float | None = None) -> list[Segment]:
     """Walls (x1, y1, x2, y2) through rows of bumped ``points`` [(x, y)].
 
     ``landmarks``: {code: (x, y, half side)} of the located landmarks; a bump
@@ -48,7 +49,11 @@ def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points:
     least-squares line from its first to its last bump, lengthened by
     ``extend`` at each end, but stopped at a located landmark whose box its
     line runs through (within ``half * sqrt(2) + stop_margin`` of its
-    centre)."""
+    centre).  With ``near`` set, a row is a wall only if it passes within
+    ``half * sqrt(2) + near`` of one of the ``anchors`` ({code: (x, y, half
+    side)}, e.g. the located landmarks but the target): the wall beside a
+    landmark that a way round the landmark runs into, not a row of boxes in
+    the open (a row that is not is passed over, its bumps used up)."""
     P = np.asarray(list(points), dtype=float).reshape(-1, 2)
     if len(P) < min_points:
         return []
@@ -67,6 +72,8 @@ def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points:
         if row is None:
             break
         free[row] = False
+        if near is not None and not _beside(P[row], anchors or {}, near):
+            continue
         out.append(_wall_of(P[row], landmarks, extend, stop_margin))
     return out
 
@@ -106,6 +113,17 @@ def _best_row(P: np.ndarray, free: np.ndarray, tol: float, min_points: int, min_
             if len(run) >= min_points and a[run[-1]] - a[run[0]] >= min_span and (best is None or len(run) > len(best)):
                 best = on[run]
     return None if best is None else idx[best]
+
+
+def _beside(R: np.ndarray, anchors: dict, near: float) -> bool:
+    """Whether the row ``R`` (its first-to-last bump, in order along it)
+    passes within ``half * sqrt(2) + near`` of an anchor's centre."""
+    c = R.mean(axis=0)
+    u = np.linalg.svd(R - c)[2][0]
+    a = (R - c) @ u
+    p, q = c + a.min() * u, c + a.max() * u
+    return any(float(_seg_dist(np.array([x]), np.array([y]), *p, *q)[0]) <= half * math.sqrt(2.0) + near
+               for x, y, half in anchors.values())
 
 
 def _wall_of(R: np.ndarray, landmarks: dict, extend: float, stop_margin: float) -> Segment:

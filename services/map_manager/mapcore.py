@@ -65,14 +65,15 @@ DEFAULTS: dict = {
                            # blocked, False never (both measured, neither a clear gain: README)
     "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
-    "bump_walls": False,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
-                          # every landmark's box and known wall, lengthened at both ends (services/core/walls.py);
-                          # measured, a mixed result: off (README)
+    "bump_walls": True,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
+                          # every landmark's box and known wall, beside a located landmark (bump_wall_near),
+                          # lengthened at both ends (services/core/walls.py; README)
     "bump_wall_tol": 0.12,  # m: a bump this near a row's line is on it
     "bump_wall_min_points": 3,  # bumps in a row
     "bump_wall_min_span": 0.5,  # m: ... spanning at least this
     "bump_wall_max_gap": 1.0,  # m: ... consecutive ones at most this far apart along it
     "bump_wall_extend": 2.0,  # m: a wall goes on this far beyond the bumps at each end, up to a located landmark
+    "bump_wall_near": 1.0,  # m: ... and a row must pass this near a located landmark's box, the target's not (None: anywhere)
 }
 
 
@@ -354,7 +355,7 @@ class MapCore:
         route) while no wall is known, or when no way exists."""
         grow, pos = float(self.p["route_grow"]), self.pos
         walls = [tuple(e) for e in blocked if len(e) == 2 and all(v in pos for v in e)]
-        found = self.bump_walls([(*pos[a], *pos[b]) for a, b in walls])
+        found = self.bump_walls([(*pos[a], *pos[b]) for a, b in walls], target)
         if not walls and not found:
             return None
         circles = [(x, y, self.half_side(c) + grow) for c, (x, y) in pos.items() if c != target]
@@ -371,17 +372,20 @@ class MapCore:
             return {"kind": "landmark", "code": target}
         return {"kind": "direction", "heading": way.direction, "reason": "metric route"}
 
-    def bump_walls(self, walls=()) -> list[tuple[float, float, float, float]]:
+    def bump_walls(self, walls=(), target=None) -> list[tuple[float, float, float, float]]:
         """Walls found by bumping alone (:func:`services.core.walls.bump_walls`)
         among the remembered bumps, off the located landmarks' boxes and the
-        known ``walls`` (segments); none with ``bump_walls`` off."""
+        known ``walls`` (segments), beside a located landmark but the
+        ``target`` when ``bump_wall_near`` is set; none with ``bump_walls`` off."""
         p = self.p
         if not p["bump_walls"] or not self.bumps:
             return []
         lms = {c: (x, y, self.half_side(c)) for c, (x, y) in self.pos.items()}
         return find_bump_walls(self.bumps, lms, walls, tol=float(p["bump_wall_tol"]),
                                min_points=int(p["bump_wall_min_points"]), min_span=float(p["bump_wall_min_span"]),
-                               max_gap=float(p["bump_wall_max_gap"]), extend=float(p["bump_wall_extend"]))
+                               max_gap=float(p["bump_wall_max_gap"]), extend=float(p["bump_wall_extend"]),
+                               anchors={c: v for c, v in lms.items() if c != target},
+                               near=None if p["bump_wall_near"] is None else float(p["bump_wall_near"]))
 
     def _diverting(self, target, blocked: set, cached_graph: bool, skip: tuple = (), crossed=None) -> dict:
         if not self.tri.tris:

@@ -91,12 +91,14 @@ class PilotParams(BaseModel):
     plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
                        "along the shortest way round every known grown obstacle (services/core/plan.py) instead of "
                        "the nearer tangent of the first one, and keep to it until the straight way is clear")
-    bump_walls: bool = Field(default=False, description="beyond the paper: a row of bumped points off every "
-                             "landmark's box and known wall is a wall, lengthened at both ends up to a located "
-                             "landmark (services/core/walls.py), avoided as walls between landmarks are (measured, "
-                             "a mixed result: off by default, README)")
+    bump_walls: bool = Field(default=True, description="beyond the paper: a row of bumped points off every "
+                             "landmark's box and known wall, beside a located landmark (bump_wall_near), is a wall, "
+                             "lengthened at both ends up to a located landmark (services/core/walls.py), avoided as "
+                             "walls between landmarks are (README)")
     bump_wall_min_span: float = Field(default=0.5, ge=0, description="... the row spans at least this, m")
     bump_wall_extend: float = Field(default=2.0, ge=0, description="... and goes on this far beyond it, m")
+    bump_wall_near: float | None = Field(default=1.0, ge=0, description="... and passes this near a located "
+                                         "landmark's box, the target's not (None: anywhere), m")
     plan_goal_m: float = Field(default=2.0, gt=0, description="the way round leads to this far along the intended "
                                "direction (or to the target, when it is nearer in about that direction), m")
     plan_reach_m: float = Field(default=4.0, gt=0, description="obstacles farther than this are left out, m")
@@ -221,8 +223,10 @@ class Pilot(Service):
         if self.p.bump_walls and self.points:
             # a bump on any located landmark's box, the target's included, is on no wall
             lms = {**targets, **{c: (*lm.xy, half_side(c, self.p.label_scales)) for c, lm in view.items()}}
+            anchors = {c: v for c, v in lms.items() if c not in self.exclude}
             for i, w in enumerate(bump_walls(self.points, lms, walls, min_span=self.p.bump_wall_min_span,
-                                             extend=self.p.bump_wall_extend)):
+                                             extend=self.p.bump_wall_extend, anchors=anchors,
+                                             near=self.p.bump_wall_near)):
                 out.append(Capsule(*w, self.p.grow, f"wall{i}"))
         return out
 

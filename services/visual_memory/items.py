@@ -23,13 +23,19 @@ def deviation(f: Fuzzy) -> np.ndarray:
 
 
 class Item:
-    __slots__ = ("x", "y", "dd", "dh", "err", "height")
+    __slots__ = ("x", "y", "dd", "dh", "err", "height", "anchor", "ox", "oy", "oerr")
 
     def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy, height: float | None = None) -> None:
         self.x, self.y = x, y          # crisp egocentric centre
         self.dd, self.dh = dd, dh      # distance / heading shape about 0
         self.err = np.zeros(len(LEVELS))  # position error radius per alpha level
         self.height = height           # label centre above the camera, from the sighting's elevation
+        # a bump anchored to a landmark (see :meth:`anchor_to`): its code, the
+        # offset from the landmark's centre in the robot's frame, and that
+        # offset's error radius per alpha level
+        self.anchor: int | None = None
+        self.ox = self.oy = 0.0
+        self.oerr = self.err
 
     @classmethod
     def from_polar(cls, d: Fuzzy, h: Fuzzy, elevation: float | None = None) -> "Item":
@@ -48,6 +54,33 @@ class Item:
         c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
         self.x, self.y = c * px - s * py, s * px + c * py
         self.err = self.err + deviation(dx) + deviation(dy) + (r + 1e-9) * deviation(dyaw)
+        if self.anchor is not None:
+            # the offset from the landmark only turns with the robot
+            ox, oy = self.ox, self.oy
+            self.ox, self.oy = c * ox - s * oy, s * ox + c * oy
+            self.oerr = self.oerr + (math.hypot(ox, oy) + 1e-9) * deviation(dyaw)
+
+    def spread(self) -> np.ndarray:
+        """The position error radius per alpha level: the sighting's distance
+        and heading spreads (the latter at the item's range) plus ``err``."""
+        r = math.hypot(self.x, self.y)
+        return deviation(self.dd) + r * deviation(self.dh) + self.err
+
+    def anchor_to(self, code: int, lm: "Item") -> None:
+        """Remember this (bumped) item relative to the landmark ``lm``: the
+        offset's error is both positions' errors now."""
+        self.anchor = code
+        self.ox, self.oy = self.x - lm.x, self.y - lm.y
+        self.oerr = self.err + lm.spread()
+
+    def relocate(self, lm: "Item") -> bool:
+        """Place an anchored item from a new sighting of its landmark, when
+        that is more precise than where odometry has carried it."""
+        err = lm.spread() + self.oerr
+        if err[0] >= self.err[0]:
+            return False
+        self.x, self.y, self.err = lm.x + self.ox, lm.y + self.oy, err
+        return True
 
     def polar(self) -> tuple[Fuzzy, Fuzzy]:
         r = max(1e-6, math.hypot(self.x, self.y))

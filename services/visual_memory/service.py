@@ -22,6 +22,17 @@ location, dilated by half the box), and only one landmark fits, the contact
 point is taken as a point of that box's face.  Close to a landmark the
 camera can no longer frame its label, so without this the robot arriving at
 an unseen target would have only ever more imprecise odometry to go on.
+
+Also beyond the paper (``anchor_reach`` > 0): a bump near a located
+landmark's box is remembered relative to it as well, the offset from the
+landmark's centre turned by odometry's heading only (its error grows by
+the offset's length times the heading spread, not by the robot's range).
+Each Vision sighting of that landmark places the bump again from the new
+sighting when that is more precise than where odometry carried it, and a
+bump that odometry made too imprecise to publish waits, unpublished, for
+its landmark while the offset's error stays below ``anchor_keep_err``.  A
+room's wall beside a landmark is so remembered as long as the landmark is
+seen, not for the ten seconds or so odometry's spreads allow.
 """
 from __future__ import annotations
 
@@ -48,6 +59,11 @@ class VisualMemoryParams(BaseModel):
     bump_alpha: float = Field(default=0.5, ge=0, le=1, description="the bump must lie in this alpha-cut of the location")
     bump_gap: float = Field(default=0.2, ge=0, description="... and this close to the believed face (plus half the cut, up to 0.25 m)")
     bump_fusion: bool = Field(default=True, description="a bump where exactly one landmark's box can be locates it")
+    anchor_reach: float = Field(default=0.0, ge=0, description="beyond the paper: a bump this near a located landmark's "
+                                "box is also remembered relative to it, and placed again from its sightings; 0: off, m")
+    anchor_max_err: float = Field(default=0.5, gt=0, description="... a landmark located within this error radius, m")
+    anchor_keep_err: float = Field(default=1.0, ge=0, description="an anchored bump that odometry made too imprecise "
+                                   "waits, unpublished, for its landmark while its offset's error is below this, m")
     label_scales: dict[str, float] = label_scales_field()
 
 
@@ -74,8 +90,10 @@ class VisualMemory(Service):
                 it.move(dx, dy, dyaw)
         elif isinstance(msg, Sightings):
             for s in msg.sightings:
-                self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),
-                                                         s.elevation)
+                lm = self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),
+                                                              s.elevation)
+                if self.p.anchor_reach > 0:
+                    self.anchor_bumps(s.code, lm)
         elif isinstance(msg, BumperContact):
             if self.p.bump_fusion:
                 self.fuse_bump(msg.x, msg.y)
@@ -84,11 +102,31 @@ class VisualMemory(Service):
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
             it.err = deviation(sp)
+            if self.p.anchor_reach > 0:
+                near = sorted((self.box_gap(c, lm, it), c) for c, lm in self.landmarks.items() if self.can_anchor(c, lm, it))
+                if near:
+                    it.anchor_to(near[0][1], self.landmarks[near[0][1]])
             self.obstacles.append(it)
             del self.obstacles[: max(0, len(self.obstacles) - self.p.max_obstacles)]
 
     def half_side(self, code: int) -> float:
         return half_side(code, self.p.label_scales)
+
+    def box_gap(self, code: int, lm: Item, it: Item) -> float:
+        return math.hypot(lm.x - it.x, lm.y - it.y) - math.sqrt(2.0) * self.half_side(code)
+
+    def can_anchor(self, code: int, lm: Item, it: Item) -> bool:
+        return self.box_gap(code, lm, it) <= self.p.anchor_reach and lm.spread()[0] <= self.p.anchor_max_err
+
+    def anchor_bumps(self, code: int, lm: Item) -> None:
+        """A sighting of landmark ``code`` places the bumps anchored to it
+        again (where that is more precise than odometry's), and anchors the
+        bumps near it that have no landmark yet."""
+        for o in self.obstacles:
+            if o.anchor == code:
+                o.relocate(lm)
+            elif o.anchor is None and o.err[0] <= self.p.obstacle_forget_err and self.can_anchor(code, lm, o):
+                o.anchor_to(code, lm)
 
     def fuse_bump(self, bx: float, by: float) -> int | None:
         """Locate the one landmark whose box the bump can be on (see the module doc)."""
@@ -112,10 +150,12 @@ class VisualMemory(Service):
             out.append(LandmarkSighting(code=code, distance=d.to_msg(), heading=h.to_msg(), source="memory",
                                         imprecision=min(1.0, imp), elevation=self.landmarks[code].elevation()))
         ctx.publish("sightings", Sightings, sightings=tuple(out))
-        self.obstacles = [o for o in self.obstacles if o.err[0] <= self.p.obstacle_forget_err]
+        forget = self.p.obstacle_forget_err
+        self.obstacles = [o for o in self.obstacles if o.err[0] <= forget
+                          or (o.anchor is not None and o.oerr[0] <= self.p.anchor_keep_err)]
         # published even when empty: a subscriber must learn that the last bump was forgotten
         pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
-                    for o in self.obstacles)
+                    for o in self.obstacles if o.err[0] <= forget)
         ctx.publish("obstacles", Obstacles, points=pts)
 
     def status_extra(self) -> dict[str, int]:

@@ -198,6 +198,37 @@ def test_visual_memory_remembers_bumps_once():
     assert len(h.take("obstacles")[-1].points) == 1
 
 
+def test_visual_memory_keeps_a_bump_by_its_landmark_and_places_it_again_from_a_sighting():
+    def run(params):
+        vm = VisualMemory(params)
+        h = Harness(vm)
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 1.2, 0.0),)))
+        h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.5))
+        counts = []
+        for _ in range(60):  # the robot drives 1.2 m back: odometry alone forgets the bump (error past 2 m)
+            h.deliver("base/odom", "base", odom(dx=-0.02, s=(0.04, 0.04, 0.001)))
+            h.tick()
+            counts.append(len(h.take("obstacles")[-1].points))
+        # the landmark seen again, 2.4 m ahead: the bump is where it was beside it
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.4, 0.0),)))
+        h.tick()
+        return vm, counts, h.take("obstacles")[-1].points
+    vm, counts, pts = run({})
+    assert counts[0] == 1 and counts[-1] == 0 and pts == ()            # the paper's memory: forgotten for good
+    vm, counts, pts = run({"anchor_reach": 1.5})
+    assert counts[0] == 1 and counts[-1] == 0                         # out of odometry's reach, unpublished ...
+    (p,) = pts                                                        # ... and back with the landmark
+    assert Fuzzy.from_msg(p.x).mid == pytest.approx(0.26 + 1.2, abs=1e-6)
+    assert Fuzzy.from_msg(p.y).mid == pytest.approx(0.5, abs=1e-6)
+    assert vm.obstacles[0].anchor == 4 and vm.obstacles[0].err[0] < 0.5
+    # a landmark too far from the bump anchors nothing
+    vm2 = VisualMemory({"anchor_reach": 0.5})
+    h2 = Harness(vm2)
+    h2.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 3.0, 0.0),)))
+    h2.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.5))
+    assert vm2.obstacles[0].anchor is None
+
+
 # ------------------------------------------------------------ Risk Manager
 def test_risk_equation_9():
     assert risk(0, 0, 0, 0, 1, 1) == 1.0

@@ -51,6 +51,20 @@ def test_bumps_on_a_landmarks_box_or_a_known_wall_are_no_new_wall():
     assert bump_walls(face, {}, walls=known) == []
 
 
+def test_with_near_only_a_row_beside_a_landmark_but_the_target_is_a_wall():
+    row = [(1.0, y) for y in (-0.3, -0.1, 0.1, 0.3)]
+    beside = {4: (1.6, 0.9, 0.15)}       # 0.6 m past the row's end, 0.6 m off its line: within 0.21 + 1.0
+    far = {4: (3.5, 0.0, 0.15)}          # 2.5 m off the row
+    assert len(bump_walls(row, beside, anchors=beside, near=1.0)) == 1
+    assert bump_walls(row, far, anchors=far, near=1.0) == []
+    assert bump_walls(row, beside, anchors={}, near=1.0) == []      # the landmark is the target: no anchor
+    assert len(bump_walls(row, far, anchors=far)) == 1              # near None: anywhere, as before
+    # the far row used up, a second row beside the landmark is still found
+    other = [(x, 1.0) for x in (2.3, 2.6, 2.9, 3.2)]
+    (w,) = bump_walls(row + other, far, anchors=far, near=1.0)
+    assert _on_line(w, 2.6, 1.0)
+
+
 def test_a_wall_stops_at_a_located_landmark_on_its_line_and_two_rows_are_two_walls():
     row = [(1.0, y) for y in (-0.3, -0.1, 0.1, 0.3)]
     (w,) = bump_walls(row, {4: (1.0, 1.2, 0.15)}, extend=2.0)      # a landmark 0.9 m beyond the row's end
@@ -75,7 +89,7 @@ def test_the_pilot_goes_round_a_bumped_wall_past_its_end_not_past_its_last_bump(
     row = [(0.8, y) for y in (-0.9, -0.6, -0.3, 0.0, 0.3)]
     turns = {}
     for on in (False, True):
-        p = Pilot({"bump_walls": on, "plan_reach_m": 6.0})
+        p = Pilot({"bump_walls": on, "bump_wall_near": None, "plan_reach_m": 6.0})   # no landmark beside it
         h = Harness(p)
         h.deliver("communicator/decision", "communicator", nav)
         h.deliver("visual_memory/obstacles", "visual_memory",

@@ -121,6 +121,9 @@ class RescuerParams(BaseModel):
                                   "held cover it to within this")
     failed_memory_s: float = Field(default=60.0, ge=0, description="a diverting target given up on is not taken "
                                    "again for this long: turn around instead")
+    reask_failed: bool = Field(default=False, description="beyond the paper: when the map answers a diverting "
+                               "target given up on lately, ask once more without the landmarks given up on "
+                               "(MapRequest.skip), and turn around only if that has none")
     reframe: bool = Field(default=True, description="beyond the paper: a landmark target lost closer than its "
                           "label can be framed from is backed off from before the scan (see the module doc)")
     reframe_margin_deg: float = Field(default=8.0, ge=0, lt=22.5, description="... the pointing error a look at "
@@ -182,6 +185,7 @@ class Rescuer(Service):
         self.lost_scan_times: list[float] = []  # scans for the current target, lost (reset when it changes)
         self.turnarounds = 0  # turn-arounds in a row with no diverting target between
         self.direction_s = self.p.direction_time_s  # how long the DIRECTION state moves
+        self.reasking = False  # the pending request asks again, without the landmarks given up on
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -242,7 +246,8 @@ class Rescuer(Service):
         self.visited = {c: t for c, t in self.visited.items() if now - t <= self.p.failed_memory_s}
         return tuple(sorted(set(self.visited) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
 
-    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False, blocked: bool = False) -> None:
+    def ask(self, ctx: Context, failed: bool = True, continuing: bool = False, blocked: bool = False,
+            reask: bool = False) -> None:
         """Ask for a diverting target; ``failed``: the current one did not work;
         ``continuing``: one was reached and this asks for the next on the route
         (an edge reached is an edge crossed: the request says which, so the
@@ -259,16 +264,23 @@ class Rescuer(Service):
                 toward = wrap_atan2(st.heading)  # could not make progress that way: not across that edge
         self.continuing = continuing
         self.ask_blocked = blocked
+        self.reasking = reask
+        skip = self.skip_landmarks(ctx.now)
+        if reask:
+            given_up = {t.code for t, when in self.failed.items()
+                        if isinstance(t, LandmarkTarget) and ctx.now - when <= self.p.failed_memory_s}
+            skip = tuple(sorted((set(skip) | given_up) - {NONEXISTENT, self.goal}))[:MAX_LANDMARKS]
         self.req_id += 1
         self.pending = self.req_id
         self.pending_t = ctx.now
         self.transition(ctx, State.ASKING)
         ctx.publish("map_request", MapRequest, request_id=self.req_id, kind="diverting_target", target=self.goal,
-                    avoid=self.avoid_edges(ctx.now), toward=toward, skip=self.skip_landmarks(ctx.now),
+                    avoid=self.avoid_edges(ctx.now), toward=toward, skip=skip,
                     crossed=crossed, shortcut=continuing, blocked=blocked)
 
     def on_diverting(self, ctx: Context, dt) -> None:
         continuing, self.continuing = self.continuing, False
+        reasked, self.reasking = self.reasking, False
         self.direction_s = self.p.direction_time_s
         if dt is not None and dt.kind != "none":
             self.turnarounds = 0  # the map has somewhere to go: the search starts again small
@@ -327,6 +339,10 @@ class Rescuer(Service):
                 return
         t_failed = self.failed.get(target) if target is not None else None
         if t_failed is not None and ctx.now - t_failed <= self.p.failed_memory_s:
+            if self.p.reask_failed and not reasked and isinstance(target, LandmarkTarget):
+                ctx.log.info("diverting target %s failed %.0f s ago: asking without it", target, ctx.now - t_failed)
+                self.ask(ctx, failed=False, blocked=self.ask_blocked, reask=True)
+                return
             ctx.log.info("diverting target %s failed %.0f s ago: turning around instead", target, ctx.now - t_failed)
             self.turn_around(ctx)
             return

@@ -412,6 +412,40 @@ def test_rescuer_keeps_a_direction_the_map_reverses_unless_blocked_that_way():
     assert r.diverting == 4
 
 
+def _landmark_reply(h, code):
+    req = h.take("map_request")[-1]
+    h.deliver("map_manager/reply", "map_manager", MapReply(
+        stamp=0, sender="map_manager", request_id=req.request_id, requester="rescuer", kind="diverting_target",
+        diverting=DivertingTarget(kind="landmark", code=code)))
+    return req
+
+
+@pytest.mark.parametrize("reask", [False, True])
+def test_rescuer_given_a_target_it_gave_up_on_asks_without_it_once_then_turns_around(reask):
+    r = Rescuer({"target": 7, "reask_failed": reask})
+    h = Harness(r)
+    h.tick()  # started
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    r.ask(h.ctx, failed=False, blocked=True)
+    _landmark_reply(h, 18)
+    assert r.current == LandmarkTarget(code=18) and r.state == "navigate" and r.diverting == 1
+    r.ask(h.ctx, failed=True, blocked=True)            # blocked on the way to 18: given up on
+    req = _landmark_reply(h, 18)                       # ... and the map answers 18 again
+    assert 18 not in req.skip
+    if not reask:
+        assert r.state == "turn"                       # the paper's answer: turn around (5.4)
+        return
+    assert r.state == "asking"
+    req = _landmark_reply(h, 18)                       # asked without 18: the map still has nothing else
+    assert 18 in req.skip and req.blocked
+    assert r.state == "turn" and r.diverting == 1      # then turn around, as the paper does
+    r.state = "navigate"
+    r.ask(h.ctx, failed=True, blocked=True)
+    _landmark_reply(h, 18)
+    _landmark_reply(h, 23)                             # asked without 18: another landmark
+    assert r.current == LandmarkTarget(code=23) and r.diverting == 2
+
+
 def test_rescuer_stops_and_scans_when_the_target_is_lost():
     r = Rescuer({"target": 7, "lost_hold_s": 0.3})
     h = Harness(r)

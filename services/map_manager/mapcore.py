@@ -65,9 +65,9 @@ DEFAULTS: dict = {
                            # blocked, False never (both measured, neither a clear gain: README)
     "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
-    "bump_walls": True,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
+    "bump_walls": False,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
                           # every landmark's box and known wall, beside a located landmark (bump_wall_near),
-                          # lengthened at both ends (services/core/walls.py; README)
+                          # lengthened at both ends (services/core/walls.py); measured, a mixed result: off (README)
     "bump_wall_tol": 0.12,  # m: a bump this near a row's line is on it
     "bump_wall_min_points": 3,  # bumps in a row
     "bump_wall_min_span": 0.5,  # m: ... spanning at least this

@@ -91,10 +91,10 @@ class PilotParams(BaseModel):
     plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
                        "along the shortest way round every known grown obstacle (services/core/plan.py) instead of "
                        "the nearer tangent of the first one, and keep to it until the straight way is clear")
-    bump_walls: bool = Field(default=True, description="beyond the paper: a row of bumped points off every "
+    bump_walls: bool = Field(default=False, description="beyond the paper: a row of bumped points off every "
                              "landmark's box and known wall, beside a located landmark (bump_wall_near), is a wall, "
                              "lengthened at both ends up to a located landmark (services/core/walls.py), avoided as "
-                             "walls between landmarks are (README)")
+                             "walls between landmarks are (measured, a mixed result: off, README)")
     bump_wall_min_span: float = Field(default=0.5, ge=0, description="... the row spans at least this, m")
     bump_wall_extend: float = Field(default=2.0, ge=0, description="... and goes on this far beyond it, m")
     bump_wall_near: float | None = Field(default=1.0, ge=0, description="... and passes this near a located "

@@ -115,25 +115,30 @@ def _best_row(P: np.ndarray, free: np.ndarray, tol: float, min_points: int, min_
     return None if best is None else idx[best]
 
 
-def _beside(R: np.ndarray, anchors: dict, near: float) -> bool:
-    """Whether the row ``R`` (its first-to-last bump, in order along it)
-    passes within ``half * sqrt(2) + near`` of an anchor's centre."""
+def _line(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The row ``R``'s total least-squares line: its centre, its direction,
+    and where its first and last bump lie along it."""
     c = R.mean(axis=0)
     u = np.linalg.svd(R - c)[2][0]
     a = (R - c) @ u
-    p, q = c + a.min() * u, c + a.max() * u
-    return any(float(_seg_dist(np.array([x]), np.array([y]), *p, *q)[0]) <= half * math.sqrt(2.0) + near
-               for x, y, half in anchors.values())
+    return c, u, float(a.min()), float(a.max())
+
+
+def _beside(R: np.ndarray, anchors: dict, near: float) -> bool:
+    """Whether the row ``R`` (from its first to its last bump along its
+    line) passes within ``half * sqrt(2) + near`` of an anchor's centre."""
+    if not anchors:
+        return False
+    c, u, lo, hi = _line(R)
+    x, y, half = np.asarray(list(anchors.values()), dtype=float).T
+    p, q = c + lo * u, c + hi * u
+    return bool(np.any(_seg_dist(x, y, *p, *q) <= half * math.sqrt(2.0) + near))
 
 
 def _wall_of(R: np.ndarray, landmarks: dict, extend: float, stop_margin: float) -> Segment:
     """The segment through the row ``R`` (its total least-squares line),
     lengthened by ``extend`` at both ends unless a located landmark stops it."""
-    c = R.mean(axis=0)
-    _, _, vt = np.linalg.svd(R - c)
-    u = vt[0]
-    a = (R - c) @ u
-    lo, hi = float(a.min()), float(a.max())
+    c, u, lo, hi = _line(R)
     elo, ehi = lo - extend, hi + extend
     for x, y, half in landmarks.values():
         rx, ry = x - c[0], y - c[1]

@@ -103,9 +103,10 @@ class VisualMemory(Service):
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
             it.err = deviation(sp)
             if self.p.anchor_reach > 0:
-                near = sorted((self.box_gap(c, lm, it), c) for c, lm in self.landmarks.items() if self.can_anchor(c, lm, it))
-                if near:
-                    it.anchor_to(near[0][1], self.landmarks[near[0][1]])
+                near = min(((self.box_gap(c, lm, it), c) for c, lm in self.landmarks.items()
+                            if self.can_anchor(c, lm, it)), default=None)
+                if near is not None:
+                    it.anchor_to(near[1], self.landmarks[near[1]])
             self.obstacles.append(it)
             del self.obstacles[: max(0, len(self.obstacles) - self.p.max_obstacles)]
 

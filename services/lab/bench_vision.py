@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -356,8 +357,11 @@ def _oblique_view(rng: np.random.Generator) -> tuple[View, tuple]:
 
 def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
                   conditions: tuple[str, ...] = CONDITIONS, params: DetectorParams | None = None,
-                  rp: RangeParams | None = None) -> dict:
-    """See the section's docstring; ``quick``: 40 frames a condition (80 without a label) instead of 300 (600)."""
+                  rp: RangeParams | None = None, hook: Callable | None = None) -> dict:
+    """See the section's docstring; ``quick``: 40 frames a condition (80 without a label) instead of 300 (600).
+
+    ``hook(cond, k, img, view, sightings, visibility)``, if given, sees every frame as Vision got it (for
+    looking at misses and false identifications)."""
     from services.vision.calibration import Calibration, Rectifier
     from sim.camera import (clutter, defocus, glare, jpeg, lens_distort, motion_blur, photograph, sensor_noise,
                             uneven_light)
@@ -458,6 +462,8 @@ def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
                 dets = detect(img, params)
                 sts = sightings(dets, Kd, view.pan, view.cam[4], lambda c, sc=scales: sc.get(c, 1.0), rp)
                 st["ms"].append(1e3 * (time.perf_counter() - t0))
+                if hook is not None:
+                    hook(cond, k, img, view, sts, vis)
                 _score(st, view, vis, sts, k, rp, 0.85 if cond == "occlusion" else 0.99)
             total_frames += frames
             total_false += st["false"]

@@ -75,6 +75,8 @@ class DetectorParams:
     flat_sigma: float = 12.0          # ... and its third: the image over its local mean (a Gaussian of this), px
     side_margin: float = 0.25         # ... and against the paper of either side alone, on the same side of half way by this
     local_margin: float = 0.2         # ... a code sample read against local levels: this far (of the ink's depth) from half way
+    white_min: float = 0.8            # ... a white square at least this far from the bars' ink to their paper, on its row
+    light_step: float = 0.4           # ... the paper beside the code changing by more than this (of the ink's depth) a square: refused
 
 
 @dataclass(frozen=True)
@@ -418,6 +420,12 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
     sure = np.abs(r - 0.5) >= p.local_margin
     if ((r_row - 0.5) * (r_all - 0.5) < -p.local_margin ** 2).any():
         return _reject("code disagree")
+    # light that changes steeply along the column (a small highlight, an edge) is not known between the two
+    # sides: refused where the paper beside it changes by more than ``light_step`` of the depth a square
+    pq = paper.reshape(L.CODE_BITS, 3)
+    if (np.abs(np.diff(pq[:, 1])).max() > p.light_step * depth_all
+            or np.abs(pq[:, 2] - pq[:, 0]).max() > p.light_step * depth_all):
+        return _reject("code lit steeply")
     # the paper of either side alone must not tell otherwise by more than a little: a square as light as
     # the paper on one side and darker than the other's is either a highlight falling off across the
     # column or something grey in front of the sheet (an occluder across the code and the quiet zone),
@@ -438,6 +446,67 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
         return _reject("code misaligned")
     dark = np.repeat(dark[:, 1:2], 3, axis=1)
     return dark
+
+
+def _quiet_light(light: np.ndarray) -> bool:
+    """The quiet zones' test: (6, rows) lightness at ``_ROW_OFFS[9:]``, the
+    left quiet zone and the gap before the code at 70 % of the rows, the
+    right quiet zone too (the code between them may be anything)."""
+    return _light_rows(light[:4], 0.7) and _light_rows(light[5], 0.7)
+
+
+def _flat_level(flat: np.ndarray, rr: np.ndarray, cols: np.ndarray) -> float | None:
+    """The mid level between the bars and the gaps in the flat-fielded frame
+    (samples at ``_ROW_OFFS``: columns ``cols`` on rows ``rr``), or None
+    where they are not clearly apart there."""
+    vals = _sample(flat, rr, cols)
+    if np.isnan(vals).any():
+        return None
+    black, white = _med(vals[:5]), _med(vals[5:9])
+    return 0.5 * (black + white) if white - black >= 18.0 else None
+
+
+def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarray, dark: np.ndarray,
+                    m: float, cell: float, p: DetectorParams) -> bool:
+    """The robust mode's last look at a code read (``dark``: the five squares,
+    ``means``: its 15 samples at rows ``vv``): a white square must be about as
+    light as the label's own paper between the bars on the same row, the
+    least lit of the four gaps against the least lit of the five bars, at
+    least ``white_min`` of the way from that ink to that paper.  Something
+    grey in front of the code column and both its sides (a box's corner, a
+    wall's edge) looks like paper to the code's own neighbours, and every
+    square it hides then reads white: the label standard has no check bits,
+    so one lost black square is another valid code.  And a large square
+    called white must be white at its four corners too (half way at least,
+    and 0.6 of its middle's lightness): a small highlight on a black square
+    lights its middle only.  ``at(X,
+    rows=vv)``: the columns of label position X on those rows.  False (and
+    the reason counted) if not."""
+    half = 0.25 * m
+    paper = np.min([_strip(gray, vv, at(x), half) for x in (1.5, 3.5, 5.5, 7.5)], axis=0)
+    ink = np.min([_strip(gray, vv, at(x), half) for x in _BAR_X], axis=0)
+    if np.isnan(paper).any() or np.isnan(ink).any():
+        _reject("edge")
+        return False
+    white = ~np.asarray(dark, bool)
+    if not white.any():
+        return True
+    mid = slice(1, None, 3)
+    rel = (means[mid] - ink[mid]) / np.maximum(paper[mid] - ink[mid], 1.0)
+    if (rel[white] < p.white_min).any():
+        _reject("code darker than the bars' paper")
+        return False
+    if cell >= 8.0:
+        sq = L.CODE_SQUARE_M / L.MODULE_M * m
+        vm, pm, im = vv[mid], paper[mid], ink[mid]
+        for dv in (-0.3 * cell, 0.3 * cell):
+            for du in (-0.35 * sq, 0.35 * sq):
+                c = _sample(gray, vm + dv, at(L.CODE_CENTRE_MODULES, vm + dv) + du)
+                r = (c - im) / np.maximum(pm - im, 1.0)
+                if (white & ~(r >= np.maximum(0.5, 0.6 * rel))).any():
+                    _reject("code square spotted")
+                    return False
+    return True
 
 
 def _refine_ends(gray: np.ndarray, vs: np.ndarray, a: np.ndarray, b: float, v0: float, m: float,
@@ -558,7 +627,7 @@ def _fit_xmap(a: np.ndarray, m: float):
 
 
 def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, cen: np.ndarray,
-            thr: np.ndarray, p: DetectorParams) -> Detection | None:
+            thr: np.ndarray, p: DetectorParams, flat: np.ndarray | None = None) -> Detection | None:
     """Verify one group of row candidates (``rows`` ascending, as :func:`detect`
     gives them) on the grey image; see the module docstring.
 
@@ -615,8 +684,15 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
             return _reject("uneven")
         local = True          # a highlight or a shadow across the sheet: read the code against local levels
     light = vals[9:15] > T                       # no NaN here
-    if not _light_rows(light[:4], 0.7) or not _light_rows(light[5], 0.7):
-        return _reject("quiet")
+    T_flat = None
+    if not _quiet_light(light):
+        # the robust mode's second chance: a highlight on the bars lifts their levels above the quiet zones'
+        # beside them; the flat-fielded frame (each pixel over its neighbourhood's mean) keeps a sixth bar
+        # dark and the paper light
+        T_flat = _flat_level(flat, rr, cols) if p.robust and flat is not None else None
+        if T_flat is None or not _quiet_light(_sample(flat, rr, cols)[9:15] > T_flat):
+            return _reject("quiet")
+        local = True
     code_dark = vals[13] < T
     if (code_dark.all() or not code_dark.any()) and not p.robust:
         # (the robust mode reads the code whole: a highlight or a shadow may leave the rows of only part of the
@@ -697,10 +773,18 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # before the code and the quiet zone right, all the way down
     v, u = col_at(_GAP_OFFS, _GAP_FR)             # (9, 8)
     g = _sample(gray, v, u).T
-    if not _light(g[:4], T, 0.85):
-        return _reject("gaps")
-    if not _light(g[4:], T, 0.8):
-        return _reject("quiet sides")
+    if not (_light(g[:4], T, 0.85) and _light(g[4:], T, 0.8)):
+        # (the robust mode: as the quiet zones above, on the flat-fielded frame)
+        if p.robust and flat is not None and T_flat is None:
+            T_flat = _flat_level(flat, rr, cols)
+        if T_flat is None:
+            return _reject("gaps" if not _light(g[:4], T, 0.85) else "quiet sides")
+        gf = _sample(flat, v, u).T
+        if not _light(gf[:4], T_flat, 0.85):
+            return _reject("gaps")
+        if not _light(gf[4:], T_flat, 0.8):
+            return _reject("quiet sides")
+        local = True
     # above and below the bars and the code: the sheet's margins, which must
     # look like paper (a bar cut short by an occluder ends on something else)
     qy = 0.5 * L.QUIET_Y_M / L.BAR_HEIGHT_M
@@ -755,6 +839,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         dark = _code_local(gray, vv, lambda X: xmap(X) + b * (vv - v0), means.ravel(), m, p)
         if dark is None:
             return None
+    if p.robust and not _code_like_bars(gray, vv, lambda X, rows=vv: xmap(X) + b * (rows - v0), means.ravel(), dark[:, 0],
+                                        m, cell, p):
+        return None
     code = L.bits_to_code(dark[:, 0])
     if not L.valid_code(code):
         return _reject("code invalid")
@@ -783,16 +870,18 @@ def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detec
     p = params or DetectorParams()
     if gray.dtype != np.uint8 or gray.ndim != 2:
         raise ValueError(f"detect needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
-    out = _detect(gray, p)
-    if p.robust:
-        for img, verify_on in _second_looks(gray, p):
-            have = {d.code for d in out}
-            out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on)
-                         if d.code not in have]
+    if not p.robust:
+        return _detect(gray, p)
+    flat = _flat(gray, p)
+    out = _detect(gray, p, flat=flat)
+    for img, verify_on in _second_looks(gray, p, flat):
+        have = {d.code for d in out}
+        out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on, flat)
+                     if d.code not in have]
     return out
 
 
-def _second_looks(gray: np.ndarray, p: DetectorParams):
+def _second_looks(gray: np.ndarray, p: DetectorParams, flat: np.ndarray | None):
     """The robust mode's other views of a frame, each with the image its
     candidates are verified on: smoothed (sensor noise, JPEG blocks), read as
     smoothed; then flat-fielded, each pixel over its neighbourhood's mean (a
@@ -801,13 +890,22 @@ def _second_looks(gray: np.ndarray, p: DetectorParams):
     the frame itself."""
     if p.smooth_sigma > 0:
         yield cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), None
-    if p.flat_sigma > 0:
-        g = gray.astype(np.float32)
-        mean = cv2.GaussianBlur(g, (0, 0), p.flat_sigma)
-        yield np.clip(g / np.maximum(mean, 8.0) * 150.0, 0, 255).astype(np.uint8), gray
+    if flat is not None:
+        yield flat, gray
 
 
-def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = None) -> list[Detection]:
+def _flat(gray: np.ndarray, p: DetectorParams) -> np.ndarray | None:
+    """The frame flat-fielded: each pixel over its neighbourhood's mean (a
+    Gaussian of ``flat_sigma``), scaled to 150 for the mean; None if off."""
+    if not p.flat_sigma > 0:
+        return None
+    g = gray.astype(np.float32)
+    mean = cv2.GaussianBlur(g, (0, 0), p.flat_sigma)
+    return np.clip(g / np.maximum(mean, 8.0) * 150.0, 0, 255).astype(np.uint8)
+
+
+def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = None,
+            flat: np.ndarray | None = None) -> list[Detection]:
     """The labels of one image; ``verify_on``: the candidates found in ``gray``
     are verified and read on this image instead (the frame itself)."""
     cand = _candidates(gray, p)
@@ -835,7 +933,8 @@ def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = 
     out: list[Detection] = []
     for g in big:
         sel = o[starts[g]:ends[g]]
-        det = _verify(gray if verify_on is None else verify_on, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p)
+        det = _verify(gray if verify_on is None else verify_on, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p,
+                      flat)
         if det is not None:
             out.append(det)
     return _dedupe(out)

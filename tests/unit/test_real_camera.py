@@ -391,9 +391,10 @@ def test_a_grey_wall_across_the_code_column_is_never_read_as_another_code():
     (lit like paper on one side, darker on the other) looks like a highlight
     falling off across the sheet; the robust mode must refuse it, not read
     its squares as white or black ones.  Code 27 (11011): a wall over the
-    lower four squares, at greys from near the ink to two thirds of the
-    paper's (a wall nearly as light as the paper is paper to any reading:
-    both modes, before and now, read 16 through one at 0.75 of it)."""
+    lower four squares, at greys from near the ink to three quarters of the
+    paper's (the plain mode reads 16 through one at 0.75 of it; the robust
+    mode wants a white square at least 0.8 of the way from the bars' ink to
+    their paper)."""
     from sim.camera import glare
 
     cam = Camera()
@@ -404,7 +405,7 @@ def test_a_grey_wall_across_the_code_column_is_never_read_as_another_code():
     y0 = int(det.top_v + 0.2 * det.bar_height_px)
     paper = float(np.median(img[int(det.v), int(det.bars_u[1] + 0.5 * m)]))
     seen = set()
-    for f in np.linspace(0.25, 0.65, 5):
+    for f in np.linspace(0.25, 0.75, 6):
         for g in (0.0, 60.0):
             wall = img.copy()
             wall[y0:int(det.bottom_v + 0.4 * det.bar_height_px), x0:] = int(f * paper)
@@ -434,3 +435,56 @@ def test_the_robust_mode_s_bar_ends_keep_the_distance_under_blur_wider_than_a_ba
             errs[robust].append(abs(s[0].range_m - d) / d)
     assert max(errs[True]) < 0.015
     assert max(errs[True]) < max(errs[False])
+
+
+def test_a_small_highlight_on_a_black_square_is_never_read_as_a_white_one():
+    """A highlight no wider than a code square, centred on one of its black
+    squares, lights the square's middle as light as paper: one lost black
+    square is another valid code (the standard has no check bits).  Code 27
+    (11011), near enough that a square is 20 px: whatever the highlight's
+    strength, the robust mode reads 27 or nothing, and reads 27 unlit."""
+    from sim.camera import glare
+
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(27, 1.2, 0.0, 1.0, None, math.pi)], (), np.random.default_rng(5))
+    det = D.detect(img)[0]
+    assert [d.code for d in D.detect(img, D.DetectorParams(robust=True))] == [27]
+    cell = det.bar_height_px / L.CODE_BITS
+    assert cell >= 15
+    xc = det.bars_u[1] + (L.CODE_CENTRE_MODULES - 9.0) * det.bar_width_px
+    seen = set()
+    for square in (0, 1, 3, 4):                                  # the black ones
+        vc = det.top_v + (square + 0.5) * cell
+        for strength in (60.0, 100.0, 140.0, 180.0):
+            for radius in (0.25 * cell, 0.4 * cell):
+                hot = glare(img, xc, vc, radius, strength)
+                seen |= {d.code for d in D.detect(hot, D.DetectorParams(robust=True))}
+    assert seen <= {27}
+
+
+def test_a_box_corner_over_the_code_and_its_sides_is_never_read_as_white_squares():
+    """A grey box's corner in front of the lower code squares, the gap before
+    them and the quiet zone after (so the code's own neighbours are the same
+    grey) while the bars stand clear: its squares look like paper in a
+    shadow to them, and read white gave another code.  Against the paper
+    between the bars on the same rows they are darker: refused, at greys up
+    to three quarters of the paper's, in light falling across the sheet too."""
+    from sim.camera import uneven_light
+
+    cam = Camera()
+    img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(27, 1.5, 0.0, 1.0, None, math.pi)], (), np.random.default_rng(4))
+    det = D.detect(img)[0]
+    m = det.bar_width_px
+    x0 = int(det.bars_u[1] + 0.4 * m)                 # between the fifth bar and the code, to past the sheet
+    paper = float(np.median(img[int(det.v), int(det.bars_u[1] - 1.5 * m):int(det.bars_u[1] - 0.5 * m)]))
+    seen = set()
+    for top in (0.45, 0.65, 0.85):                     # hiding the lower 3, 2 or 1 squares
+        y0 = int(det.top_v + top * det.bar_height_px)
+        for f in (0.45, 0.6, 0.75):
+            for angle in (None, 0.0, 180.0):
+                box = img.copy()
+                box[y0:int(det.bottom_v + 0.5 * det.bar_height_px), x0:] = int(f * paper)
+                if angle is not None:
+                    box = uneven_light(box, 1.2, 0.6, angle)
+                seen |= {d.code for d in D.detect(box, D.DetectorParams(robust=True))}
+    assert seen <= {27}

@@ -466,6 +466,10 @@ def _flat_level(flat: np.ndarray, rr: np.ndarray, cols: np.ndarray) -> float | N
     return 0.5 * (black + white) if white - black >= 18.0 else None
 
 
+_GAP_X = np.array([1.5, 3.5, 5.5, 7.5])                       # the four gaps' centres, modules
+_GAP_W = (_GAP_X - _GAP_X.mean()) / float(((_GAP_X - _GAP_X.mean()) ** 2).sum())   # least-squares slope weights
+
+
 def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarray, dark: np.ndarray,
                     m: float, cell: float, p: DetectorParams) -> bool:
     """The robust mode's last look at a code read (``dark``: the five squares,
@@ -477,13 +481,17 @@ def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.nd
     wall's edge) looks like paper to the code's own neighbours, and every
     square it hides then reads white: the label standard has no check bits,
     so one lost black square is another valid code.  And a large square
-    called white must be white at its four corners too (half way at least,
-    and 0.6 of its middle's lightness): a small highlight on a black square
-    lights its middle only.  ``at(X,
+    called white must be white at its four corners too (0.5 to 0.6 of the
+    way, as its middle is as light as that paper or less): a small highlight
+    on a black square lights its middle only.  ``at(X,
     rows=vv)``: the columns of label position X on those rows.  False (and
     the reason counted) if not."""
     half = 0.25 * m
-    paper = np.min([_strip(gray, vv, at(x), half) for x in (1.5, 3.5, 5.5, 7.5)], axis=0)
+    gaps = np.array([_strip(gray, vv, at(x), half) for x in _GAP_X])       # (4, rows)
+    # light falling across the sheet towards the code: the gaps' trend along each row, carried to the code
+    slope = _GAP_W @ gaps
+    trend = gaps.mean(axis=0) + slope * (L.CODE_CENTRE_MODULES - _GAP_X.mean())
+    paper = np.minimum(gaps.min(axis=0), trend)
     ink = np.min([_strip(gray, vv, at(x), half) for x in _BAR_X], axis=0)
     if np.isnan(paper).any() or np.isnan(ink).any():
         _reject("edge")
@@ -503,7 +511,7 @@ def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.nd
             for du in (-0.35 * sq, 0.35 * sq):
                 c = _sample(gray, vm + dv, at(L.CODE_CENTRE_MODULES, vm + dv) + du)
                 r = (c - im) / np.maximum(pm - im, 1.0)
-                if (white & ~(r >= np.maximum(0.5, 0.6 * rel))).any():
+                if (white & ~(r >= np.maximum(0.5, 0.6 * np.minimum(rel, 1.0)))).any():
                     _reject("code square spotted")
                     return False
     return True
@@ -586,6 +594,27 @@ def _margins_local(gray: np.ndarray, margins: np.ndarray, col_at: Callable, p: D
         if depth.min() < p.min_contrast:
             return False
         if not _light_rows(margins[e] > ink_c + (0.5 + p.paper_margin) * depth, 0.8):
+            return False
+    return True
+
+
+def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) -> bool:
+    """The robust mode's look at the sheet's margins above and below the bars
+    (``margins``: (2, n) samples at ``_MARGIN_OFFS``): beyond each gap's end
+    the margin is the same paper as the gap, so no darker than the gap just
+    inside that end (at a tenth of the bars' height) by more than a fifth of
+    the depth from that paper to the bars' ink there, in the median of the
+    four gaps.  Bars that end on the edge of something grey in front of the
+    label (a box's top, a wall) have their gaps end there too: cut short,
+    the code column would be read squeezed into the part that shows."""
+    for e, f in enumerate((0.1, 0.9)):
+        vg, ug = col_at(_GAP_X, f)
+        vb, ub = col_at(_END_BAR_X, f)
+        gap, ink = _sample(gray, vg, ug), _sample(gray, vb, ub)
+        if np.isnan(gap).any() or np.isnan(ink).any():
+            return False
+        depth = max(float(np.median(gap)) - float(np.median(ink)), 1.0)
+        if float(np.median(gap - margins[e, 1:8:2])) > 0.2 * depth:
             return False
     return True
 
@@ -796,6 +825,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         if not p.robust or not _margins_local(gray, margins, col_at, p):
             return _reject("quiet top/bottom")
         second = True
+    if p.robust and not _margins_like_gaps(gray, margins, col_at):
+        return _reject("quiet top/bottom darker than the gaps")
 
     # the code: five squares, three samples each, MSB at the top
     xc = float(xmap(L.CODE_CENTRE_MODULES))

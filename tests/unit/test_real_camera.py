@@ -488,3 +488,36 @@ def test_a_box_corner_over_the_code_and_its_sides_is_never_read_as_white_squares
                     box = uneven_light(box, 1.2, 0.6, angle)
                 seen |= {d.code for d in D.detect(box, D.DetectorParams(robust=True))}
     assert seen <= {27}
+
+
+def test_bars_cut_short_by_a_grey_box_in_front_are_not_read_squeezed():
+    """The top of a grey box in front of the label's lower part: the bars and
+    their gaps end on its edge, the margin below them is the box, and the
+    code read between the bars' visible ends comes out squeezed (code 2,
+    00010, read as 00001 = 1; 29 as 30).  Blurred, in dim light, the gaps
+    are greyer than the paper, so a box nearly as light as the paper passed
+    for the sheet's margin; against the gaps just inside the bars' ends it
+    is darker.  Refused: boxes up to 0.72 of the paper's grey under blur up
+    to 2.5 px, and one at 0.78 under blur up to 1.5 px (which the margins'
+    test alone read squeezed).  Known limit: a box at 0.74-0.8 of the paper
+    with the cut on a square's edge, blurred by 2 px or more, still reads
+    squeezed."""
+    from sim.camera import defocus
+
+    cam = Camera()
+    seen = set()
+    for code in (2, 29, 17, 9):
+        img = cam.render(0, 0, 0.4, 0.0, 0.0, [Landmark(code, 2.2, 0.0, 1.0, None, math.pi)], (),
+                         np.random.default_rng(6), light=0.5)
+        det = D.detect(img)[0]
+        paper = float(np.median(img[int(det.v) - 2:int(det.v) + 3,
+                                    int(det.bars_u[0] - 1.5 * det.bar_width_px):int(det.bars_u[0] - 0.5 * det.bar_width_px)]))
+        for cut in (0.7, 0.8, 0.9):
+            y0 = int(round(det.top_v + cut * det.bar_height_px))
+            for f, sigmas in ((0.55, (1.5, 2.0, 2.5)), (0.65, (1.5, 2.0, 2.5)), (0.72, (1.5, 2.0, 2.5)),
+                              (0.78, (1.0, 1.5))):
+                for sigma in sigmas:
+                    box = img.copy()
+                    box[y0:, :] = int(f * paper)
+                    seen |= {d.code for d in D.detect(defocus(box, sigma), D.DetectorParams(robust=True))} - {code}
+    assert seen == set()

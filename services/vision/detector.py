@@ -573,6 +573,17 @@ _END_BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])
 _END_GAP_X = np.array([1.5, 3.5, 5.5, 7.5, L.CODE_GAP_CENTRE_MODULES])
 
 
+def _end_levels(gray: np.ndarray, col_at: Callable, f: float, gap_x: np.ndarray):
+    """The five bars' ink and the paper at ``gap_x`` (modules), at the fraction
+    ``f`` of the bars' height; None if any sample is outside the image."""
+    vb, ub = col_at(_END_BAR_X, f)
+    vg, ug = col_at(gap_x, f)
+    ink, paper = _sample(gray, vb, ub), _sample(gray, vg, ug)
+    if np.isnan(ink).any() or np.isnan(paper).any():
+        return None
+    return ink, paper
+
+
 def _margins_local(gray: np.ndarray, margins: np.ndarray, col_at: Callable, p: DetectorParams) -> bool:
     """The sheet's margins above and below the bars (``margins``: (2, n)
     samples at ``_MARGIN_OFFS``) against local levels: each must be lighter
@@ -583,11 +594,10 @@ def _margins_local(gray: np.ndarray, margins: np.ndarray, col_at: Callable, p: D
     if np.isnan(margins).any():
         return False
     for e, f in enumerate((0.1, 0.9)):
-        vb, ub = col_at(_END_BAR_X, f)
-        vg, ug = col_at(_END_GAP_X, f)
-        ink, paper = _sample(gray, vb, ub), _sample(gray, vg, ug)
-        if np.isnan(ink).any() or np.isnan(paper).any():
+        levels = _end_levels(gray, col_at, f, _END_GAP_X)
+        if levels is None:
             return False
+        ink, paper = levels
         ink_c = np.interp(_MARGIN_OFFS, _END_BAR_X, ink)
         paper_c = np.interp(_MARGIN_OFFS, _END_GAP_X, paper)
         depth = paper_c - ink_c
@@ -608,11 +618,10 @@ def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) 
     label (a box's top, a wall) have their gaps end there too: cut short,
     the code column would be read squeezed into the part that shows."""
     for e, f in enumerate((0.1, 0.9)):
-        vg, ug = col_at(_GAP_X, f)
-        vb, ub = col_at(_END_BAR_X, f)
-        gap, ink = _sample(gray, vg, ug), _sample(gray, vb, ub)
-        if np.isnan(gap).any() or np.isnan(ink).any():
+        levels = _end_levels(gray, col_at, f, _GAP_X)
+        if levels is None:
             return False
+        ink, gap = levels
         depth = max(float(np.median(gap)) - float(np.median(ink)), 1.0)
         if float(np.median(gap - margins[e, 1:8:2])) > 0.2 * depth:
             return False

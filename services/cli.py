@@ -48,6 +48,21 @@ def _positive_int(text: str) -> int:
     return n
 
 
+def _seeds(text: str) -> tuple[int, ...]:
+    """Seeds as ``A-B`` (both included) or a comma-separated list of whole numbers."""
+    out: list[int] = []
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        a = _count(lo)
+        b = _count(hi) if sep else a
+        if b < a:
+            raise argparse.ArgumentTypeError(f"{part!r}: a range goes up (A-B with A <= B)")
+        if b - a >= 1000:
+            raise argparse.ArgumentTypeError(f"{part!r}: at most 1000 seeds")
+        out.extend(range(a, b + 1))
+    return tuple(dict.fromkeys(out))
+
+
 def _seconds(text: str) -> float:
     """A finite number of seconds above 0 (not nan, inf, 0 or negative)."""
     import math
@@ -449,12 +464,20 @@ def cmd_bench(a) -> int:
 
         if a.names not in ([], ["vision"]):
             raise QnavError("--realistic is a mode of the Vision bench: qnav bench vision --realistic")
-        res = run_realistic(quick=a.quick, seed=3 if a.seed is None else a.seed, n=a.frames)
+        if a.seeds is not None:
+            from services.lab.bench_vision import run_realistic_seeds
+
+            if a.seed is not None:
+                raise QnavError("give --seed or --seeds, not both")
+            res = run_realistic_seeds(a.seeds, quick=a.quick, n=a.frames)
+        else:
+            res = run_realistic(quick=a.quick, seed=3 if a.seed is None else a.seed, n=a.frames)
         print(json.dumps({"vision-realistic": res}) if a.json else realistic_table(res))
         return 0
-    if a.seed is not None or a.frames is not None:
+    if a.seed is not None or a.seeds is not None or a.frames is not None:
         from services.runtime.errors import QnavError
-        raise QnavError("--seed and --frames are options of the realistic Vision bench: qnav bench vision --realistic")
+        raise QnavError("--seed, --seeds and --frames are options of the realistic Vision bench: "
+                        "qnav bench vision --realistic")
     results = run_benches(a.names or None, quick=a.quick)
     if a.json:
         print(json.dumps(results))
@@ -726,6 +749,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vision only: frames through a real camera's defects (lens, blur, noise, JPEG, light, glare, "
                         "clutter, occlusion, perspective), per condition and combined")
     b.add_argument("--seed", type=_count, default=None, help="with --realistic: the frames' seed (default 3)")
+    b.add_argument("--seeds", type=_seeds, default=None,
+                   help="with --realistic: several seeds (A-B or a list), one after another, the figures summed: "
+                        "detection over all their labels, false identifications over all their frames")
     b.add_argument("--frames", type=_positive_int, default=None,
                    help="with --realistic: frames a condition (default 300, twice that without a label)")
     b.add_argument("--json", action="store_true")

@@ -557,13 +557,63 @@ def _figures(st: dict, frames: int) -> dict:
     }
 
 
+def run_realistic_seeds(seeds, quick: bool = False, n: int | None = None) -> dict:
+    """:func:`run_realistic` on each of ``seeds`` and the figures summed: per
+    condition the detection rate over all the seeds' labels in range, the
+    false identifications over all their frames; the distance error's median
+    and p95 and the truth in the support as their range over the seeds
+    (``*_range``: lowest, highest).  ``per_seed``: each seed's own result."""
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("no seeds")
+    runs = [run_realistic(quick=quick, seed=s, n=n) for s in seeds]
+    conds: dict[str, dict] = {}
+    for c in runs[0]["conditions"]:
+        fs = [r["conditions"][c] for r in runs]
+        labels = sum(f["in_range_labels"] for f in fs)
+        hits = sum(round(f["detection_rate_in_range"] * f["in_range_labels"]) for f in fs if f["in_range_labels"])
+
+        def rng(key, fs=fs):
+            xs = [f[key] for f in fs if f[key] is not None]
+            return [min(xs), max(xs)] if xs else None
+
+        conds[c] = {"frames": sum(f["frames"] for f in fs), "in_range_labels": labels,
+                    "detection_rate_in_range": round(hits / labels, 4) if labels else None,
+                    "false_ids": sum(f["false_ids"] for f in fs),
+                    "false_id_examples": [dict(e, seed=s) for s, f in zip(seeds, fs) for e in f["false_id_examples"]][:10],
+                    "distance_error_median_pct_range": rng("distance_error_median_pct"),
+                    "distance_error_p95_pct_range": rng("distance_error_p95_pct"),
+                    "truth_in_fuzzy_support_range": rng("truth_in_fuzzy_support"),
+                    "frame_ms_median_range": rng("frame_ms_median")}
+    return {"seeds": list(seeds), "frames": sum(r["frames"] for r in runs),
+            "false_ids": sum(r["false_ids"] for r in runs), "opencv_threads": 1, "conditions": conds,
+            "per_seed": {str(s): r for s, r in zip(seeds, runs)}}
+
+
 def run_realistic_bench(quick: bool = False) -> dict:
     """``qnav bench vision --realistic`` (see :func:`run_realistic`)."""
     return run_realistic(quick=quick)
 
 
 def realistic_table(res: dict) -> str:
-    """The realistic bench's figures as a text table, one condition a row."""
+    """The realistic bench's figures as a text table, one condition a row
+    (several seeds': :func:`run_realistic_seeds`'s ranges)."""
+    if "seeds" in res:
+        def span(v, fmt):
+            return "-" if v is None else f"{fmt.format(v[0])}-{fmt.format(v[1])}"
+
+        lines = [f"{'condition':20s}{'detect':>9s}{'labels':>8s}{'false':>7s}{'d err % (seeds)':>18s}"
+                 f"{'p95 % (seeds)':>16s}{'d,h in supp':>14s}{'ms':>12s}"]
+        for cond, f in res["conditions"].items():
+            det = "-" if f["detection_rate_in_range"] is None else f"{f['detection_rate_in_range']:.3f}"
+            lines.append(f"{cond:20s}{det:>9s}{f['in_range_labels']:>8d}{f['false_ids']:>7d}"
+                         f"{span(f['distance_error_median_pct_range'], '{:.2f}'):>18s}"
+                         f"{span(f['distance_error_p95_pct_range'], '{:.2f}'):>16s}"
+                         f"{span(f['truth_in_fuzzy_support_range'], '{:.3f}'):>14s}"
+                         f"{span(f['frame_ms_median_range'], '{:.1f}'):>12s}")
+        lines.append(f"seeds {','.join(map(str, res['seeds']))}: {res['frames']} frames, {res['false_ids']} false "
+                     f"identifications (OpenCV on {res['opencv_threads']} thread)")
+        return "\n".join(lines)
     cols = [("detection_rate_in_range", "detect", "{:.3f}"), ("in_range_labels", "labels", "{}"),
             ("false_ids", "false", "{}"), ("distance_error_median_pct", "d err %", "{:.2f}"),
             ("distance_error_p95_pct", "p95 %", "{:.2f}"), ("heading_error_median_deg", "h err deg", "{:.2f}"),

@@ -386,6 +386,30 @@ def test_the_realistic_bench_takes_a_seed_and_a_frame_count(capsys):
     assert len(err.splitlines()) == 1 and "--realistic" in err
 
 
+def test_the_realistic_bench_sums_several_seeds(capsys):
+    """``--seeds A-B`` (or a list) runs each seed and sums the figures: the
+    labels and hits of all of them, the false identifications of all their
+    frames, each seed's own result kept; a range going down is an error."""
+    import json
+
+    from services.cli import main
+    from services.lab.bench_vision import run_realistic
+
+    assert main(["bench", "vision", "--realistic", "--seeds", "20-21", "--frames", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)["vision-realistic"]
+    assert res["seeds"] == [20, 21] and res["frames"] == 2 * (2 * 13 + 4)
+    one = {s: run_realistic(seed=s, n=2, conditions=("clean",))["conditions"]["clean"] for s in (20, 21)}
+    clean = res["conditions"]["clean"]
+    assert clean["in_range_labels"] == sum(f["in_range_labels"] for f in one.values())
+    hits = sum(round(f["detection_rate_in_range"] * f["in_range_labels"]) for f in one.values() if f["in_range_labels"])
+    assert clean["detection_rate_in_range"] == pytest.approx(hits / clean["in_range_labels"], abs=1e-4)
+    timeless = lambda f: {k: v for k, v in f.items() if k != "frame_ms_median"}
+    assert timeless(res["per_seed"]["21"]["conditions"]["clean"]) == timeless(one[21])
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "vision", "--realistic", "--seeds", "5-2"])
+    assert e.value.code == 2 and "a range goes up" in capsys.readouterr().err
+
+
 def test_a_grey_wall_across_the_code_column_is_never_read_as_another_code():
     """Something grey in front of the code column and the quiet zone beside it
     (lit like paper on one side, darker on the other) looks like a highlight

@@ -49,17 +49,22 @@ def _positive_int(text: str) -> int:
 
 
 def _seeds(text: str) -> tuple[int, ...]:
-    """Seeds as ``A-B`` (both included) or a comma-separated list of whole numbers."""
+    """Seeds: comma-separated whole numbers 0 or more and ranges ``A-B`` (both
+    included), e.g. ``100-107`` or ``3,21,40-42``; in the order given, a seed
+    given twice run once; at most 1000 in all."""
     out: list[int] = []
     for part in text.split(","):
-        lo, sep, hi = part.strip().partition("-")
+        lo, sep, hi = (x.strip() for x in part.partition("-"))
+        if not lo or (sep and not hi):
+            raise argparse.ArgumentTypeError(f"{text!r}: seeds are whole numbers 0 or more, or ranges A-B, "
+                                             f"separated by commas")
         a = _count(lo)
         b = _count(hi) if sep else a
         if b < a:
-            raise argparse.ArgumentTypeError(f"{part!r}: a range goes up (A-B with A <= B)")
-        if b - a >= 1000:
-            raise argparse.ArgumentTypeError(f"{part!r}: at most 1000 seeds")
-        out.extend(range(a, b + 1))
+            raise argparse.ArgumentTypeError(f"{part.strip()!r}: a range goes up (A-B with A <= B)")
+        out.extend(range(a, min(b, a + 1000) + 1))
+        if len(dict.fromkeys(out)) > 1000:
+            raise argparse.ArgumentTypeError(f"{text!r}: at most 1000 seeds")
     return tuple(dict.fromkeys(out))
 
 
@@ -750,7 +755,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "clutter, occlusion, perspective), per condition and combined")
     b.add_argument("--seed", type=_count, default=None, help="with --realistic: the frames' seed (default 3)")
     b.add_argument("--seeds", type=_seeds, default=None,
-                   help="with --realistic: several seeds (A-B or a list), one after another, the figures summed: "
+                   help="with --realistic: several seeds (100-107, 3,21, or both), one after another, the figures summed: "
                         "detection over all their labels, false identifications over all their frames")
     b.add_argument("--frames", type=_positive_int, default=None,
                    help="with --realistic: frames a condition (default 300, twice that without a label)")

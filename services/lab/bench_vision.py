@@ -542,6 +542,7 @@ def _figures(st: dict, frames: int) -> dict:
     return {
         "frames": frames,
         "in_range_labels": st["in_range"],
+        "in_range_found": st["hit"],
         "detection_rate_in_range": round(st["hit"] / st["in_range"], 4) if st["in_range"] else None,
         "false_ids": st["false"],
         "false_id_examples": st["false_examples"],
@@ -561,8 +562,9 @@ def run_realistic_seeds(seeds, quick: bool = False, n: int | None = None) -> dic
     """:func:`run_realistic` on each of ``seeds`` and the figures summed: per
     condition the detection rate over all the seeds' labels in range, the
     false identifications over all their frames; the distance error's median
-    and p95 and the truth in the support as their range over the seeds
-    (``*_range``: lowest, highest).  ``per_seed``: each seed's own result."""
+    and p95, the truth in the support and Vision's median time a frame as
+    their range over the seeds (``*_range``: lowest, highest); the other
+    figures only in ``per_seed``, each seed's own result."""
     seeds = tuple(seeds)
     if not seeds:
         raise ValueError("no seeds")
@@ -571,13 +573,13 @@ def run_realistic_seeds(seeds, quick: bool = False, n: int | None = None) -> dic
     for c in runs[0]["conditions"]:
         fs = [r["conditions"][c] for r in runs]
         labels = sum(f["in_range_labels"] for f in fs)
-        hits = sum(round(f["detection_rate_in_range"] * f["in_range_labels"]) for f in fs if f["in_range_labels"])
+        hits = sum(f["in_range_found"] for f in fs)
 
         def rng(key, fs=fs):
             xs = [f[key] for f in fs if f[key] is not None]
             return [min(xs), max(xs)] if xs else None
 
-        conds[c] = {"frames": sum(f["frames"] for f in fs), "in_range_labels": labels,
+        conds[c] = {"frames": sum(f["frames"] for f in fs), "in_range_labels": labels, "in_range_found": hits,
                     "detection_rate_in_range": round(hits / labels, 4) if labels else None,
                     "false_ids": sum(f["false_ids"] for f in fs),
                     "false_id_examples": [dict(e, seed=s) for s, f in zip(seeds, fs) for e in f["false_id_examples"]][:10],
@@ -586,7 +588,8 @@ def run_realistic_seeds(seeds, quick: bool = False, n: int | None = None) -> dic
                     "truth_in_fuzzy_support_range": rng("truth_in_fuzzy_support"),
                     "frame_ms_median_range": rng("frame_ms_median")}
     return {"seeds": list(seeds), "frames": sum(r["frames"] for r in runs),
-            "false_ids": sum(r["false_ids"] for r in runs), "opencv_threads": 1, "conditions": conds,
+            "false_ids": sum(r["false_ids"] for r in runs), "opencv_threads": runs[0]["opencv_threads"],
+            "conditions": conds,
             "per_seed": {str(s): r for s, r in zip(seeds, runs)}}
 
 

@@ -421,7 +421,8 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
     if ((r_row - 0.5) * (r_all - 0.5) < -p.local_margin ** 2).any():
         return _reject("code disagree")
     # light that changes steeply along the column (a small highlight, an edge) is not known between the two
-    # sides: refused where the paper beside it changes by more than ``light_step`` of the depth a square
+    # sides: refused where the paper beside it changes by more than ``light_step`` of the depth from one
+    # square's middle to the next's, or across one square (its edge samples, 0.44 of a square apart)
     pq = paper.reshape(L.CODE_BITS, 3)
     if (np.abs(np.diff(pq[:, 1])).max() > p.light_step * depth_all
             or np.abs(pq[:, 2] - pq[:, 0]).max() > p.light_step * depth_all):

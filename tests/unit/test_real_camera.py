@@ -514,6 +514,22 @@ def test_a_box_corner_over_the_code_and_its_sides_is_never_read_as_white_squares
     assert seen <= {27}
 
 
+def test_a_highlight_on_the_bars_is_read_with_the_quiet_zones_judged_flat_fielded(monkeypatch):
+    """A highlight on the bars lifts their ink and paper above the quiet
+    zones beside them, so the bars' mid-level calls the quiet zones dark; in
+    the flat-fielded frame they are light again, and the label is read.  A
+    glare frame of the realistic bench (seed 4, frame 21, code 16): read
+    with that second look, not without it."""
+    from services.lab.bench_vision import run_realistic
+
+    frames = {}
+    run_realistic(seed=4, n=22, conditions=("glare",), hook=lambda c, k, img, *rest: frames.__setitem__(k, img))
+    p = D.DetectorParams(robust=True)
+    assert [d.code for d in D.detect(frames[21], p)] == [16]
+    monkeypatch.setattr(D, "_flat_level", lambda *args: None)
+    assert [d.code for d in D.detect(frames[21], p)] == []
+
+
 def test_bars_cut_short_by_a_grey_box_in_front_are_not_read_squeezed():
     """The top of a grey box in front of the label's lower part: the bars and
     their gaps end on its edge, the margin below them is the box, and the

@@ -334,6 +334,7 @@ def _crossing(prof: np.ndarray, i0: int, T: float) -> tuple[float, float] | None
 
 
 _BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])     # bar centres, modules from bar 1's left edge
+_GAP_X = _BAR_X[:4] + 1.0                          # the four gaps' centres
 _ONES5 = np.ones(5)
 # where _verify samples, in modules from the first bar's left edge: bars,
 # gaps, left quiet zone, the gap before the code, the code, the right quiet zone
@@ -456,18 +457,17 @@ def _quiet_light(light: np.ndarray) -> bool:
     return _light_rows(light[:4], 0.7) and _light_rows(light[5], 0.7)
 
 
-def _flat_level(flat: np.ndarray, rr: np.ndarray, cols: np.ndarray) -> float | None:
-    """The mid level between the bars and the gaps in the flat-fielded frame
-    (samples at ``_ROW_OFFS``: columns ``cols`` on rows ``rr``), or None
-    where they are not clearly apart there."""
+def _flat_level(flat: np.ndarray, rr: np.ndarray, cols: np.ndarray, p: DetectorParams):
+    """The flat-fielded frame's samples at ``_ROW_OFFS`` (columns ``cols`` on
+    rows ``rr``) and the mid level between its bars and gaps there, or None
+    where they are not apart by ``min_contrast``."""
     vals = _sample(flat, rr, cols)
     if np.isnan(vals).any():
         return None
     black, white = _med(vals[:5]), _med(vals[5:9])
-    return 0.5 * (black + white) if white - black >= 18.0 else None
+    return (0.5 * (black + white), vals) if white - black >= p.min_contrast else None
 
 
-_GAP_X = np.array([1.5, 3.5, 5.5, 7.5])                       # the four gaps' centres, modules
 _GAP_W = (_GAP_X - _GAP_X.mean()) / float(((_GAP_X - _GAP_X.mean()) ** 2).sum())   # least-squares slope weights
 
 
@@ -487,6 +487,9 @@ def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.nd
     on a black square lights its middle only.  ``at(X,
     rows=vv)``: the columns of label position X on those rows.  False (and
     the reason counted) if not."""
+    white = ~np.asarray(dark, bool)
+    if not white.any():
+        return True
     half = 0.25 * m
     gaps = np.array([_strip(gray, vv, at(x), half) for x in _GAP_X])       # (4, rows)
     # light falling across the sheet towards the code: the gaps' trend along each row, carried to the code
@@ -497,9 +500,6 @@ def _code_like_bars(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.nd
     if np.isnan(paper).any() or np.isnan(ink).any():
         _reject("edge")
         return False
-    white = ~np.asarray(dark, bool)
-    if not white.any():
-        return True
     mid = slice(1, None, 3)
     rel = (means[mid] - ink[mid]) / np.maximum(paper[mid] - ink[mid], 1.0)
     if (rel[white] < p.white_min).any():
@@ -570,8 +570,8 @@ def _refine_ends(gray: np.ndarray, vs: np.ndarray, a: np.ndarray, b: float, v0: 
                     bots[i] = new
 
 
-_END_BAR_X = np.array([0.5, 2.5, 4.5, 6.5, 8.5])
-_END_GAP_X = np.array([1.5, 3.5, 5.5, 7.5, L.CODE_GAP_CENTRE_MODULES])
+_END_BAR_X = _BAR_X
+_END_GAP_X = np.append(_GAP_X, L.CODE_GAP_CENTRE_MODULES)
 
 
 def _end_levels(gray: np.ndarray, col_at: Callable, f: float, gap_x: np.ndarray):
@@ -728,9 +728,10 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         # the robust mode's second chance: a highlight on the bars lifts their levels above the quiet zones'
         # beside them; the flat-fielded frame (each pixel over its neighbourhood's mean) keeps a sixth bar
         # dark and the paper light
-        T_flat = _flat_level(flat, rr, cols) if p.robust and flat is not None else None
-        if T_flat is None or not _quiet_light(_sample(flat, rr, cols)[9:15] > T_flat):
+        levels = _flat_level(flat, rr, cols, p) if p.robust and flat is not None else None
+        if levels is None or not _quiet_light(levels[1][9:15] > levels[0]):
             return _reject("quiet")
+        T_flat = levels[0]
         local = True
     code_dark = vals[13] < T
     if (code_dark.all() or not code_dark.any()) and not p.robust:
@@ -812,12 +813,14 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
     # before the code and the quiet zone right, all the way down
     v, u = col_at(_GAP_OFFS, _GAP_FR)             # (9, 8)
     g = _sample(gray, v, u).T
-    if not (_light(g[:4], T, 0.85) and _light(g[4:], T, 0.8)):
+    gaps_light = _light(g[:4], T, 0.85)
+    if not (gaps_light and _light(g[4:], T, 0.8)):
         # (the robust mode: as the quiet zones above, on the flat-fielded frame)
         if p.robust and flat is not None and T_flat is None:
-            T_flat = _flat_level(flat, rr, cols)
+            levels = _flat_level(flat, rr, cols, p)
+            T_flat = None if levels is None else levels[0]
         if T_flat is None:
-            return _reject("gaps" if not _light(g[:4], T, 0.85) else "quiet sides")
+            return _reject("gaps" if not gaps_light else "quiet sides")
         gf = _sample(flat, v, u).T
         if not _light(gf[:4], T_flat, 0.85):
             return _reject("gaps")

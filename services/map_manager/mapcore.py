@@ -74,6 +74,13 @@ DEFAULTS: dict = {
     "bump_wall_max_gap": 1.0,  # m: ... consecutive ones at most this far apart along it
     "bump_wall_extend": 2.0,  # m: a wall goes on this far beyond the bumps at each end, up to a located landmark
     "bump_wall_near": 1.0,  # m: ... and a row must pass this near a located landmark's box, the target's not (None: anywhere)
+    "close_ends": True,  # a known wall's end the robot was blocked at is closed: the metric route and the shortcut
+                         # then go round its other end (beyond the paper; see MapCore.close_end)
+    "close_reach": 1.5,  # m: ... blocked within this of the end landmark's box
+    "close_along": 1.0,  # m: ... and no farther than this inside the wall's end along its line (or beyond it)
+    "close_gap": 0.8,  # m: ... and a remembered bump shows something in the way past the end: this near its box
+    "close_extend": 6.0,  # m: a closed end is the wall going on this far beyond its landmark (up to another's box)
+    "close_most": 8,  # closed ends remembered at most (the oldest forgotten first)
 }
 
 
@@ -106,6 +113,9 @@ class MapCore:
         self.tri = Triangulation()
         self.blocked: set[frozenset] = set()
         self.bumps: list[tuple[float, float]] = []  # egocentric bumped points (the Visual Memory's), for the metric route
+        self.closed: list[tuple[Hashable, Hashable]] = []  # (end, other end) of walls closed at that end, oldest first
+        self._walls_answered: set[frozenset] = set()  # the walls known when the last diverting target was answered
+        self.last_closed: tuple | None = None  # the end the last answer closed
         self.sighted: list[Hashable] = []
         self.pos: dict[Hashable, tuple[float, float]] = {}
         self._loc_cache: dict | None = None
@@ -311,7 +321,8 @@ class MapCore:
         return self._graph
 
     def diverting_target(self, target: Hashable, avoid=(), toward: float | None = None, skip=(),
-                         crossed: tuple | None = None, shortcut: bool = False, bumps: bool = False) -> dict:
+                         crossed: tuple | None = None, shortcut: bool = False, bumps: bool = False,
+                         blocked_way: bool = False) -> dict:
         """Section 3.4: edge to cross, direction, landmark to approach or none.
 
         ``avoid``: edges the robot failed to cross lately, and ``toward``: an
@@ -325,7 +336,10 @@ class MapCore:
         ``shortcut``: the target itself when it is located and the straight
         way to it crosses no blocked edge (:func:`topo.clear_way`).  ``bumps``:
         the metric route goes round the remembered bumps too (with
-        ``route_bumps`` true it always does)."""
+        ``route_bumps`` true it always does).  ``blocked_way``: the request
+        says the way ahead was blocked (:meth:`close_end`)."""
+        self.last_closed = self.close_end(target) if blocked_way and self.p["close_ends"] else None
+        self._walls_answered = set(self.blocked)
         blocked = set(self.blocked) | {frozenset(e) for e in avoid if len(set(e)) == 2}
         if toward is not None and self.tri.tris:
             e = exit_edge(self.tri, toward, self.pos)
@@ -334,7 +348,7 @@ class MapCore:
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
         r = None
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
-                                                         float(self.p["shortcut_margin"])):
+                                                         float(self.p["shortcut_margin"]), self.closure_walls(target)):
             r = {"kind": "landmark", "code": target}
         elif self.p["route"] == "metric" and target in self.pos:
             r = self._metric(target, blocked, bumps or self.p["route_bumps"] is True)
@@ -364,13 +378,97 @@ class MapCore:
             near = 1.5 * self.half_side(target) + 0.35  # a bump on the target's own box is arriving, not an obstacle
             bg = float(self.p["route_bump_grow"])
             circles += [(x, y, bg) for x, y in self.bumps if math.hypot(x - tx, y - ty) > near]
-        capsules = [(*pos[a], *pos[b], grow) for a, b in walls] + [(*w, grow) for w in found]
+        capsules = ([(*pos[a], *pos[b], grow) for a, b in walls] + [(*w, grow) for w in found]
+                    + [(*w, grow) for w in self.closure_walls(target)])
         way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]))
         if way is None:
             return None
         if way.straight:
             return {"kind": "landmark", "code": target}
         return {"kind": "direction", "heading": way.direction, "reason": "metric route"}
+
+    def close_end(self, target=None) -> tuple | None:
+        """Beyond the paper: the robot, sent round a known wall's end, was
+        blocked there (a room wall, or boxes, beside the end landmark: only
+        bumps show it, and they are points the way round goes round).  A
+        request saying the way was blocked, with the robot within
+        ``close_reach`` of the box of an end E of a wall E-O known when the
+        last diverting target was answered (a wall reported just now is new,
+        not a way that failed), and no farther than ``close_along`` inside
+        E along the wall's line, and a remembered bump in the way past E
+        (within ``close_gap`` of E's box, off it and off the wall, not on the
+        wall's side of E: what the robot ran into there), closes E: the wall
+        goes on beyond E (:meth:`closure_walls`), and the routes go round O.  With both ends
+        of a wall closed, the older closure is forgotten (the robot must pass
+        somewhere).  The target's own box is never an end closed.  Returns
+        the (E, O) closed, or None.  Anchored to the landmarks, a closure
+        does not drift with odometry."""
+        pos, reach, along = self.pos, float(self.p["close_reach"]), float(self.p["close_along"])
+        best = None
+        for e in self._walls_answered & self.blocked:
+            if len(e) != 2 or not all(v in pos for v in e):
+                continue
+            for end, other in (tuple(e), tuple(e)[::-1]):
+                if end == target or (end, other) in self.closed:
+                    continue
+                (ex, ey), (ox, oy) = pos[end], pos[other]
+                L = math.hypot(ex - ox, ey - oy)
+                if L <= 1e-6:
+                    continue
+                gap = math.hypot(ex, ey) - self.half_side(end)
+                beyond = (-ex * (ex - ox) - ey * (ey - oy)) / L  # the robot (origin) past E along O->E
+                if gap <= reach and beyond >= -along and (best is None or gap < best[0]) \
+                        and self._in_the_way_past(end, other):
+                    best = (gap, end, other)
+        if best is None:
+            return None
+        _, end, other = best
+        self.closed = [c for c in self.closed if c != (other, end)]  # both ends closed: the older opens
+        self.closed = (self.closed + [(end, other)])[-int(self.p["close_most"]):]
+        self.counters["ends_closed"] = self.counters.get("ends_closed", 0) + 1
+        return end, other
+
+    def _in_the_way_past(self, end, other) -> bool:
+        """Is a remembered bump in the passage past ``end`` of the wall
+        other-end: within ``close_gap`` of its box (and over 0.12 m off it:
+        not the box itself), over 0.15 m off the wall, and not on the wall's
+        side of the box?"""
+        (ex, ey), (ox, oy) = self.pos[end], self.pos[other]
+        L = math.hypot(ex - ox, ey - oy)
+        ux, uy = (ex - ox) / L, (ey - oy) / L
+        h, gap = self.half_side(end), float(self.p["close_gap"])
+        for bx, by in self.bumps:
+            d = math.hypot(bx - ex, by - ey) - h
+            t = (bx - ex) * ux + (by - ey) * uy  # past E along O->E
+            if 0.12 < d <= gap and t >= -h and _seg_point((ox, oy), (ex, ey), (bx, by)) > 0.15:
+                return True
+        return False
+
+    def closure_walls(self, target=None) -> list[tuple[float, float, float, float]]:
+        """The closed ends as segments (egocentric): from the end landmark's
+        centre ``close_extend`` on along the wall's line, stopped at the box
+        of the first located landmark it would run into (the target's
+        included).  Only walls still known with both ends located."""
+        pos, ext, out = self.pos, float(self.p["close_extend"]), []
+        grow = float(self.p["route_grow"])
+        for end, other in self.closed:
+            if frozenset((end, other)) not in self.blocked or end not in pos or other not in pos:
+                continue
+            (ex, ey), (ox, oy) = pos[end], pos[other]
+            L = math.hypot(ex - ox, ey - oy)
+            if L <= 1e-6:
+                continue
+            ux, uy = (ex - ox) / L, (ey - oy) / L
+            t_end = ext
+            for c, (cx, cy) in pos.items():
+                if c in (end, other):
+                    continue
+                t = (cx - ex) * ux + (cy - ey) * uy
+                if 0.0 < t < t_end and abs((cx - ex) * uy - (cy - ey) * ux) <= self.half_side(c) + grow:
+                    t_end = max(0.0, t - self.half_side(c) - grow)
+            if t_end > 0.0:
+                out.append((ex, ey, ex + t_end * ux, ey + t_end * uy))
+        return out
 
     def bump_walls(self, walls=(), target=None) -> list[tuple[float, float, float, float]]:
         """Walls found by bumping alone (:func:`services.core.walls.bump_walls`)
@@ -439,6 +537,14 @@ class MapCore:
                   "regions": len(self.tri.tris), "located": len(self.pos), "blocked": len(self.blocked)})
         s.update(self.timing)
         return s
+
+
+def _seg_point(a, b, p) -> float:
+    """Distance from the point p to the segment ab."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    L2 = dx * dx + dy * dy
+    t = 0.0 if L2 <= 1e-12 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / L2))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
 
 
 def _order(c):

@@ -12,6 +12,7 @@ Pilot's blocked-edge reports.
 """
 from __future__ import annotations
 
+import logging
 import math
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -58,7 +59,8 @@ class MapManager(Service):
         if isinstance(msg, Sightings):
             self.landmarks.take(ctx.now, topic, msg.sightings)
         elif isinstance(msg, Obstacles):
-            if self.core.p["route_bumps"] or self.core.p["bump_walls"]:  # only the metric route reads them
+            if self.core.p["route_bumps"] or self.core.p["bump_walls"] or self.core.p["close_ends"]:  # only the
+                # metric route and the closing of a wall's end read them
                 self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
@@ -98,7 +100,8 @@ class MapManager(Service):
         if req.target is None:
             dt = DivertingTarget(kind="none", reason="no target given")
         else:
-            dt = self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut, bumps)
+            dt = self.diverting(req.target, req.avoid, req.toward, req.skip, req.crossed, req.shortcut, bumps,
+                                req.blocked)
         return dict(request_id=req.request_id, requester=sender, kind="diverting_target", diverting=dt)
 
     def answer(self, ctx: Context, sender: str, req: MapRequest, bumps: bool = False) -> None:
@@ -112,8 +115,12 @@ class MapManager(Service):
         return None
 
     def diverting(self, target: int, avoid=(), toward: float | None = None, skip=(), crossed=None,
-                  shortcut: bool = False, bumps: bool = False) -> DivertingTarget:
-        r = self.core.diverting_target(target, avoid, toward, skip, crossed, shortcut, bumps)
+                  shortcut: bool = False, bumps: bool = False, blocked_way: bool = False) -> DivertingTarget:
+        r = self.core.diverting_target(target, avoid, toward, skip, crossed, shortcut, bumps, blocked_way)
+        if self.core.last_closed:
+            end, other = self.core.last_closed
+            logging.getLogger(f"qnav.{self.name}").info(
+                "blocked at %s's end of the wall %s-%s: that end closed, the way round is by %s", end, end, other, other)
         avoided = tuple((int(a), int(b)) for a, b in r.get("avoided", ()))
         kind = r.get("kind")
         if kind == "edge":

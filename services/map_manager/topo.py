@@ -333,11 +333,16 @@ def diverting_target(tri: Triangulation, target: Hashable, blocked: Iterable[fro
     return {"kind": "edge", "left": left, "right": right}
 
 
-def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5) -> bool:
+def clear_way(goal, blocked: Iterable[frozenset], pos: dict, margin: float = 0.5, segments=()) -> bool:
     """Does the straight way from the robot (the origin) to ``goal`` cross
     no ``blocked`` edge with both ends located, each lengthened by
     ``margin`` at both ends (a wall reaches its landmarks' boxes, and the
-    robot has a width)?"""
+    robot has a width), and none of the ``segments`` (x1, y1, x2, y2; a
+    closed wall end's continuation), lengthened by ``margin`` at its far end?"""
+    for x1, y1, x2, y2 in segments:
+        L = math.hypot(x2 - x1, y2 - y1)
+        if L > 0.0 and _crosses((0.0, 0.0), goal, (x1, y1), (x2 + (x2 - x1) / L * margin, y2 + (y2 - y1) / L * margin)):
+            return False
     for e in blocked:
         if len(e) != 2:
             continue

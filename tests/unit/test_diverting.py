@@ -296,3 +296,61 @@ def test_the_metric_route_goes_round_the_shorter_end_of_a_known_wall():
     assert core.diverting_target(7).get("reason") != "metric route"
     with pytest.raises(ValueError, match="route"):
         MapCore({"route": "straight"})
+
+
+def test_a_wall_end_the_robot_was_blocked_at_is_closed_and_the_route_goes_round_the_other():
+    from services.map_manager.mapcore import MapCore
+    from services.map_manager.topo import clear_way
+
+    core = MapCore()
+    # a wall 1-2 across the way to the target 7, its end at 2 (left) nearer: the route goes round 2
+    core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
+    core.blocked = {frozenset((1, 2))}
+    assert core.diverting_target(7)["heading"] > 0
+    # the robot went there and was blocked beside 2: with no bump past its box, nothing shows what is in the way
+    core.pos = {1: (0.3, -3.6), 2: (0.3, 0.2), 7: (2.8, -0.6), 8: (-2.2, 4.4)}
+    core.bumps = [(0.3, 0.4), (0.2, -0.5)]  # on 2's own box, on the wall
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == []
+    # a bump past 2's end, 0.5 m off its box (a room wall there): 2's end closes
+    core.bumps.append((0.3, 0.85))
+    got = core.diverting_target(7, blocked_way=True)
+    assert core.closed == [(2, 1)]
+    assert got["kind"] == "direction" and got["heading"] < math.atan2(-3.6, 0.3)  # round 1, the other end
+    # the closure stays, anchored to the landmarks, in later answers that say nothing of a block
+    core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
+    assert core.diverting_target(7)["heading"] < 0
+    (x1, y1, x2, y2), = core.closure_walls(7)
+    assert (x1, y1) == (1.5, 0.8) and y2 > 6.0 and abs(x2 - 1.5) < 1e-9  # on along the line 1->2
+    assert clear_way((4.0, 0.0), set(), core.pos, 0.5, core.closure_walls(7)) is True  # not across the straight way
+    assert not clear_way((1.0, 3.0), set(), core.pos, 0.5, [(0.0, 1.0, 3.0, 1.0)])
+    # blocked at the other end too: the robot must pass somewhere, the older closure opens
+    core.pos = {1: (0.3, -0.2), 2: (0.3, 3.6), 7: (2.8, 0.6), 8: (-2.2, 8.2)}
+    core.bumps = [(0.3, -0.85)]
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == [(1, 2)]
+
+
+def test_no_end_is_closed_for_a_wall_just_reported_far_from_its_ends_or_with_closures_off():
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore()
+    core.pos = {1: (0.3, -3.6), 2: (0.3, 0.2), 7: (2.8, -0.6)}
+    core.blocked = {frozenset((1, 2))}
+    core.bumps = [(0.3, 0.85), (0.5, -2.9), (0.5, 2.9)]  # past 2's end, past 1's and 2's in the next pose
+    core.diverting_target(7, blocked_way=True)  # the wall is new with this request: a report, not a way that failed
+    assert core.closed == []
+    core.pos = {1: (0.5, -2.2), 2: (0.5, 2.2), 7: (3.0, 0.0)}  # blocked at the wall's middle, 2 m from each end
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == []
+    core.pos = {1: (0.3, -3.6), 2: (0.3, 0.2), 7: (2.8, -0.6)}
+    core.diverting_target(7)  # not blocked: nothing closes
+    assert core.closed == []
+    core.pos = {1: (0.3, -3.6), 2: (0.3, 0.2), 7: (2.8, -0.6)}
+    core.diverting_target(2, blocked_way=True)  # the target's own box is never an end closed
+    assert core.closed == []
+    off = MapCore({"close_ends": False})
+    off.pos, off.blocked, off.bumps = dict(core.pos), {frozenset((1, 2))}, list(core.bumps)
+    off.diverting_target(7)
+    off.diverting_target(7, blocked_way=True)
+    assert off.closed == []

@@ -1,6 +1,8 @@
 """services/runtime/testing.py: the harness checks what the node checks."""
 from __future__ import annotations
 
+import math
+
 import pytest
 from pydantic import ValidationError
 
@@ -162,3 +164,35 @@ def test_the_metric_route_can_go_round_bumps_only_after_the_way_was_blocked():
     assert ask(4).heading > 0.49
     with pytest.raises(ValueError, match="route_bumps"):
         MapManager({"core": {"route_bumps": "sometimes"}})
+
+
+def test_a_blocked_request_near_a_known_walls_end_with_a_bump_past_it_closes_that_end(caplog):
+    import logging
+
+    from schemas.messages import BlockedEdge, ObstaclePoint, Obstacles
+
+    h = Harness(MapManager())
+    # the wall 1-2, the robot beside its end at 2, a bump past 2's box (a room wall there), the target 7 beyond
+    view = tuple(LandmarkSighting(code=c, distance=Fuzzy.around(math.hypot(x, y), 0.02).to_msg(),
+                                  heading=Fuzzy.around(math.atan2(y, x), 0.01).to_msg(), source="vision")
+                 for c, x, y in [(1, 0.3, -3.6), (2, 0.3, 0.2), (3, -2.0, 3.0), (7, 2.8, -0.6)])
+    pts = (ObstaclePoint(x=Fuzzy.around(0.3, 0.02).to_msg(), y=Fuzzy.around(0.85, 0.02).to_msg()),)
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+
+    def ask(i, blocked=False):
+        h.deliver("vision/sightings", "vision", Sightings(stamp=h.now, sender="vision", sightings=view))
+        h.deliver("visual_memory/obstacles", "visual_memory", Obstacles(stamp=h.now, sender="visual_memory", points=pts))
+        h.tick()
+        h.deliver("rescuer/map_request", "rescuer", MapRequest(stamp=h.now, sender="rescuer", request_id=i,
+                                                               kind="diverting_target", target=7, blocked=blocked))
+        h.tick()
+        return h.take("reply")[-1].diverting
+
+    first = ask(1)
+    assert first.kind == "direction" and first.heading > math.atan2(0.2, 0.3)  # round 2, the nearer end
+    with caplog.at_level(logging.INFO, logger="qnav.map_manager"):
+        second = ask(2, blocked=True)
+    assert h.service.core.closed == [(2, 1)]
+    assert "blocked at 2's end of the wall 2-1: that end closed" in caplog.text
+    assert second.kind == "direction" and second.heading < math.atan2(-3.6, 0.3)  # round 1
+    assert ask(3).heading < math.atan2(-3.6, 0.3)  # and so on, asked without a block

@@ -125,7 +125,8 @@ class MapCore:
         self._todo: list[tuple[tuple, Hashable]] = []
         self._refused_at: dict[tuple, int] = {}
         self.counters = {"updates": 0, "rebuilds": 0, "reoptimisations": 0, "insertions": 0,
-                         "map_starts": 0, "repairs": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0}
+                         "map_starts": 0, "repairs": 0, "full_checks": 0, "violations": 0, "dropped_unlocated": 0,
+                         "ends_closed": 0}
         self.last_violations: list[str] = []
         self.timing = {"update_ms": 0.0, "propagate_ms": 0.0, "map_ms": 0.0, "beta_ms": 0.0}
 
@@ -425,7 +426,7 @@ class MapCore:
         _, end, other = best
         self.closed = [c for c in self.closed if c != (other, end)]  # both ends closed: the older opens
         self.closed = (self.closed + [(end, other)])[-int(self.p["close_most"]):]
-        self.counters["ends_closed"] = self.counters.get("ends_closed", 0) + 1
+        self.counters["ends_closed"] += 1
         return end, other
 
     def _in_the_way_past(self, end, other) -> bool:

@@ -349,7 +349,7 @@ class MapCore:
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
         r = None
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
-                                                         float(self.p["shortcut_margin"]), self.closure_walls(target)):
+                                                         float(self.p["shortcut_margin"]), self.closure_walls()):
             r = {"kind": "landmark", "code": target}
         elif self.p["route"] == "metric" and target in self.pos:
             r = self._metric(target, blocked, bumps or self.p["route_bumps"] is True)
@@ -380,7 +380,7 @@ class MapCore:
             bg = float(self.p["route_bump_grow"])
             circles += [(x, y, bg) for x, y in self.bumps if math.hypot(x - tx, y - ty) > near]
         capsules = ([(*pos[a], *pos[b], grow) for a, b in walls] + [(*w, grow) for w in found]
-                    + [(*w, grow) for w in self.closure_walls(target)])
+                    + [(*w, grow) for w in self.closure_walls()])
         way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]))
         if way is None:
             return None
@@ -406,10 +406,11 @@ class MapCore:
         does not drift with odometry."""
         pos, reach, along = self.pos, float(self.p["close_reach"]), float(self.p["close_along"])
         best = None
-        for e in self._walls_answered & self.blocked:
+        for e in sorted(self._walls_answered & self.blocked, key=lambda e: sorted(map(_order, e))):
             if len(e) != 2 or not all(v in pos for v in e):
                 continue
-            for end, other in (tuple(e), tuple(e)[::-1]):
+            a, b = sorted(e, key=_order)
+            for end, other in ((a, b), (b, a)):
                 if end == target or (end, other) in self.closed:
                     continue
                 (ex, ey), (ox, oy) = pos[end], pos[other]
@@ -425,7 +426,7 @@ class MapCore:
             return None
         _, end, other = best
         self.closed = [c for c in self.closed if c != (other, end)]  # both ends closed: the older opens
-        self.closed = (self.closed + [(end, other)])[-int(self.p["close_most"]):]
+        self.closed = (self.closed + [(end, other)])[-max(1, int(self.p["close_most"])):]
         self.counters["ends_closed"] += 1
         return end, other
 
@@ -445,7 +446,7 @@ class MapCore:
                 return True
         return False
 
-    def closure_walls(self, target=None) -> list[tuple[float, float, float, float]]:
+    def closure_walls(self) -> list[tuple[float, float, float, float]]:
         """The closed ends as segments (egocentric): from the end landmark's
         centre ``close_extend`` on along the wall's line, stopped at the box
         of the first located landmark it would run into (the target's
@@ -465,8 +466,8 @@ class MapCore:
                 if c in (end, other):
                     continue
                 t = (cx - ex) * ux + (cy - ey) * uy
-                if 0.0 < t < t_end and abs((cx - ex) * uy - (cy - ey) * ux) <= self.half_side(c) + grow:
-                    t_end = max(0.0, t - self.half_side(c) - grow)
+                if t > 0.0 and abs((cx - ex) * uy - (cy - ey) * ux) <= self.half_side(c) + grow:
+                    t_end = min(t_end, max(0.0, t - self.half_side(c) - grow))  # the nearest grown box it meets
             if t_end > 0.0:
                 out.append((ex, ey, ex + t_end * ux, ey + t_end * uy))
         return out

@@ -320,9 +320,9 @@ def test_a_wall_end_the_robot_was_blocked_at_is_closed_and_the_route_goes_round_
     # the closure stays, anchored to the landmarks, in later answers that say nothing of a block
     core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (4.0, 0.0), 8: (-1.0, 5.0)}
     assert core.diverting_target(7)["heading"] < 0
-    (x1, y1, x2, y2), = core.closure_walls(7)
+    (x1, y1, x2, y2), = core.closure_walls()
     assert (x1, y1) == (1.5, 0.8) and y2 > 6.0 and abs(x2 - 1.5) < 1e-9  # on along the line 1->2
-    assert clear_way((4.0, 0.0), set(), core.pos, 0.5, core.closure_walls(7)) is True  # not across the straight way
+    assert clear_way((4.0, 0.0), set(), core.pos, 0.5, core.closure_walls()) is True  # not across the straight way
     assert not clear_way((1.0, 3.0), set(), core.pos, 0.5, [(0.0, 1.0, 3.0, 1.0)])
     # blocked at the other end too: the robot must pass somewhere, the older closure opens
     core.pos = {1: (0.3, -0.2), 2: (0.3, 3.6), 7: (2.8, 0.6), 8: (-2.2, 8.2)}
@@ -354,3 +354,40 @@ def test_no_end_is_closed_for_a_wall_just_reported_far_from_its_ends_or_with_clo
     off.diverting_target(7)
     off.diverting_target(7, blocked_way=True)
     assert off.closed == []
+
+
+def test_a_closed_end_stops_at_the_nearest_grown_box_on_its_line_and_bars_the_shortcut():
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore()
+    # the wall 1-2 closed at 2; on along its line a small landmark 4 and, farther, a big one 3 whose grown box
+    # reaches nearer than 4's: the continuation stops at 3's, whichever order the map lists them in
+    for order in ((3, 4), (4, 3)):
+        core.pos = {1: (0.0, -3.0), 2: (0.0, 1.0)}
+        core.pos.update({c: {3: (0.0, 4.0), 4: (0.0, 3.6)}[c] for c in order})
+        core.blocked, core.closed = {frozenset((1, 2))}, [(2, 1)]
+        core.half_side = lambda c: {3: 1.0}.get(c, 0.1)
+        (_, _, _, y2), = core.closure_walls()
+        assert y2 == pytest.approx(4.0 - 1.0 - 0.45)
+    # the shortcut to a target beyond the continuation is not taken: the map answers a way round 1
+    core = MapCore()
+    core.pos = {1: (1.5, -3.0), 2: (1.5, 0.8), 7: (3.0, 3.5)}
+    core.blocked, core.closed = {frozenset((1, 2))}, [(2, 1)]
+    assert core.diverting_target(7, shortcut=True)["kind"] == "direction"
+    core.closed = []
+    assert core.diverting_target(7, shortcut=True) == {"kind": "landmark", "code": 7}
+
+
+def test_an_end_is_closed_only_with_the_robot_near_it_not_well_inside_the_wall():
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore({"close_reach": 3.0})
+    # a long wall 1-2; the robot 1.2 m inside 2's end along the wall, 0.5 m beside it; a bump past 2
+    core.pos = {1: (-0.5, -4.0), 2: (-0.5, 1.2), 7: (3.0, 0.0)}
+    core.blocked, core.bumps = {frozenset((1, 2))}, [(-0.5, 1.85)]
+    core.diverting_target(7)
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == []
+    core.p["close_along"] = 1.5
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == [(2, 1)]

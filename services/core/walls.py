@@ -23,7 +23,7 @@ import numpy as np
 Segment = tuple[float, float, float, float]
 
 
-def _seg_dist(px, py, ax, ay, bx, by):
+def seg_dist(px, py, ax, ay, bx, by):
     """Distances (vectorised over the points) from points to the segment a-b."""
     dx, dy = bx - ax, by - ay
     L2 = dx * dx + dy * dy
@@ -61,7 +61,7 @@ def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points:
     for x, y, half in landmarks.values():
         keep &= np.hypot(P[:, 0] - x, P[:, 1] - y) > half * math.sqrt(2.0) + box_margin
     for ax, ay, bx, by in walls:
-        keep &= _seg_dist(P[:, 0], P[:, 1], ax, ay, bx, by) > tol
+        keep &= seg_dist(P[:, 0], P[:, 1], ax, ay, bx, by) > tol
     P = P[keep]
     if len(P) > most:
         P = P[np.argsort(np.hypot(P[:, 0], P[:, 1]), kind="stable")[:most]]
@@ -132,7 +132,7 @@ def _beside(R: np.ndarray, anchors: dict, near: float) -> bool:
     c, u, lo, hi = _line(R)
     x, y, half = np.asarray(list(anchors.values()), dtype=float).T
     p, q = c + lo * u, c + hi * u
-    return bool(np.any(_seg_dist(x, y, *p, *q) <= half * math.sqrt(2.0) + near))
+    return bool(np.any(seg_dist(x, y, *p, *q) <= half * math.sqrt(2.0) + near))
 
 
 def _wall_of(R: np.ndarray, landmarks: dict, extend: float, stop_margin: float) -> Segment:

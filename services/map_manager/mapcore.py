@@ -26,7 +26,7 @@ from services.map_manager.beta import (
 )
 from services.core import plan as waypath
 from services.core.robot import box_half_side
-from services.core.walls import bump_walls as find_bump_walls
+from services.core.walls import bump_walls as find_bump_walls, seg_dist
 from services.map_manager.topo import TopoGraph, clear_way, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
@@ -347,26 +347,28 @@ class MapCore:
             if e is not None:
                 blocked.add(e)
         avoided = sorted(tuple(sorted(e, key=_order)) for e in blocked - self.blocked)
+        closures = self.closure_walls()
         r = None
         if shortcut and target in self.pos and clear_way(self.pos[target], blocked, self.pos,
-                                                         float(self.p["shortcut_margin"]), self.closure_walls()):
+                                                         float(self.p["shortcut_margin"]), closures):
             r = {"kind": "landmark", "code": target}
         elif self.p["route"] == "metric" and target in self.pos:
-            r = self._metric(target, blocked, bumps or self.p["route_bumps"] is True)
+            r = self._metric(target, blocked, bumps or self.p["route_bumps"] is True, closures)
         if r is None:
             r = self._diverting(target, blocked, cached_graph=not avoided, skip=tuple(skip), crossed=crossed)
         if avoided:
             r["avoided"] = avoided
         return r
 
-    def _metric(self, target, blocked: set, bumps: bool = False) -> dict | None:
+    def _metric(self, target, blocked: set, bumps: bool = False, closures=()) -> dict | None:
         """Beyond the paper: the shortest way to the located ``target`` round
         the located landmarks' boxes and the ``blocked`` edges with both ends
         located (walls), grown by ``route_grow``, the unknown taken as free
         (as a planner in an unknown world does, D* Lite's freespace
         assumption): the target itself when the straight way is free, else
         the direction of the way's first leg; round the remembered bumps too
-        when ``bumps`` (grown by ``route_bump_grow``).  None (the paper's
+        when ``bumps`` (grown by ``route_bump_grow``), and round the closed
+        ends' ``closures`` (:meth:`closure_walls`).  None (the paper's
         route) while no wall is known, or when no way exists."""
         grow, pos = float(self.p["route_grow"]), self.pos
         walls = [tuple(e) for e in blocked if len(e) == 2 and all(v in pos for v in e)]
@@ -380,7 +382,7 @@ class MapCore:
             bg = float(self.p["route_bump_grow"])
             circles += [(x, y, bg) for x, y in self.bumps if math.hypot(x - tx, y - ty) > near]
         capsules = ([(*pos[a], *pos[b], grow) for a, b in walls] + [(*w, grow) for w in found]
-                    + [(*w, grow) for w in self.closure_walls()])
+                    + [(*w, grow) for w in closures])
         way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]))
         if way is None:
             return None
@@ -411,14 +413,12 @@ class MapCore:
                 continue
             a, b = sorted(e, key=_order)
             for end, other in ((a, b), (b, a)):
-                if end == target or (end, other) in self.closed:
+                axis = self._axis(end, other)
+                if end == target or (end, other) in self.closed or axis is None:
                     continue
-                (ex, ey), (ox, oy) = pos[end], pos[other]
-                L = math.hypot(ex - ox, ey - oy)
-                if L <= 1e-6:
-                    continue
+                ex, ey, ux, uy = axis
                 gap = math.hypot(ex, ey) - self.half_side(end)
-                beyond = (-ex * (ex - ox) - ey * (ey - oy)) / L  # the robot (origin) past E along O->E
+                beyond = -ex * ux - ey * uy  # the robot (origin) past E along O->E
                 if gap <= reach and beyond >= -along and (best is None or gap < best[0]) \
                         and self._in_the_way_past(end, other):
                     best = (gap, end, other)
@@ -430,21 +430,27 @@ class MapCore:
         self.counters["ends_closed"] += 1
         return end, other
 
+    def _axis(self, end, other) -> tuple[float, float, float, float] | None:
+        """The wall other-end seen from ``end``: its centre and the unit
+        vector from ``other`` to it (egocentric); None for a wall of no length."""
+        (ex, ey), (ox, oy) = self.pos[end], self.pos[other]
+        L = math.hypot(ex - ox, ey - oy)
+        return None if L <= 1e-6 else (ex, ey, (ex - ox) / L, (ey - oy) / L)
+
     def _in_the_way_past(self, end, other) -> bool:
         """Is a remembered bump in the passage past ``end`` of the wall
         other-end: within ``close_gap`` of its box (and over 0.12 m off it:
         not the box itself), over 0.15 m off the wall, and not on the wall's
         side of the box?"""
-        (ex, ey), (ox, oy) = self.pos[end], self.pos[other]
-        L = math.hypot(ex - ox, ey - oy)
-        ux, uy = (ex - ox) / L, (ey - oy) / L
-        h, gap = self.half_side(end), float(self.p["close_gap"])
-        for bx, by in self.bumps:
-            d = math.hypot(bx - ex, by - ey) - h
-            t = (bx - ex) * ux + (by - ey) * uy  # past E along O->E
-            if 0.12 < d <= gap and t >= -h and _seg_point((ox, oy), (ex, ey), (bx, by)) > 0.15:
-                return True
-        return False
+        if not self.bumps:
+            return False
+        ex, ey, ux, uy = self._axis(end, other)
+        ox, oy = self.pos[other]
+        b = np.asarray(self.bumps, dtype=float)
+        d = np.hypot(b[:, 0] - ex, b[:, 1] - ey) - self.half_side(end)
+        t = (b[:, 0] - ex) * ux + (b[:, 1] - ey) * uy  # past E along O->E
+        off = seg_dist(b[:, 0], b[:, 1], ox, oy, ex, ey)
+        return bool(np.any((d > 0.12) & (d <= float(self.p["close_gap"])) & (t >= -self.half_side(end)) & (off > 0.15)))
 
     def closure_walls(self) -> list[tuple[float, float, float, float]]:
         """The closed ends as segments (egocentric): from the end landmark's
@@ -456,11 +462,10 @@ class MapCore:
         for end, other in self.closed:
             if frozenset((end, other)) not in self.blocked or end not in pos or other not in pos:
                 continue
-            (ex, ey), (ox, oy) = pos[end], pos[other]
-            L = math.hypot(ex - ox, ey - oy)
-            if L <= 1e-6:
+            axis = self._axis(end, other)
+            if axis is None:
                 continue
-            ux, uy = (ex - ox) / L, (ey - oy) / L
+            ex, ey, ux, uy = axis
             t_end = ext
             for c, (cx, cy) in pos.items():
                 if c in (end, other):
@@ -539,14 +544,6 @@ class MapCore:
                   "regions": len(self.tri.tris), "located": len(self.pos), "blocked": len(self.blocked)})
         s.update(self.timing)
         return s
-
-
-def _seg_point(a, b, p) -> float:
-    """Distance from the point p to the segment ab."""
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    L2 = dx * dx + dy * dy
-    t = 0.0 if L2 <= 1e-12 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / L2))
-    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
 
 
 def _order(c):

@@ -77,6 +77,7 @@ class DetectorParams:
     local_margin: float = 0.2         # ... a code sample read against local levels: this far (of the ink's depth) from half way
     white_min: float = 0.8            # ... a white square at least this far from the bars' ink to their paper, on its row
     light_step: float = 0.4           # ... the paper beside the code changing by more than this (of the ink's depth) a square: refused
+    tophat_px: int = 45               # ... and its fourth look: the ink's depth below the paper within this many px along a row (0: off)
 
 
 @dataclass(frozen=True)
@@ -450,6 +451,18 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
     return dark
 
 
+def _patch_means(gray: np.ndarray, vi: np.ndarray, ui: np.ndarray, hh: int, hw: int) -> np.ndarray:
+    """Means of the (2 hh + 1) x (2 hw + 1) patches centred at pixels (vi, ui),
+    inside the image, from the integral image of their bounding box."""
+    if hw == 0 and hh == 0:
+        return gray[vi, ui].astype(np.float32)
+    ry, rx = vi.min() - hh, ui.min() - hw
+    ii = cv2.integral(gray[ry:vi.max() + hh + 1, rx:ui.max() + hw + 1])
+    y0, y1, x0_, x1_ = vi - hh - ry, vi + hh + 1 - ry, ui - hw - rx, ui + hw + 1 - rx
+    sums = ii[y1, x1_] - ii[y0, x1_] - ii[y1, x0_] + ii[y0, x0_]
+    return sums / float((2 * hh + 1) * (2 * hw + 1))
+
+
 def _quiet_light(light: np.ndarray) -> bool:
     """The quiet zones' test: (6, rows) lightness at ``_ROW_OFFS[9:]``, the
     left quiet zone and the gap before the code at 70 % of the rows, the
@@ -666,7 +679,8 @@ def _fit_xmap(a: np.ndarray, m: float):
 
 
 def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, cen: np.ndarray,
-            thr: np.ndarray, p: DetectorParams, flat: np.ndarray | None = None) -> Detection | None:
+            thr: np.ndarray, p: DetectorParams, flat: np.ndarray | None = None,
+            raw: np.ndarray | None = None) -> Detection | None:
     """Verify one group of row candidates (``rows`` ascending, as :func:`detect`
     gives them) on the grey image; see the module docstring.
 
@@ -838,7 +852,11 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         if not p.robust or not _margins_local(gray, margins, col_at, p):
             return _reject("quiet top/bottom")
         second = True
-    if p.robust and not _margins_like_gaps(gray, margins, col_at):
+    if raw is not None:
+        v, u = col_at(_MARGIN_OFFS, np.array([-qy, 1.0 + qy]))
+        if not _margins_like_gaps(raw, _sample(raw, v, u), col_at):
+            return _reject("quiet top/bottom darker than the gaps")
+    elif p.robust and not _margins_like_gaps(gray, margins, col_at):
         return _reject("quiet top/bottom darker than the gaps")
 
     # the code: five squares, three samples each, MSB at the top
@@ -858,15 +876,7 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         ue = float(xmap(_SHEET_RIGHT_MODULES)) + b * (np.array([tc, bc]) - v0)
         if ue.max() > W - 1.0 or ue.min() < 0.0:
             return _reject("edge")
-    if hw == 0 and hh == 0:
-        means = gray[vi, ui].astype(np.float32)
-    else:
-        ry, rx = vi.min() - hh, ui.min() - hw    # patch means from the integral image of the code's ROI
-        ii = cv2.integral(gray[ry:vi.max() + hh + 1, rx:ui.max() + hw + 1])
-        y0, y1, x0_, x1_ = vi - hh - ry, vi + hh + 1 - ry, ui - hw - rx, ui + hw + 1 - rx
-        sums = ii[y1, x1_] - ii[y0, x1_] - ii[y1, x0_] + ii[y0, x0_]
-        means = sums / float((2 * hh + 1) * (2 * hw + 1))
-    means = means.reshape(L.CODE_BITS, 3)
+    means = _patch_means(gray, vi, ui, hh, hw).reshape(L.CODE_BITS, 3)
     dark = None
     if not local:
         if np.abs(means - T).min() < p.cell_margin * contrast:
@@ -883,8 +893,9 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         dark = _code_local(gray, vv, lambda X: xmap(X) + b * (vv - v0), means.ravel(), m, p)
         if dark is None:
             return None
-    if p.robust and not _code_like_bars(gray, vv, lambda X, rows=vv: xmap(X) + b * (rows - v0), means.ravel(), dark[:, 0],
-                                        m, cell, p):
+    if p.robust and not _code_like_bars(gray if raw is None else raw, vv, lambda X, rows=vv: xmap(X) + b * (rows - v0),
+                                        means.ravel() if raw is None else _patch_means(raw, vi, ui, hh, hw),
+                                        dark[:, 0], m, cell, p):
         return None
     code = L.bits_to_code(dark[:, 0])
     if not L.valid_code(code):
@@ -918,9 +929,9 @@ def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detec
         return _detect(gray, p)
     flat = _flat(gray, p)
     out = _detect(gray, p, flat=flat)
-    for img, verify_on in _second_looks(gray, p, flat):
+    for img, verify_on, raw in _second_looks(gray, p, flat):
         have = {d.code for d in out}
-        out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on, flat)
+        out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on, flat, raw)
                      if d.code not in have]
     return out
 
@@ -931,11 +942,23 @@ def _second_looks(gray: np.ndarray, p: DetectorParams, flat: np.ndarray | None):
     smoothed; then flat-fielded, each pixel over its neighbourhood's mean (a
     highlight, a shadow), which finds bars that light hides but would turn a
     dark square among dark surroundings light: its candidates are read on
-    the frame itself."""
+    the frame itself.  Last, the ink's depth below the paper beside it (255
+    minus a black top-hat along the rows, ``tophat_px`` wide): a highlight
+    adds light to the ink and the paper alike, and this view takes it away,
+    so bars and squares under it read as on an evenly lit sheet.  It also
+    turns anything wide and uniform into paper, a grey box in front of the
+    code squares included, so the checks that tell paper from something in
+    front of the sheet (the margins against the gaps, the white squares
+    against the bars' paper) are made on the frame itself (the third
+    item, ``raw``)."""
     if p.smooth_sigma > 0:
-        yield cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), None
+        yield cv2.GaussianBlur(gray, (0, 0), p.smooth_sigma), None, None
     if flat is not None:
-        yield flat, gray
+        yield flat, gray, None
+    if p.tophat_px > 0:
+        th = 255 - cv2.morphologyEx(gray, cv2.MORPH_BLACKHAT,
+                                    cv2.getStructuringElement(cv2.MORPH_RECT, (int(p.tophat_px), 1)))
+        yield th, th, gray
 
 
 def _flat(gray: np.ndarray, p: DetectorParams) -> np.ndarray | None:
@@ -949,7 +972,7 @@ def _flat(gray: np.ndarray, p: DetectorParams) -> np.ndarray | None:
 
 
 def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = None,
-            flat: np.ndarray | None = None) -> list[Detection]:
+            flat: np.ndarray | None = None, raw: np.ndarray | None = None) -> list[Detection]:
     """The labels of one image; ``verify_on``: the candidates found in ``gray``
     are verified and read on this image instead (the frame itself)."""
     cand = _candidates(gray, p)
@@ -966,7 +989,9 @@ def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = 
     colgrp = np.empty(len(o), np.int64)
     colgrp[o] = np.concatenate([[0], np.cumsum(brk)])
     o = np.lexsort((rows, colgrp))
-    brk = (np.diff(colgrp[o]) != 0) | (np.diff(rows[o]) > 3 * step)
+    # (the robust mode: rows a highlight breaks across the bars' middle, up to half their height, still join)
+    gap_ok = np.maximum(3 * step, 0.5 * L.BAR_HEIGHT_MODULES * mod[o[1:]]) if p.robust else 3 * step
+    brk = (np.diff(colgrp[o]) != 0) | (np.diff(rows[o]) > gap_ok)
     starts = np.concatenate([[0], np.nonzero(brk)[0] + 1])
     ends = np.concatenate([starts[1:], [len(o)]])
     # a label's bars are 8 modules tall (more when oblique): drop groups too short
@@ -978,7 +1003,7 @@ def _detect(gray: np.ndarray, p: DetectorParams, verify_on: np.ndarray | None = 
     for g in big:
         sel = o[starts[g]:ends[g]]
         det = _verify(gray if verify_on is None else verify_on, rows[sel], x0[sel], x1[sel], cen[sel], thr[sel], p,
-                      flat)
+                      flat, raw)
         if det is not None:
             out.append(det)
     return _dedupe(out)

@@ -530,6 +530,24 @@ def test_a_highlight_on_the_bars_is_read_with_the_quiet_zones_judged_flat_fielde
     assert [d.code for d in D.detect(frames[21], p)] == []
 
 
+def test_a_highlight_on_the_bars_and_code_is_read_in_the_ink_s_depth_below_the_paper():
+    """A highlight lifts the ink and the paper under it alike: 255 minus a
+    black top-hat along the rows takes it away, so the bars and squares read
+    as on an evenly lit sheet (the robust mode's fourth look, ``tophat_px``).
+    A glare frame of the realistic bench (seed 4, frame 67): read with the
+    right code with that look, not without it.  What that look turns to
+    paper (a grey box in front of the code squares) is judged on the frame
+    itself: the box, wall and cut-short tests above fail without that."""
+    from services.lab.bench_vision import run_realistic
+
+    frames = {}
+    run_realistic(seed=4, n=68, conditions=("glare",),
+                  hook=lambda c, k, img, view, *rest: frames.__setitem__(k, (img, view)))
+    img, view = frames[67]
+    assert [d.code for d in D.detect(img, D.DetectorParams(robust=True))] == [view.landmarks[0].code]
+    assert D.detect(img, D.DetectorParams(robust=True, tophat_px=0)) == []
+
+
 def test_bars_cut_short_by_a_grey_box_in_front_are_not_read_squeezed():
     """The top of a grey box in front of the label's lower part: the bars and
     their gaps end on its edge, the margin below them is the box, and the

@@ -662,12 +662,19 @@ def clutter(height: int, width: int, rng: np.random.Generator) -> np.ndarray:
 _DISTORT_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def lens_distort(img: np.ndarray, K: L.CameraIntrinsics, D) -> np.ndarray:
+def lens_distort(img: np.ndarray, K: L.CameraIntrinsics, D, pad: int = 0) -> np.ndarray:
     """The frame a lens with distortion coefficients ``D`` (OpenCV's k1 k2 p1
-    p2 k3) would give of the pinhole frame ``img`` of camera ``K``."""
-    H, W = img.shape
+    p2 k3) would give of the pinhole frame ``img`` of camera ``K``.  A barrel
+    lens sees beyond the pinhole frame's edges: ``img`` may be rendered
+    ``pad`` pixels wider on every side (same focal length, see
+    :func:`padded_camera`), and the frame (K's size) then shows what lies
+    there; with too little pad the edge pixels are repeated, which no real
+    lens does (bars and squares smeared along the rows)."""
+    H, W = K.height, K.width
+    if img.shape != (H + 2 * pad, W + 2 * pad):
+        raise ValueError(f"a {img.shape[1]}x{img.shape[0]} frame for a {W}x{H} camera padded by {pad}")
     Dv = np.asarray(D, np.float64).ravel()
-    key = (H, W, K.fx, K.fy, K.cx, K.cy, tuple(Dv))
+    key = (H, W, K.fx, K.fy, K.cx, K.cy, tuple(Dv), pad)
     maps = _DISTORT_CACHE.get(key)
     if maps is None:
         Km = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
@@ -675,11 +682,21 @@ def lens_distort(img: np.ndarray, K: L.CameraIntrinsics, D) -> np.ndarray:
         pts = np.stack([uu.ravel(), vv.ravel()], -1).reshape(-1, 1, 2)
         und = cv2.undistortPoints(pts, Km, Dv, R=None, P=Km,
                                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-6))
-        und = und.reshape(H, W, 2).astype(np.float32)
+        und = und.reshape(H, W, 2).astype(np.float32) + np.float32(pad)
         if len(_DISTORT_CACHE) > 16:
             _DISTORT_CACHE.clear()
         maps = _DISTORT_CACHE[key] = (und[..., 0].copy(), und[..., 1].copy())
     return cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def padded_camera(cam: "Camera", pad: int) -> "Camera":
+    """A camera like ``cam`` (same focal length, same centre of view) whose
+    frame is ``pad`` pixels wider on every side: what a lens with barrel
+    distortion sees beyond ``cam``'s pinhole frame (:func:`lens_distort`)."""
+    K = cam.intrinsics
+    hfov = math.degrees(2.0 * math.atan((0.5 * K.width + pad) / K.fx))
+    return Camera(K.width + 2 * pad, K.height + 2 * pad, hfov, noise_sigma=cam.noise_sigma,
+                  blur_sigma=cam.blur_sigma, exposure=cam.exposure)
 
 
 def motion_blur(img: np.ndarray, length_px: float, angle_deg: float = 0.0) -> np.ndarray:

@@ -317,6 +317,7 @@ number's support.
 """
 
 LENS_D = (-0.25, 0.07, 0.0004, -0.0003, -0.01)
+LENS_PAD = 32   # px: the barrel lens above sees up to 25 px beyond the 640 x 480 pinhole frame
 CONDITIONS = ("clean", "lens_calibrated", "lens_focal_5pct", "perspective_45_60", "motion_blur_7px", "defocus_2px",
               "noise_12", "jpeg_30", "light_1.3_to_0.35", "glare", "clutter", "occlusion", "combined", "no_label")
 
@@ -363,8 +364,8 @@ def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
     ``hook(cond, k, img, view, sightings, visibility)``, if given, sees every frame as Vision got it (for
     looking at misses and false identifications)."""
     from services.vision.calibration import Calibration, Rectifier
-    from sim.camera import (clutter, defocus, glare, jpeg, lens_distort, motion_blur, photograph, sensor_noise,
-                            uneven_light)
+    from sim.camera import (clutter, defocus, glare, jpeg, lens_distort, motion_blur, padded_camera, photograph,
+                            sensor_noise, uneven_light)
 
     n = n if n is not None else (40 if quick else 300)
     # Vision's real-camera mode (VisionParams.robust): second chances and a distance widened by image quality
@@ -372,6 +373,8 @@ def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
     rp = rp or RangeParams(quality_spread=True)
     cam = Camera()
     K = cam.intrinsics
+    # the lens sees beyond the pinhole frame (barrel distortion): those frames are rendered LENS_PAD px wider
+    cam_wide = padded_camera(cam, LENS_PAD)
     Km = np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1.0]])
     rect_true = Rectifier(Calibration(K.width, K.height, Km, LENS_D))
     Kw = Km.copy()
@@ -415,7 +418,12 @@ def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
                     backdrop = backdrops[int(rng.integers(len(backdrops)))]
                 frng = np.random.default_rng([seed, ci, k])
                 drawn = view.landmarks[1:] if sheet is not None else view.landmarks
-                img = cam.render(*view.cam, drawn, view.occluders, frng, light=view.light, backdrop=backdrop)
+                lens = cond in ("lens_calibrated", "lens_focal_5pct") or combined
+                if lens:
+                    wide = None if backdrop is None else cv2.copyMakeBorder(backdrop, *(LENS_PAD,) * 4, cv2.BORDER_REFLECT)
+                    img = cam_wide.render(*view.cam, drawn, view.occluders, frng, light=view.light, backdrop=wide)
+                else:
+                    img = cam.render(*view.cam, drawn, view.occluders, frng, light=view.light, backdrop=backdrop)
                 vis: dict[int, float] = {}
                 if view.landmarks and sheet is None:
                     cam.render(*view.cam, view.landmarks, view.occluders, np.random.default_rng(0), light=view.light,
@@ -430,8 +438,8 @@ def run_realistic(quick: bool = False, seed: int = 3, n: int | None = None,
                                   and (corners[:, 1] >= 2).all() and (corners[:, 1] <= K.height - 3).all())
                     vis[0] = 1.0 if inside else 0.0
                 Kd = K
-                if cond in ("lens_calibrated", "lens_focal_5pct") or combined:
-                    img = lens_distort(img, K, LENS_D)
+                if lens:
+                    img = lens_distort(img, K, LENS_D, LENS_PAD)
                 if cond == "motion_blur_7px":
                     img = motion_blur(img, 7.0)
                 elif cond == "defocus_2px":

@@ -77,6 +77,7 @@ class DetectorParams:
     local_margin: float = 0.2         # ... a code sample read against local levels: this far (of the ink's depth) from half way
     white_min: float = 0.8            # ... a white square at least this far from the bars' ink to their paper, on its row
     light_step: float = 0.4           # ... the paper beside the code changing by more than this (of the ink's depth) a square: refused
+    cross_check: bool = True          # ... a code read at the one threshold (or in the top-hat look) must not read otherwise against the paper beside it
     tophat_px: int = 45               # ... and its fourth look: the ink's depth below the paper within this many px along a row (0: off)
 
 
@@ -451,6 +452,32 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
     return dark
 
 
+def _sides_agree(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarray, dark: np.ndarray,
+                 m: float, margin: float) -> bool:
+    """The robust mode's check of a code read at one threshold, or read in
+    the top-hat look (``dark``: the five squares, ``means``: its 15 samples
+    at rows ``vv`` of the frame itself): no square's middle may be called
+    otherwise, by more than ``margin`` of the depth past half way, against
+    the paper interpolated across the column on its row (between the gap
+    before it and the right quiet zone) and the ink's depth below that paper
+    beside the fifth bar.  A highlight on a black square lifts it above the
+    threshold, and the paper beside it as much again."""
+    half = 0.25 * m
+    mid = slice(1, None, 3)
+    rows = vv[mid]
+    paper_l = _strip(gray, rows, at(L.CODE_GAP_CENTRE_MODULES)[mid], half)
+    paper_r = _strip(gray, rows, at(L.RIGHT_QUIET_CENTRE_MODULES)[mid], half)
+    ink = _strip(gray, rows, at(8.5)[mid], half)
+    if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
+        return True
+    w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
+    paper = (1.0 - w) * paper_l + w * paper_r
+    depth = max(float(np.median(paper_l - ink)), 1.0)
+    r = (paper - means[mid]) / depth                     # about 0 on paper, 1 on ink
+    dark = np.asarray(dark, bool)
+    return not ((~dark & (r > 0.5 + margin)) | (dark & (r < 0.5 - margin))).any()
+
+
 def _patch_means(gray: np.ndarray, vi: np.ndarray, ui: np.ndarray, hh: int, hw: int) -> np.ndarray:
     """Means of the (2 hh + 1) x (2 hw + 1) patches centred at pixels (vi, ui),
     inside the image, from the integral image of their bounding box."""
@@ -630,16 +657,28 @@ def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) 
     the depth from that paper to the bars' ink there, in the median of the
     four gaps.  Bars that end on the edge of something grey in front of the
     label (a box's top, a wall) have their gaps end there too: cut short,
-    the code column would be read squeezed into the part that shows."""
+    the code column would be read squeezed into the part that shows.  And
+    the two ends alike: blur greys gaps narrower than itself (a small or very
+    oblique label) below the paper of the wide margins, by as much at both
+    ends, and light lifts or lowers a margin with the gap beside it; so how
+    much lighter than its gaps a margin is may differ between the top and
+    the bottom by at most ``_ENDS_ALIKE`` of the depth (a margin on a grey box
+    below blurred gaps passed the first test)."""
+    excess = []
     for e, f in enumerate((0.1, 0.9)):
         levels = _end_levels(gray, col_at, f, _GAP_X)
         if levels is None:
             return False
         ink, gap = levels
         depth = max(float(np.median(gap)) - float(np.median(ink)), 1.0)
-        if float(np.median(gap - margins[e, 1:8:2])) > 0.2 * depth:
+        over = float(np.median(margins[e, 1:8:2] - gap))
+        if -over > 0.2 * depth:
             return False
-    return True
+        excess.append(over / depth)
+    return abs(excess[0] - excess[1]) <= _ENDS_ALIKE
+
+
+_ENDS_ALIKE = 0.3
 
 
 def _lit_unevenly(per_bar: np.ndarray, per_gap: np.ndarray) -> bool:
@@ -893,10 +932,15 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         dark = _code_local(gray, vv, lambda X: xmap(X) + b * (vv - v0), means.ravel(), m, p)
         if dark is None:
             return None
-    if p.robust and not _code_like_bars(gray if raw is None else raw, vv, lambda X, rows=vv: xmap(X) + b * (rows - v0),
-                                        means.ravel() if raw is None else _patch_means(raw, vi, ui, hh, hw),
-                                        dark[:, 0], m, cell, p):
-        return None
+    if p.robust:
+        # the code as the frame itself shows it (the top-hat look reads a view of it)
+        src, src_means = (gray, means.ravel()) if raw is None else (raw, _patch_means(raw, vi, ui, hh, hw))
+        at = lambda X, rows=vv: xmap(X) + b * (rows - v0)  # noqa: E731
+        if p.cross_check and (raw is not None or not local) and not _sides_agree(src, vv, at, src_means, dark[:, 0],
+                                                                                 m, p.local_margin):
+            return _reject("code read against the paper beside it otherwise")
+        if not _code_like_bars(src, vv, at, src_means, dark[:, 0], m, cell, p):
+            return None
     code = L.bits_to_code(dark[:, 0])
     if not L.valid_code(code):
         return _reject("code invalid")
@@ -932,8 +976,16 @@ def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detec
     for img, verify_on, raw in _second_looks(gray, p, flat):
         have = {d.code for d in out}
         out = out + [dataclasses.replace(d, local_levels=True) for d in _detect(img, p, verify_on, flat, raw)
-                     if d.code not in have]
+                     if d.code not in have and not any(_same_place(d, o) for o in out)]
     return out
+
+
+def _same_place(d: Detection, o: Detection) -> bool:
+    """Two readings of one sheet: centres within half the bars' span across
+    and half their height up and down (a second look's other code for a
+    label already read is a misreading, not another label)."""
+    span = 0.5 * max(d.bars_u[1] - d.bars_u[0], o.bars_u[1] - o.bars_u[0])
+    return abs(d.u - o.u) < span and abs(d.v - o.v) < 0.5 * max(d.bar_height_px, o.bar_height_px)
 
 
 def _second_looks(gray: np.ndarray, p: DetectorParams, flat: np.ndarray | None):

@@ -579,3 +579,78 @@ def test_bars_cut_short_by_a_grey_box_in_front_are_not_read_squeezed():
                     box[y0:, :] = int(f * paper)
                     seen |= {d.code for d in D.detect(defocus(box, sigma), D.DetectorParams(robust=True))} - {code}
     assert seen == set()
+
+
+def test_a_highlight_on_a_black_square_read_at_one_threshold_is_checked_against_the_paper_beside_it(monkeypatch):
+    """A glare frame of the realistic bench (seed 202, frame 110): a
+    highlight on the top square of 19 (10011) lifts it above the one
+    threshold, which read 3 (00011).  Against the paper beside the column the
+    light changes steeply there: the code is refused, and 19 is still read on
+    the box's other side.  Without the cross-check, 3 was reported."""
+    from services.lab.bench_vision import run_realistic
+
+    frames = {}
+    run_realistic(seed=202, n=111, conditions=("glare",),
+                  hook=lambda c, k, img, view, *rest: frames.__setitem__(k, (img, view)) if k == 110 else None)
+    img, view = frames[110]
+    assert [lm.code for lm in view.landmarks] == [19]
+    assert [d.code for d in D.detect(img, D.DetectorParams(robust=True))] == [19]
+    assert {d.code for d in D.detect(img, D.DetectorParams(robust=True, cross_check=False))} == {3, 19}
+
+
+def test_a_very_oblique_side_cut_short_by_a_box_in_front_is_not_read_squeezed(monkeypatch):
+    """A JPEG frame of the realistic bench (seed 204, frame 44): the side of
+    box 15 (01111) seen 73 degrees off its normal, its lower half behind a
+    grey wall.  Its gaps, 2.4 px wide, are greyed by the blur, so the wall
+    below them passed for the sheet's margin against them, and the part that
+    shows read 7 (00111).  At the top the margin is far lighter than the
+    gaps; at the bottom it is not: the two ends differ, and it is refused."""
+    from services.lab.bench_vision import run_realistic
+
+    frames = {}
+    run_realistic(seed=204, n=45, conditions=("jpeg_30",),
+                  hook=lambda c, k, img, view, *rest: frames.__setitem__(k, (img, view)) if k == 44 else None)
+    img, view = frames[44]
+    assert [lm.code for lm in view.landmarks] == [15]
+    assert D.detect(img, D.DetectorParams(robust=True)) == []
+    monkeypatch.setattr(D, "_ENDS_ALIKE", 10.0)
+    assert [d.code for d in D.detect(img, D.DetectorParams(robust=True))] == [7]
+
+
+def test_the_bench_s_lens_sees_beyond_the_pinhole_frame():
+    """A barrel lens sees more than the pinhole frame it is simulated from:
+    rendered wider (same focal length), the distorted frame's edges show
+    what lies there.  Without the pad the last columns were repeated along
+    the rows, which drew bars and code squares no lens shows (a false 16 at
+    the right edge of a rectified frame)."""
+    from services.lab.bench_vision import LENS_D, LENS_PAD
+    from sim.camera import padded_camera
+
+    cam = Camera()
+    K = cam.intrinsics
+    wide = padded_camera(cam, LENS_PAD)
+    assert wide.fx == pytest.approx(cam.fx) and wide.cx == pytest.approx(cam.cx + LENS_PAD)
+    pin = np.full((K.height + 2 * LENS_PAD, K.width + 2 * LENS_PAD), 200, np.uint8)
+    pin[:, K.width + LENS_PAD + 3::6] = 20          # stripes beyond the pinhole frame's right edge
+    out = lens_distort(pin, K, LENS_D, LENS_PAD)
+    assert out.shape == (K.height, K.width)
+    assert out[K.height // 2, -12:].min() < 120      # the stripes show at the middle of the right edge
+    flat = lens_distort(pin[LENS_PAD:-LENS_PAD, LENS_PAD:-LENS_PAD], K, LENS_D)
+    assert flat[K.height // 2, -12:].min() == 200    # unpadded: the edge repeated, the stripes lost
+    with pytest.raises(ValueError):
+        lens_distort(pin, K, LENS_D)
+
+
+def test_a_second_look_adds_labels_where_none_was_read_not_another_code_for_one(monkeypatch):
+    """The robust mode's second looks add the labels the first reading did
+    not find.  A second look's other code at the place of a label already
+    read is a misreading of it (a realistic-bench glare frame, seed 7 frame
+    198: the smoothed look read 3 on the very oblique side of box 6 that the
+    frame read as 6), so it is not added; a label elsewhere is."""
+    def det(code, u, v):
+        return D.Detection(code=code, u=u, v=v, bar_height_px=60.0, bar_width_px=3.0, threshold_count=3,
+                           bars_u=(u - 20.0, u + 7.0))
+
+    looks = iter([[det(6, 100.0, 200.0)], [det(3, 102.0, 203.0), det(9, 300.0, 200.0)], [], []])
+    monkeypatch.setattr(D, "_detect", lambda *args, **kw: next(looks))
+    assert [d.code for d in D.detect(np.zeros((480, 640), np.uint8), D.DetectorParams(robust=True))] == [6, 9]

@@ -649,7 +649,7 @@ def _margins_local(gray: np.ndarray, margins: np.ndarray, col_at: Callable, p: D
     return True
 
 
-def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) -> bool:
+def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable, oblique: bool = False) -> bool:
     """The robust mode's look at the sheet's margins above and below the bars
     (``margins``: (2, n) samples at ``_MARGIN_OFFS``): beyond each gap's end
     the margin is the same paper as the gap, so no darker than the gap just
@@ -657,13 +657,16 @@ def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) 
     the depth from that paper to the bars' ink there, in the median of the
     four gaps.  Bars that end on the edge of something grey in front of the
     label (a box's top, a wall) have their gaps end there too: cut short,
-    the code column would be read squeezed into the part that shows.  And
-    the two ends alike: blur greys gaps narrower than itself (a small or very
-    oblique label) below the paper of the wide margins, by as much at both
-    ends, and light lifts or lowers a margin with the gap beside it; so how
-    much lighter than its gaps a margin is may differ between the top and
-    the bottom by at most ``_ENDS_ALIKE`` of the depth (a margin on a grey box
-    below blurred gaps passed the first test)."""
+    the code column would be read squeezed into the part that shows.  And,
+    for a sheet seen more than 45 degrees off its normal (``oblique``: a
+    box's other side, since every box shows one within 45), the two ends
+    alike: blur greys gaps narrower than itself below the paper of the wide
+    margins by about as much at both ends, so how much lighter than its gaps
+    a margin is may differ between the top and the bottom by at most
+    ``_ENDS_ALIKE`` of the depth (the side of a box seen 73 degrees off, its
+    lower half behind a grey wall, passed the first test below gaps 2.4 px
+    wide).  Not for the sheets seen more head-on: at low contrast that
+    difference scatters more than that, and they are read whole."""
     excess = []
     for e, f in enumerate((0.1, 0.9)):
         levels = _end_levels(gray, col_at, f, _GAP_X)
@@ -675,10 +678,11 @@ def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable) 
         if -over > 0.2 * depth:
             return False
         excess.append(over / depth)
-    return abs(excess[0] - excess[1]) <= _ENDS_ALIKE
+    return not oblique or abs(excess[0] - excess[1]) <= _ENDS_ALIKE
 
 
 _ENDS_ALIKE = 0.3
+_COS_45 = math.cos(math.radians(45.0))
 
 
 def _lit_unevenly(per_bar: np.ndarray, per_gap: np.ndarray) -> bool:
@@ -891,11 +895,12 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         if not p.robust or not _margins_local(gray, margins, col_at, p):
             return _reject("quiet top/bottom")
         second = True
+    oblique = m * L.BAR_HEIGHT_MODULES < _COS_45 * h_med
     if raw is not None:
         v, u = col_at(_MARGIN_OFFS, np.array([-qy, 1.0 + qy]))
-        if not _margins_like_gaps(raw, _sample(raw, v, u), col_at):
+        if not _margins_like_gaps(raw, _sample(raw, v, u), col_at, oblique):
             return _reject("quiet top/bottom darker than the gaps")
-    elif p.robust and not _margins_like_gaps(gray, margins, col_at):
+    elif p.robust and not _margins_like_gaps(gray, margins, col_at, oblique):
         return _reject("quiet top/bottom darker than the gaps")
 
     # the code: five squares, three samples each, MSB at the top

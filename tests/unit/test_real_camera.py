@@ -604,7 +604,9 @@ def test_a_very_oblique_side_cut_short_by_a_box_in_front_is_not_read_squeezed(mo
     grey wall.  Its gaps, 2.4 px wide, are greyed by the blur, so the wall
     below them passed for the sheet's margin against them, and the part that
     shows read 7 (00111).  At the top the margin is far lighter than the
-    gaps; at the bottom it is not: the two ends differ, and it is refused."""
+    gaps; at the bottom it is not: for a sheet seen more than 45 degrees off
+    its normal (a box's other side) the two ends must be alike, and it is
+    refused."""
     from services.lab.bench_vision import run_realistic
 
     frames = {}

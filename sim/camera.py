@@ -294,6 +294,7 @@ class Camera:
                  exposure: float = 1.0):
         self.intrinsics = L.CameraIntrinsics(width, height, hfov_deg)
         self.width, self.height = width, height
+        self.world_seed = world_seed
         self.fx = self.intrinsics.fx
         self.cx, self.cy = self.intrinsics.cx, self.intrinsics.cy
         self.noise_sigma = noise_sigma
@@ -692,11 +693,14 @@ def lens_distort(img: np.ndarray, K: L.CameraIntrinsics, D, pad: int = 0) -> np.
 def padded_camera(cam: "Camera", pad: int) -> "Camera":
     """A camera like ``cam`` (same focal length, same centre of view) whose
     frame is ``pad`` pixels wider on every side: what a lens with barrel
-    distortion sees beyond ``cam``'s pinhole frame (:func:`lens_distort`)."""
+    distortion sees beyond ``cam``'s pinhole frame (:func:`lens_distort`).
+    The same room (``world_seed``), drawn at the wider size; its vignette
+    falls off over the wider frame, so it darkens the corners of ``cam``'s
+    part a little less (217 against 209 grey levels of 255 at the corner)."""
     K = cam.intrinsics
     hfov = math.degrees(2.0 * math.atan((0.5 * K.width + pad) / K.fx))
-    return Camera(K.width + 2 * pad, K.height + 2 * pad, hfov, noise_sigma=cam.noise_sigma,
-                  blur_sigma=cam.blur_sigma, exposure=cam.exposure)
+    return Camera(K.width + 2 * pad, K.height + 2 * pad, hfov, world_seed=cam.world_seed,
+                  noise_sigma=cam.noise_sigma, blur_sigma=cam.blur_sigma, exposure=cam.exposure)
 
 
 def motion_blur(img: np.ndarray, length_px: float, angle_deg: float = 0.0) -> np.ndarray:

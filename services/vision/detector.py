@@ -469,7 +469,7 @@ def _sides_agree(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarr
     paper_r = _strip(gray, rows, at(L.RIGHT_QUIET_CENTRE_MODULES)[mid], half)
     ink = _strip(gray, rows, at(8.5)[mid], half)
     if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
-        return True
+        return True        # (not reached: the robust mode keeps the right quiet zone in the frame)
     w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
     paper = (1.0 - w) * paper_l + w * paper_r
     depth = max(float(np.median(paper_l - ink)), 1.0)
@@ -658,8 +658,9 @@ def _margins_like_gaps(gray: np.ndarray, margins: np.ndarray, col_at: Callable, 
     four gaps.  Bars that end on the edge of something grey in front of the
     label (a box's top, a wall) have their gaps end there too: cut short,
     the code column would be read squeezed into the part that shows.  And,
-    for a sheet seen more than 45 degrees off its normal (``oblique``: a
-    box's other side, since every box shows one within 45), the two ends
+    for a sheet seen more than 45 degrees off its normal (``oblique``: on a
+    box, its other side, since every box shows one within 45; a lone sheet
+    seen so obliquely is checked too), the two ends
     alike: blur greys gaps narrower than itself below the paper of the wide
     margins by about as much at both ends, so how much lighter than its gaps
     a margin is may differ between the top and the bottom by at most
@@ -938,7 +939,8 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
         if dark is None:
             return None
     if p.robust:
-        # the code as the frame itself shows it (the top-hat look reads a view of it)
+        # the code's checks on the image it was read on, or on the frame itself for the top-hat look
+        # (``raw``), whose view turns anything wide and uniform into paper
         src, src_means = (gray, means.ravel()) if raw is None else (raw, _patch_means(raw, vi, ui, hh, hw))
         at = lambda X, rows=vv: xmap(X) + b * (rows - v0)  # noqa: E731
         if p.cross_check and (raw is not None or not local) and not _sides_agree(src, vv, at, src_means, dark[:, 0],
@@ -968,9 +970,12 @@ def detect(gray: np.ndarray, params: DetectorParams | None = None) -> list[Detec
     """All labels found in a grayscale (H, W) uint8 image.
 
     In the robust mode the image is read again smoothed (``smooth_sigma``),
-    which sensor noise and JPEG blocks break less, and flat-fielded
-    (``flat_sigma``), which glare and shadows break less; the labels the
-    first reading did not find are added, marked ``local_levels``."""
+    which sensor noise and JPEG blocks break less, flat-fielded
+    (``flat_sigma``), which glare and shadows break less, and as the ink's
+    depth below the paper beside it (``tophat_px``), which a highlight breaks
+    less (:func:`_second_looks`); the labels the first reading did not find
+    are added, marked ``local_levels``, where no label was read already
+    (:func:`_same_place`)."""
     p = params or DetectorParams()
     if gray.dtype != np.uint8 or gray.ndim != 2:
         raise ValueError(f"detect needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")

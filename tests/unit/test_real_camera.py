@@ -581,7 +581,7 @@ def test_bars_cut_short_by_a_grey_box_in_front_are_not_read_squeezed():
     assert seen == set()
 
 
-def test_a_highlight_on_a_black_square_read_at_one_threshold_is_checked_against_the_paper_beside_it(monkeypatch):
+def test_a_highlight_on_a_black_square_read_at_one_threshold_is_checked_against_the_paper_beside_it():
     """A glare frame of the realistic bench (seed 202, frame 110): a
     highlight on the top square of 19 (10011) lifts it above the one
     threshold, which read 3 (00011).  Against the paper beside the column the
@@ -631,14 +631,17 @@ def test_the_bench_s_lens_sees_beyond_the_pinhole_frame():
     cam = Camera()
     K = cam.intrinsics
     wide = padded_camera(cam, LENS_PAD)
-    assert wide.fx == pytest.approx(cam.fx) and wide.cx == pytest.approx(cam.cx + LENS_PAD)
+    assert wide.fx == pytest.approx(cam.fx)
+    assert (wide.cx, wide.cy) == pytest.approx((cam.cx + LENS_PAD, cam.cy + LENS_PAD))
     pin = np.full((K.height + 2 * LENS_PAD, K.width + 2 * LENS_PAD), 200, np.uint8)
     pin[:, K.width + LENS_PAD + 3::6] = 20          # stripes beyond the pinhole frame's right edge
+    pin[:, K.width + LENS_PAD - 1] = 90             # and the frame's own last column grey
     out = lens_distort(pin, K, LENS_D, LENS_PAD)
     assert out.shape == (K.height, K.width)
-    assert out[K.height // 2, -12:].min() < 120      # the stripes show at the middle of the right edge
+    assert out[K.height // 2, -12:].min() < 120 and np.ptp(out[K.height // 2, -12:]) > 80   # the stripes show
     flat = lens_distort(pin[LENS_PAD:-LENS_PAD, LENS_PAD:-LENS_PAD], K, LENS_D)
-    assert flat[K.height // 2, -12:].min() == 200    # unpadded: the edge repeated, the stripes lost
+    row = flat[K.height // 2, -12:]
+    assert row.min() > 60 and (row == 90).sum() >= 8  # unpadded: the last column repeated, the stripes lost
     with pytest.raises(ValueError):
         lens_distort(pin, K, LENS_D)
 

@@ -388,6 +388,21 @@ def _strip(gray: np.ndarray, vv: np.ndarray, uu: np.ndarray, half: float) -> np.
     return (_sample(gray, vv, uu - half) + _sample(gray, vv, uu) + _sample(gray, vv, uu + half)) / 3.0
 
 
+def _code_paper(gray: np.ndarray, vv: np.ndarray, at: Callable, m: float):
+    """The levels beside the code column on rows ``vv``: the paper of the gap
+    before it and of the right quiet zone, that paper interpolated to the
+    column's centre, and the ink of the fifth bar; None if any is outside
+    the image.  ``at(X)``: the columns of label position X on those rows."""
+    half = 0.25 * m
+    paper_l = _strip(gray, vv, at(L.CODE_GAP_CENTRE_MODULES), half)
+    paper_r = _strip(gray, vv, at(L.RIGHT_QUIET_CENTRE_MODULES), half)
+    ink = _strip(gray, vv, at(8.5), half)
+    if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
+        return None
+    w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
+    return paper_l, paper_r, (1.0 - w) * paper_l + w * paper_r, ink
+
+
 def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarray, m: float,
                 p: DetectorParams) -> np.ndarray | None:
     """The robust mode's reading of the code (a highlight, a shadow, light
@@ -398,14 +413,10 @@ def _code_local(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarra
     below the paper beside the fifth bar on that row.  Every sample must be
     clearly ink or clearly paper, the three of a square alike; else None
     (rejected).  Returns the (bits, 3) darkness of the samples."""
-    half = 0.25 * m
-    paper_l = _strip(gray, vv, at(L.CODE_GAP_CENTRE_MODULES), half)
-    paper_r = _strip(gray, vv, at(L.RIGHT_QUIET_CENTRE_MODULES), half)
-    ink = _strip(gray, vv, at(8.5), half)
-    if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
+    levels = _code_paper(gray, vv, at, m)
+    if levels is None:
         return _reject("code ambiguous")
-    w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
-    paper = (1.0 - w) * paper_l + w * paper_r
+    paper_l, paper_r, paper, ink = levels
     depth = paper_l - ink                       # how far below the paper the ink lies, on the row
     # ... and over the sheet: a highlight that falls off steeply lifts the fifth bar's ink more than the
     # paper beside it (so the row's depth is too small there), a shadow lowers both together (so the
@@ -462,16 +473,11 @@ def _sides_agree(gray: np.ndarray, vv: np.ndarray, at: Callable, means: np.ndarr
     before it and the right quiet zone) and the ink's depth below that paper
     beside the fifth bar.  A highlight on a black square lifts it above the
     threshold, and the paper beside it as much again."""
-    half = 0.25 * m
-    mid = slice(1, None, 3)
-    rows = vv[mid]
-    paper_l = _strip(gray, rows, at(L.CODE_GAP_CENTRE_MODULES)[mid], half)
-    paper_r = _strip(gray, rows, at(L.RIGHT_QUIET_CENTRE_MODULES)[mid], half)
-    ink = _strip(gray, rows, at(8.5)[mid], half)
-    if np.isnan(paper_l).any() or np.isnan(paper_r).any() or np.isnan(ink).any():
+    levels = _code_paper(gray, vv, at, m)
+    if levels is None:
         return True        # (not reached: the robust mode keeps the right quiet zone in the frame)
-    w = (L.CODE_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES) / (L.RIGHT_QUIET_CENTRE_MODULES - L.CODE_GAP_CENTRE_MODULES)
-    paper = (1.0 - w) * paper_l + w * paper_r
+    mid = slice(1, None, 3)                              # each square's middle sample
+    paper_l, _, paper, ink = (x[mid] for x in levels)
     depth = max(float(np.median(paper_l - ink)), 1.0)
     r = (paper - means[mid]) / depth                     # about 0 on paper, 1 on ink
     dark = np.asarray(dark, bool)
@@ -934,15 +940,18 @@ def _verify(gray: np.ndarray, rows: np.ndarray, x0: np.ndarray, x1: np.ndarray, 
                 if not p.robust:
                     return _reject("code misaligned")  # a square that is not uniform
                 local = True
+    def at(X, rows=vv):
+        """The columns of label position X (modules) on the code's rows."""
+        return xmap(X) + b * (rows - v0)
+
     if local:
-        dark = _code_local(gray, vv, lambda X: xmap(X) + b * (vv - v0), means.ravel(), m, p)
+        dark = _code_local(gray, vv, at, means.ravel(), m, p)
         if dark is None:
             return None
     if p.robust:
         # the code's checks on the image it was read on, or on the frame itself for the top-hat look
         # (``raw``), whose view turns anything wide and uniform into paper
         src, src_means = (gray, means.ravel()) if raw is None else (raw, _patch_means(raw, vi, ui, hh, hw))
-        at = lambda X, rows=vv: xmap(X) + b * (rows - v0)  # noqa: E731
         if p.cross_check and (raw is not None or not local) and not _sides_agree(src, vv, at, src_means, dark[:, 0],
                                                                                  m, p.local_margin):
             return _reject("code read against the paper beside it otherwise")

@@ -133,6 +133,11 @@ class RescuerParams(BaseModel):
                                    "distance, m")
     reframe_timeout_s: float = Field(default=12.0, gt=0, description="... each of its turn, move and turn back "
                                      "ends after this long")
+    progress_time_s: float = Field(default=0.0, ge=0, description="beyond the paper: a robot meant to move (navigating, "
+                                   "or along a direction) that has stayed within progress_radius_m of one point this "
+                                   "long makes no progress: the way it follows is given up on and it turns around "
+                                   "(5.4), as Nav2's progress checker fails a goal (0: off)")
+    progress_radius_m: float = Field(default=0.5, gt=0, description="... moving less than this from where it was, m")
     label_scales: dict[str, float] = label_scales_field()
     bid_ttl: float = Field(default=0.5, gt=0, le=10, description="time-to-live of each bid, s")
 
@@ -186,6 +191,8 @@ class Rescuer(Service):
         self.turnarounds = 0  # turn-arounds in a row with no diverting target between
         self.direction_s = self.p.direction_time_s  # how long the DIRECTION state moves
         self.reasking = False  # the pending request asks again, without the landmarks given up on
+        self.progress_ref: tuple[float, float, float] | None = None  # (t, x, y): where the robot was, moving
+        self.no_progress = 0  # times the progress check gave the way up
 
     # ------------------------------------------------------------ inputs
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
@@ -387,6 +394,8 @@ class Rescuer(Service):
         if (state is State.SCAN) != (scan is not None):
             raise ValueError(f"a scan, and only a scan, has a reason: {state}, {scan}")
         self.state, self.state_t = state, ctx.now
+        if state not in (State.NAVIGATE, State.DIRECTION, State.ASKING):
+            self.progress_ref = None  # stopping on purpose (a scan, a turn): not a lack of progress
         if state is State.NAVIGATE:
             self.reframed = False
         if scan is not None:
@@ -427,7 +436,28 @@ class Rescuer(Service):
                 self.announce(ctx, LandmarkTarget(code=self.goal))
         if self.state is State.DONE:
             return
+        if self.p.progress_time_s > 0 and self.check_progress(ctx):
+            return
         self.BEHAVIOUR[self.state](self, ctx, st, on_current)
+
+    def check_progress(self, ctx: Context) -> bool:
+        """The progress check (``progress_time_s``): True when it gave the way up."""
+        if self.state not in (State.NAVIGATE, State.DIRECTION, State.ASKING):
+            return False
+        ref = self.progress_ref
+        if ref is None or math.hypot(self.x - ref[1], self.y - ref[2]) >= self.p.progress_radius_m:
+            self.progress_ref = (ctx.now, self.x, self.y)
+            return False
+        if ctx.now - ref[0] < self.p.progress_time_s or self.state is State.ASKING:
+            return False
+        ctx.log.info("no progress for %.0f s (within %.2f m): giving up %s and turning around",
+                     ctx.now - ref[0], self.p.progress_radius_m, self.current)
+        self.no_progress += 1
+        self.pending = None  # an answer still on its way is for the way given up
+        self.give_up(ctx)
+        self.motion_wins.clear()
+        self.turn_around(ctx)
+        return True
 
     def _idle(self, ctx, st, on_current) -> None:
         pass
@@ -584,4 +614,5 @@ class Rescuer(Service):
                  State.TURN: _turn, State.DIRECTION: _direction, State.REFRAME: _reframe}
 
     def status_extra(self) -> dict[str, int]:
-        return {"bids": self.bids, "diverting_targets": self.diverting, "reframes": self.reframes}
+        return {"bids": self.bids, "diverting_targets": self.diverting, "reframes": self.reframes,
+                "no_progress": self.no_progress}

@@ -23,7 +23,7 @@ def deviation(f: Fuzzy) -> np.ndarray:
 
 
 class Item:
-    __slots__ = ("x", "y", "dd", "dh", "err", "height", "anchor", "ox", "oy", "oerr")
+    __slots__ = ("x", "y", "dd", "dh", "err", "height", "anchor", "ox", "oy", "oerr", "var")
 
     def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy, height: float | None = None) -> None:
         self.x, self.y = x, y          # crisp egocentric centre
@@ -36,6 +36,7 @@ class Item:
         self.anchor: int | None = None
         self.ox = self.oy = 0.0
         self.oerr = self.err
+        self.var = None  # independent steps: the variance-like sum of the step spreads since err was set
 
     @classmethod
     def from_polar(cls, d: Fuzzy, h: Fuzzy, elevation: float | None = None) -> "Item":
@@ -48,12 +49,19 @@ class Item:
             return None
         return math.atan2(self.height, max(0.05, math.hypot(self.x, self.y)))
 
-    def move(self, dx: Fuzzy, dy: Fuzzy, dyaw: Fuzzy) -> None:
+    def move(self, dx: Fuzzy, dy: Fuzzy, dyaw: Fuzzy, independent: bool = False) -> None:
         r = math.hypot(self.x, self.y)
         px, py = self.x - dx.mid, self.y - dy.mid
         c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
         self.x, self.y = c * px - s * py, s * px + c * py
-        self.err = self.err + deviation(dx) + deviation(dy) + (r + 1e-9) * deviation(dyaw)
+        step = deviation(dx) + deviation(dy) + (r + 1e-9) * deviation(dyaw)
+        if independent:
+            # the steps' errors independent: their spreads add in quadrature
+            var = step * step if self.var is None else self.var + step * step
+            self.err = self.err + np.sqrt(var) - (0.0 if self.var is None else np.sqrt(self.var))
+            self.var = var
+        else:
+            self.err = self.err + step
         if self.anchor is not None:
             # the offset from the landmark only turns with the robot
             ox, oy = self.ox, self.oy
@@ -79,7 +87,7 @@ class Item:
         err = lm.spread() + self.oerr
         if err[0] >= self.err[0]:
             return False
-        self.x, self.y, self.err = lm.x + self.ox, lm.y + self.oy, err
+        self.x, self.y, self.err, self.var = lm.x + self.ox, lm.y + self.oy, err, None
         return True
 
     def polar(self) -> tuple[Fuzzy, Fuzzy]:

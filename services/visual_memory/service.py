@@ -64,6 +64,10 @@ class VisualMemoryParams(BaseModel):
     anchor_max_err: float = Field(default=0.5, gt=0, description="... a landmark located within this error radius, m")
     anchor_keep_err: float = Field(default=1.0, ge=0, description="an anchored bump that odometry made too imprecise "
                                    "waits, unpublished, for its landmark while its offset's error is below this, m")
+    odometry_steps: str = Field(default="add", pattern="^(add|independent)$",
+                                description="how the spreads of successive odometry steps accumulate in a "
+                                "remembered item's error: add (the paper's fuzzy sum, a worst case: every step's "
+                                "error the same way) or independent (in quadrature, as independent errors do)")
     label_scales: dict[str, float] = label_scales_field()
 
 
@@ -84,10 +88,11 @@ class VisualMemory(Service):
     def on_message(self, ctx: Context, topic: str, sender: str, msg, payload) -> None:
         if isinstance(msg, Odometry):
             dx, dy, dyaw = Fuzzy.from_msg(msg.dx), Fuzzy.from_msg(msg.dy), Fuzzy.from_msg(msg.dyaw)
+            ind = self.p.odometry_steps == "independent"
             for it in self.landmarks.values():
-                it.move(dx, dy, dyaw)
+                it.move(dx, dy, dyaw, ind)
             for it in self.obstacles:
-                it.move(dx, dy, dyaw)
+                it.move(dx, dy, dyaw, ind)
         elif isinstance(msg, Sightings):
             for s in msg.sightings:
                 lm = self.landmarks[s.code] = Item.from_polar(Fuzzy.from_msg(s.distance), Fuzzy.from_msg(s.heading),

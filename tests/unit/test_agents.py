@@ -189,6 +189,33 @@ def test_visual_memory_imprecision_grows_faster_when_turning():
     assert turning > straight
 
 
+def test_visual_memory_adds_step_spreads_or_sums_them_in_quadrature():
+    """The paper's fuzzy sum adds every odometry step's spread; with
+    ``odometry_steps: independent`` they add in quadrature, as independent
+    errors do: after n equal steps sqrt(n) times one step's, not n times."""
+    def err_after(mode, n):
+        vm = VisualMemory({"odometry_steps": mode})
+        h = Harness(vm)
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
+        for _ in range(n):
+            h.deliver("base/odom", "base", odom(dx=0.02, s=(0.003, 0.001, 0.0)))
+        return vm.landmarks[4].err[0]
+    one = err_after("add", 1)
+    assert err_after("independent", 1) == pytest.approx(one)
+    assert err_after("add", 100) == pytest.approx(100 * one)
+    assert err_after("independent", 100) == pytest.approx(10 * one)
+    # a fresh sighting starts the sum again
+    vm = VisualMemory({"odometry_steps": "independent"})
+    h = Harness(vm)
+    for k in range(2):
+        h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
+        for _ in range(4):
+            h.deliver("base/odom", "base", odom(dx=0.02, s=(0.003, 0.001, 0.0)))
+        assert vm.landmarks[4].err[0] == pytest.approx(2 * one)
+    with pytest.raises(Exception):
+        VisualMemory({"odometry_steps": "sometimes"})
+
+
 def test_visual_memory_remembers_bumps_once():
     vm = VisualMemory()
     h = Harness(vm)
@@ -358,6 +385,48 @@ def test_rescuer_diverting_targets_direction_device_and_turn_around():
     assert r.state == "turn"
     assert abs(abs(r.turn_goal - r.yaw) - math.pi) <= math.pi / 6 + 1e-9 or \
         abs(abs(r.turn_goal - r.yaw) - math.pi) >= 2 * math.pi - math.pi / 6 - 1e-9
+
+
+def test_rescuer_gives_up_a_way_that_makes_no_progress_and_turns_around():
+    """progress_time_s: following a direction that leads nowhere (the map
+    answering the same way again and again while the robot stays put) is
+    given up on after that long: the Rescuer turns around (5.4).  Moving
+    on, or stopping on purpose to scan, is not a lack of progress."""
+    r = Rescuer({"target": 7, "progress_time_s": 10.0, "progress_radius_m": 0.5})
+    h = Harness(r)
+    h.tick()
+    r.state, r.current = "navigate", LandmarkTarget(code=7)
+    from schemas.messages import BlockedEdge
+
+    h.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    _direction_reply(h, r, 0.0)
+    assert r.state == "direction"
+    # moving on along it: 0.3 m a second, never stuck
+    while h.now < 12.0:
+        h.deliver("base/odom", "base", odom(dx=0.03, now=h.now))
+        h.tick()
+        if r.state == "asking":
+            _direction_reply(h, r, 0.0)
+        h.advance(0.1)
+    assert r.no_progress == 0 and r.state in ("direction", "navigate", "asking")
+    # then pushing against something that does not give: 2 cm back and forth
+    t0 = h.now
+    while h.now < t0 + 12.0 and r.state != "turn":
+        h.deliver("base/odom", "base", odom(dx=0.02 if int(h.now * 10) % 2 else -0.02, now=h.now))
+        h.tick()
+        if r.state == "asking":
+            _direction_reply(h, r, 0.0)
+        h.advance(0.1)
+    assert r.state == "turn" and r.no_progress == 1
+    assert 8.0 <= h.now - t0 <= 11.0  # 10 s after the last 0.5 m made, a little before t0
+    assert LandmarkTarget(code=NONEXISTENT) in r.failed
+    # a scan stands still on purpose: no progress is asked of it
+    r2 = Rescuer({"target": 7, "progress_time_s": 1.0})
+    h2 = Harness(r2)
+    while h2.now < 5.0:
+        h2.tick()
+        h2.advance(0.1)
+    assert r2.state == "scan" and r2.no_progress == 0
 
 
 def _direction_reply(h, r, heading):

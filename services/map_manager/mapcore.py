@@ -60,9 +60,10 @@ DEFAULTS: dict = {
                         # route over the regions (3.4)
     "route_grow": 0.45,  # m: the metric route keeps the robot's centre this far from a landmark's box or a wall
     "route_reach": 20.0,  # m: obstacles farther than this are left out of the metric route
-    "route_bumps": False,  # the metric route goes round the bumped points the Visual Memory remembers too:
+    "route_bumps": "blocked",  # the metric route goes round the bumped points the Visual Memory remembers too:
                            # True always, "blocked" for route_bumps_hold_s after a request saying the way was
-                           # blocked, False never (both measured, neither a clear gain: README)
+                           # blocked, False never ("blocked" with the Visual Memory's independent odometry steps
+                           # and the Rescuer's progress check: README, 25 December)
     "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
     "bump_walls": False,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off

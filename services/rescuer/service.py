@@ -133,7 +133,7 @@ class RescuerParams(BaseModel):
                                    "distance, m")
     reframe_timeout_s: float = Field(default=12.0, gt=0, description="... each of its turn, move and turn back "
                                      "ends after this long")
-    progress_time_s: float = Field(default=0.0, ge=0, description="beyond the paper: a robot meant to move (navigating, "
+    progress_time_s: float = Field(default=20.0, ge=0, description="beyond the paper: a robot meant to move (navigating, "
                                    "or along a direction) that has stayed within progress_radius_m of one point this "
                                    "long makes no progress: the way it follows is given up on and it turns around "
                                    "(5.4), as Nav2's progress checker fails a goal (0: off)")

@@ -64,10 +64,12 @@ class VisualMemoryParams(BaseModel):
     anchor_max_err: float = Field(default=0.5, gt=0, description="... a landmark located within this error radius, m")
     anchor_keep_err: float = Field(default=1.0, ge=0, description="an anchored bump that odometry made too imprecise "
                                    "waits, unpublished, for its landmark while its offset's error is below this, m")
-    odometry_steps: str = Field(default="add", pattern="^(add|independent)$",
+    odometry_steps: str = Field(default="independent", pattern="^(add|independent)$",
                                 description="how the spreads of successive odometry steps accumulate in a "
-                                "remembered item's error: add (the paper's fuzzy sum, a worst case: every step's "
-                                "error the same way) or independent (in quadrature, as independent errors do)")
+                                "remembered item's error: independent (beyond the paper: in quadrature, as "
+                                "independent errors do; the simulated base's are) or add (the paper's fuzzy sum, a "
+                                "worst case: every step's error the same way; for a base whose errors are mostly "
+                                "systematic, e.g. a wrong wheel diameter)")
     label_scales: dict[str, float] = label_scales_field()
 
 

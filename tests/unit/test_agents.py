@@ -151,7 +151,7 @@ def test_target_tracker_keeps_the_camera_on_a_near_target():
 
 # ------------------------------------------------------------ Visual Memory
 def test_visual_memory_keeps_a_landmark_out_of_view_until_too_imprecise():
-    vm = VisualMemory({"forget_imprecision": 0.3})
+    vm = VisualMemory({"forget_imprecision": 0.3, "odometry_steps": "add"})  # the paper's sum: forgotten sooner
     h = Harness(vm)
     h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 2.0, 0.0),)))
     alive, imps = 0, []
@@ -227,7 +227,7 @@ def test_visual_memory_remembers_bumps_once():
 
 def test_visual_memory_keeps_a_bump_by_its_landmark_and_places_it_again_from_a_sighting():
     def run(params):
-        vm = VisualMemory(params)
+        vm = VisualMemory({"odometry_steps": "add", **params})  # the paper's sum: odometry forgets within 1.2 m here
         h = Harness(vm)
         h.deliver("vision/sightings", "vision", Sightings(stamp=0, sender="vision", sightings=(sighting(4, 1.2, 0.0),)))
         h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.5))
@@ -451,7 +451,7 @@ def _phantom_lost(h, r):
 def test_rescuer_keeps_a_direction_the_map_reverses_unless_blocked_that_way():
     from schemas.messages import BlockedEdge
 
-    r = Rescuer({"target": 7, "commit_s": 20.0, "reverse_deg": 120.0})
+    r = Rescuer({"target": 7, "commit_s": 20.0, "reverse_deg": 120.0, "progress_time_s": 0})  # it stands still
     h = Harness(r)
     h.tick()  # started
     r.state, r.current = "navigate", LandmarkTarget(code=7)

@@ -83,7 +83,9 @@ def test_classes_2_and_3_reach_the_target_inproc(name, start):
     assert rec["reached"], rec
 
 
-CLASS4 = [("class4_walls", 0), ("class4_walls_b", 0)]
+# (class4_walls_b from starts 0 and 1 now goes round its walls on the bumps alone, seed 0: the Visual Memory
+# keeps them, and the metric route goes round them, before the Pilot has two contacts along one map edge)
+CLASS4 = [("class4_walls", 0), ("class4_walls_b", 2)]
 
 
 @pytest.mark.timeout(300)

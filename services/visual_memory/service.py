@@ -10,9 +10,13 @@ Representation: each item keeps its crisp egocentric centre, the fuzzy
 shape of its last sighting (distance and heading offsets about their
 cores, as Vision reported them) and an accumulated position-error radius
 per alpha level.  An odometry step moves the centre by the step's core and
-adds the step's spread to the radius: the translation spread, plus the
+grows the radius by the step's spread: the translation spread, plus the
 heading spread times the item's distance - which is why the imprecision
-grows faster when the robot turns.  The reported distance and heading are
+grows faster when the robot turns.  The paper's fuzzy sum adds the steps'
+spreads (``odometry_steps: add``), as if every step erred the same way;
+by default (``independent``, beyond the paper) they add in quadrature, as
+the independent step errors of the simulated base do, so that what was
+seen or bumped is remembered for the tens of seconds a way round takes.  The reported distance and heading are
 the sighting's shape widened by that radius, an outer bound that does not
 suffer the wrapping effect of re-boxing a rotated interval every step.
 

@@ -31,6 +31,13 @@
   scanned for from there, where no look can read it: the robot turns away,
   backs off to that distance, turns back towards where it believes the
   landmark is, and scans from there, looking that way first (``reframe``).
+* Beyond the paper: a progress check (``progress_time_s``, as Nav2's
+  progress checker): a robot meant to move (navigating, or along a
+  direction) that stays within ``progress_radius_m`` of one point that long
+  gives the way up (remembered as failed) and turns around (5.4).  A map
+  that keeps answering the same direction into a corner no longer holds
+  the robot there: the same direction continues a diverting target, so
+  neither a new one nor the blocked window would end it.
 * Beyond the paper, once linear obstacles are known: a diverting target
   reached asks for the next one on the route (``continuing``), saying which
   edge was just crossed (``MapRequest.crossed``: near it the map puts the

@@ -404,7 +404,11 @@ class MapCore:
         wall's side of E: what the robot ran into there), closes E: the wall
         goes on beyond E (:meth:`closure_walls`), and the routes go round O.  With both ends
         of a wall closed, the older closure is forgotten (the robot must pass
-        somewhere).  The target's own box is never an end closed.  Returns
+        somewhere).  The target's own box is never an end closed, nor an end
+        that another known wall starts from (a junction: the passage past it
+        is that wall's, and the line carried on beyond it would cut open
+        floor; Table 1's ``class4_walls`` start 1, trial seed 1660740083,
+        closed landmark 11 where the walls 8-11 and 11-14 meet).  Returns
         the (E, O) closed, or None.  Anchored to the landmarks, a closure
         does not drift with odometry."""
         pos, reach, along = self.pos, float(self.p["close_reach"]), float(self.p["close_along"])
@@ -417,6 +421,8 @@ class MapCore:
                 axis = self._axis(end, other)
                 if end == target or (end, other) in self.closed or axis is None:
                     continue
+                if any(end in e2 and e2 != e for e2 in self.blocked):
+                    continue  # a junction: another wall goes on from E, and it is what blocks the passage there
                 ex, ey, ux, uy = axis
                 gap = math.hypot(ex, ey) - self.half_side(end)
                 beyond = -ex * ux - ey * uy  # the robot (origin) past E along O->E

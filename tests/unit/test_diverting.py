@@ -356,6 +356,25 @@ def test_no_end_is_closed_for_a_wall_just_reported_far_from_its_ends_or_with_clo
     assert off.closed == []
 
 
+def test_an_end_where_another_wall_starts_is_never_closed():
+    """A junction (walls 1-2 and 2-9 meet at 2): blocked beside 2 with a
+    bump past it, the passage is the other wall's; carrying 1-2 on beyond 2
+    would cut open floor."""
+    from services.map_manager.mapcore import MapCore
+
+    core = MapCore()
+    core.pos = {1: (0.3, -3.6), 2: (0.3, 0.2), 7: (2.8, -0.6), 9: (1.8, 3.0)}
+    core.blocked = {frozenset((1, 2)), frozenset((2, 9))}
+    core.diverting_target(7)  # both walls known when this was answered
+    core.bumps = [(0.3, 0.85)]
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == []
+    core.blocked = {frozenset((1, 2))}  # without the second wall the same block closes 2's end
+    core.diverting_target(7)
+    core.diverting_target(7, blocked_way=True)
+    assert core.closed == [(2, 1)]
+
+
 def test_a_closed_end_stops_at_the_nearest_grown_box_on_its_line_and_bars_the_shortcut():
     from services.map_manager.mapcore import MapCore
 

@@ -361,6 +361,7 @@ class Rescuer(Service):
             self.turn_around(ctx)
             return
         self.diverting += 1
+        self.progress_ref = None  # a new way: its progress is measured from here
         ctx.log.info("diverting target %d: %s", self.diverting, dt.model_dump(exclude_none=True, exclude={"reason"}))
         if target is not None:
             self.announce(ctx, target)
@@ -384,6 +385,7 @@ class Rescuer(Service):
         self.transition(ctx, State.TURN)
 
     def head_for_goal(self, ctx: Context) -> None:
+        self.progress_ref = None  # a new way: its progress is measured from here
         self.announce(ctx, LandmarkTarget(code=self.goal))
         self.transition(ctx, State.NAVIGATE)
 

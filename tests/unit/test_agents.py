@@ -420,6 +420,29 @@ def test_rescuer_gives_up_a_way_that_makes_no_progress_and_turns_around():
     assert r.state == "turn" and r.no_progress == 1
     assert 8.0 <= h.now - t0 <= 11.0  # 10 s after the last 0.5 m made, a little before t0
     assert LandmarkTarget(code=NONEXISTENT) in r.failed
+    # a new diverting target is a new way: the time stuck before it does not count against it
+    r3 = Rescuer({"target": 7, "progress_time_s": 10.0})
+    h3 = Harness(r3)
+    h3.tick()
+    r3.state, r3.current = "navigate", LandmarkTarget(code=7)
+    while h3.now < 9.0:
+        h3.deliver("base/odom", "base", odom(now=h3.now))
+        h3.tick()
+        h3.advance(0.1)
+    h3.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
+    _landmark_reply(h3, 18)
+    assert r3.current == LandmarkTarget(code=18)
+    t1 = h3.now
+    while h3.now < t1 + 5.0:
+        h3.deliver("base/odom", "base", odom(now=h3.now))
+        h3.tick()
+        h3.advance(0.1)
+    assert r3.no_progress == 0 and r3.current == LandmarkTarget(code=18)
+    while h3.now < t1 + 11.0 and r3.no_progress == 0:
+        h3.deliver("base/odom", "base", odom(now=h3.now))
+        h3.tick()
+        h3.advance(0.1)
+    assert r3.no_progress == 1 and r3.state == "turn"
     # a scan stands still on purpose: no progress is asked of it
     r2 = Rescuer({"target": 7, "progress_time_s": 1.0})
     h2 = Harness(r2)

@@ -462,7 +462,6 @@ class Rescuer(Service):
         ctx.log.info("no progress for %.0f s (within %.2f m): giving up %s and turning around",
                      ctx.now - ref[0], self.p.progress_radius_m, self.current)
         self.no_progress += 1
-        self.pending = None  # an answer still on its way is for the way given up
         self.give_up(ctx)
         self.motion_wins.clear()
         self.turn_around(ctx)

@@ -54,14 +54,15 @@ class Item:
         px, py = self.x - dx.mid, self.y - dy.mid
         c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
         self.x, self.y = c * px - s * py, s * px + c * py
+        sx, sy, syaw = deviation(dx), deviation(dy), (r + 1e-9) * deviation(dyaw)
         if independent:
             # the steps' errors independent: their spreads add in quadrature
-            step = deviation(dx) + deviation(dy) + (r + 1e-9) * deviation(dyaw)
+            step = sx + sy + syaw
             var = step * step if self.var is None else self.var + step * step
             self.err = self.err + np.sqrt(var) - (0.0 if self.var is None else np.sqrt(self.var))
             self.var = var
-        else:  # the paper's fuzzy sum
-            self.err = self.err + deviation(dx) + deviation(dy) + (r + 1e-9) * deviation(dyaw)
+        else:  # the paper's fuzzy sum, added in the order it always was
+            self.err = self.err + sx + sy + syaw
         if self.anchor is not None:
             # the offset from the landmark only turns with the robot
             ox, oy = self.ox, self.oy

@@ -16,9 +16,10 @@ grows faster when the robot turns.  The paper's fuzzy sum adds the steps'
 spreads (``odometry_steps: add``), as if every step erred the same way;
 by default (``independent``, beyond the paper) they add in quadrature, as
 the independent step errors of the simulated base do, so that what was
-seen or bumped is remembered for the tens of seconds a way round takes.  The reported distance and heading are
-the sighting's shape widened by that radius, an outer bound that does not
-suffer the wrapping effect of re-boxing a rotated interval every step.
+seen or bumped is remembered for the tens of seconds a way round takes.
+The reported distance and heading are the sighting's shape widened by
+that radius, an outer bound that does not suffer the wrapping effect of
+re-boxing a rotated interval every step.
 
 Beyond the paper, a bump can sharpen a landmark: when the bumper touches
 something where a remembered landmark's box can be (inside its fuzzy

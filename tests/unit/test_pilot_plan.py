@@ -1,4 +1,4 @@
-"""The Pilot's way round the known grown obstacles (services.core.plan.py)."""
+"""The Pilot's way round the known grown obstacles (services.core.plan.py), and its back-off after a bump."""
 from __future__ import annotations
 
 import math
@@ -135,3 +135,26 @@ def test_the_pilot_keeps_to_the_way_round_until_the_straight_way_is_clear():
               Obstacles(stamp=0, sender="visual_memory", points=tuple(_pt(x, y + 3.5) for x, y in far)))
     h.tick()
     assert not [b for b in h.take("bid") if b.resource == "motion"] and not p.planning
+
+
+def test_after_a_bump_the_pilot_backs_away_for_backoff_s_then_drives_on():
+    from schemas.messages import BumperContact
+
+    for side, sign in (("front", -1.0), ("rear", 1.0)):
+        p = Pilot()
+        h = Harness(p)
+
+        def drive(t):
+            h.now = t
+            h.deliver("coordinator/decision", "coordinator",
+                      Decision(stamp=t, sender="coordinator", resource="motion", winner="target_tracker",
+                               action=Move(direction=0.0), value=0.7))
+            h.tick()
+            return h.last("cmd_vel").v
+
+        assert drive(0.0) == pytest.approx(p.p.max_speed)
+        h.now = 0.1
+        h.deliver("base/bumper", "base", BumperContact(stamp=0.1, sender="base", side=side, x=sign * -0.25, y=0.0))
+        assert drive(0.1) == pytest.approx(sign * p.p.backoff_speed)  # away from the contact
+        assert drive(0.1 + p.p.backoff_s - 0.05) == pytest.approx(sign * p.p.backoff_speed)
+        assert drive(0.1 + p.p.backoff_s + 0.05) == pytest.approx(p.p.max_speed)  # the back-off is over

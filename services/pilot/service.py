@@ -87,8 +87,7 @@ class PilotParams(BaseModel):
     pair_margin: float = Field(default=0.1, ge=0, description="... m")
     side_hold_s: float = Field(default=3.0, ge=0, description="keep passing obstacles on one side this long")
     backoff_s: float = Field(default=0.25, ge=0, description="after a bump, back away from it this long (0.5 "
-                             "until session 19: on 160 class-2 trials the shorter back-off gave a median path ratio "
-                             "of 1.29 against 1.33, README)")
+                             "before 25 December; measured in the README's 'Worlds nobody here wrote')")
     backoff_speed: float = Field(default=0.15, ge=0, description="speed of the back-off, m/s")
     plan: bool = Field(default=True, description="beyond the paper: when the intended direction is blocked, move "
                        "along the shortest way round every known grown obstacle (services/core/plan.py) instead of "

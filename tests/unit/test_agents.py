@@ -425,23 +425,14 @@ def test_rescuer_gives_up_a_way_that_makes_no_progress_and_turns_around():
     h3 = Harness(r3)
     h3.tick()
     r3.state, r3.current = "navigate", LandmarkTarget(code=7)
-    while h3.now < 9.0:
-        h3.deliver("base/odom", "base", odom(now=h3.now))
-        h3.tick()
-        h3.advance(0.1)
+    _stand_still(h3, 9.0)
     h3.deliver("pilot/blocked_edge", "pilot", BlockedEdge(stamp=0, sender="pilot", a=1, b=2))
     _landmark_reply(h3, 18)
     assert r3.current == LandmarkTarget(code=18)
     t1 = h3.now
-    while h3.now < t1 + 5.0:
-        h3.deliver("base/odom", "base", odom(now=h3.now))
-        h3.tick()
-        h3.advance(0.1)
+    _stand_still(h3, t1 + 5.0)
     assert r3.no_progress == 0 and r3.current == LandmarkTarget(code=18)
-    while h3.now < t1 + 11.0 and r3.no_progress == 0:
-        h3.deliver("base/odom", "base", odom(now=h3.now))
-        h3.tick()
-        h3.advance(0.1)
+    _stand_still(h3, t1 + 11.0, until=lambda: r3.no_progress > 0)
     assert r3.no_progress == 1 and r3.state == "turn"
     # a scan stands still on purpose: no progress is asked of it
     r2 = Rescuer({"target": 7, "progress_time_s": 1.0})
@@ -450,6 +441,14 @@ def test_rescuer_gives_up_a_way_that_makes_no_progress_and_turns_around():
         h2.tick()
         h2.advance(0.1)
     assert r2.state == "scan" and r2.no_progress == 0
+
+
+def _stand_still(h, t_end, until=lambda: False):
+    """Tick at 10 Hz with odometry that does not move, up to ``t_end`` or ``until()``."""
+    while h.now < t_end and not until():
+        h.deliver("base/odom", "base", odom(now=h.now))
+        h.tick()
+        h.advance(0.1)
 
 
 def _direction_reply(h, r, heading):

@@ -233,6 +233,9 @@ class ObstaclePoint(BaseModel):
 
     x: FuzzyMsg
     y: FuzzyMsg
+    normal: Annotated[float, Field(ge=-PI, le=PI)] | None = Field(
+        default=None, description="egocentric heading from the robot to the point when it bumped there, now: the "
+                                  "obstacle lies beyond the point that way (None: unknown)")
 
 
 class Obstacles(Msg):

@@ -66,6 +66,9 @@ DEFAULTS: dict = {
                            # and the Rescuer's progress check: README, 25 December)
     "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
+    "route_bump_shadow": 0.0,  # m: ... and a bump no landmark's box or known wall explains goes on this far behind
+                               # itself, away from the robot (MapCore.bump_obstacles; 0: a point)
+    "route_bump_explained": 0.3,  # m: ... a bump this near a located landmark's box or a known wall is on it
     "bump_walls": False,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
                           # every landmark's box and known wall, beside a located landmark (bump_wall_near),
                           # lengthened at both ends (services/core/walls.py); measured, a mixed result: off (README)
@@ -114,6 +117,7 @@ class MapCore:
         self.tri = Triangulation()
         self.blocked: set[frozenset] = set()
         self.bumps: list[tuple[float, float]] = []  # egocentric bumped points (the Visual Memory's), for the metric route
+        self.bump_normals: list[float | None] = []  # ... the heading from the robot to each when it bumped (or None)
         self.closed: list[tuple[Hashable, Hashable]] = []  # (end, other end) of walls closed at that end, oldest first
         self._walls_answered: set[frozenset] = set()  # the walls known when the last diverting target was answered
         self.last_closed: tuple | None = None  # the end the last answer closed
@@ -377,19 +381,64 @@ class MapCore:
         if not walls and not found:
             return None
         circles = [(x, y, self.half_side(c) + grow) for c, (x, y) in pos.items() if c != target]
-        if bumps:
-            tx, ty = pos[target]
-            near = 1.5 * self.half_side(target) + 0.35  # a bump on the target's own box is arriving, not an obstacle
-            bg = float(self.p["route_bump_grow"])
-            circles += [(x, y, bg) for x, y in self.bumps if math.hypot(x - tx, y - ty) > near]
         capsules = ([(*pos[a], *pos[b], grow) for a, b in walls] + [(*w, grow) for w in found]
                     + [(*w, grow) for w in closures])
-        way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]))
+        most = waypath.MOST
+        if bumps:
+            points, shadows = self.bump_obstacles(target, [(*pos[a], *pos[b]) for a, b in walls] + list(found)
+                                                  + list(closures))
+            circles += points
+            capsules += shadows
+            most = max(most, 2 * len(capsules))  # the shadows must not push a wall out of the nearest capsules
+        way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]), most=most)
         if way is None:
             return None
         if way.straight:
             return {"kind": "landmark", "code": target}
         return {"kind": "direction", "heading": way.direction, "reason": "metric route"}
+
+    def bump_obstacles(self, target, walls=()) -> tuple[list, list]:
+        """The remembered bumps as the metric route's obstacles: circles
+        (x, y, r) and shadows, capsules (x1, y1, x2, y2, r), egocentric, grown
+        by ``route_bump_grow``.  A bump on the target's own box is arriving,
+        not an obstacle, and is left out.  With ``route_bump_shadow`` > 0, a
+        bump farther than ``route_bump_explained`` from every located
+        landmark's box (its centre distance less half its side) and known wall (segments ``walls``) is the face of
+        something the robot does not see (a room wall, a box): it goes on
+        ``route_bump_shadow`` behind the bump, away from where the robot
+        was when it bumped there (the point's ``bump_normals``; from where it
+        is now when that is unknown).  A row of bumps along a room wall then
+        bars the space behind it, which a way round its points would pass
+        through (the unknown is taken as free, and so would be the far side
+        of a wall only bumps show)."""
+        pos = self.pos
+        bg = float(self.p["route_bump_grow"])
+        shadow = float(self.p["route_bump_shadow"])
+        tx, ty = pos[target]
+        near = 1.5 * self.half_side(target) + 0.35
+        normals = self.bump_normals if len(self.bump_normals) == len(self.bumps) else [None] * len(self.bumps)
+        keep = [(x, y, n) for (x, y), n in zip(self.bumps, normals) if math.hypot(x - tx, y - ty) > near]
+        pts = [(x, y) for x, y, _ in keep]
+        if shadow <= 0.0 or not pts:
+            return [(x, y, bg) for x, y in pts], []
+        b = np.asarray(pts, dtype=float)
+        expl = float(self.p["route_bump_explained"])
+        explained = np.zeros(len(b), dtype=bool)
+        for c, (x, y) in pos.items():
+            h = self.half_side(c)
+            explained |= np.hypot(b[:, 0] - x, b[:, 1] - y) <= h + expl
+        for ax, ay, bx, by in walls:
+            explained |= seg_dist(b[:, 0], b[:, 1], ax, ay, bx, by) <= expl
+        circles, capsules = [], []
+        for (x, y, n), e in zip(keep, explained):
+            if n is None:
+                d = math.hypot(x, y)
+                n = math.atan2(y, x) if d > 1e-6 else None
+            if e or n is None:
+                circles.append((x, y, bg))
+            else:
+                capsules.append((x, y, x + shadow * math.cos(n), y + shadow * math.sin(n), bg))
+        return circles, capsules
 
     def close_end(self, target=None) -> tuple | None:
         """Beyond the paper: the robot, sent round a known wall's end, was

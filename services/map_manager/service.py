@@ -62,6 +62,7 @@ class MapManager(Service):
             if self.core.p["route_bumps"] or self.core.p["bump_walls"] or self.core.p["close_ends"]:  # only the
                 # metric route and the closing of a wall's end read them
                 self.core.bumps = [(mid(o.x), mid(o.y)) for o in msg.points]
+                self.core.bump_normals = [o.normal for o in msg.points]
         elif isinstance(msg, BlockedEdge):
             self.core.block_edge(msg.a, msg.b)
         elif isinstance(msg, MapRequest):

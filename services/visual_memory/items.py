@@ -23,7 +23,7 @@ def deviation(f: Fuzzy) -> np.ndarray:
 
 
 class Item:
-    __slots__ = ("x", "y", "dd", "dh", "err", "height", "anchor", "ox", "oy", "oerr", "var")
+    __slots__ = ("x", "y", "dd", "dh", "err", "height", "anchor", "ox", "oy", "oerr", "var", "normal")
 
     def __init__(self, x: float, y: float, dd: Fuzzy, dh: Fuzzy, height: float | None = None) -> None:
         self.x, self.y = x, y          # crisp egocentric centre
@@ -37,6 +37,7 @@ class Item:
         self.ox = self.oy = 0.0
         self.oerr = self.err
         self.var = None  # independent steps: the variance-like sum of the step spreads since err was set
+        self.normal: float | None = None  # a bump: the egocentric heading from the robot to it when it was made
 
     @classmethod
     def from_polar(cls, d: Fuzzy, h: Fuzzy, elevation: float | None = None) -> "Item":
@@ -54,6 +55,8 @@ class Item:
         px, py = self.x - dx.mid, self.y - dy.mid
         c, s = math.cos(-dyaw.mid), math.sin(-dyaw.mid)
         self.x, self.y = c * px - s * py, s * px + c * py
+        if self.normal is not None:
+            self.normal = math.atan2(math.sin(self.normal - dyaw.mid), math.cos(self.normal - dyaw.mid))
         sx, sy, syaw = deviation(dx), deviation(dy), (r + 1e-9) * deviation(dyaw)
         if independent:
             # the steps' errors independent: their spreads add in quadrature

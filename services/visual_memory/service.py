@@ -114,6 +114,7 @@ class VisualMemory(Service):
             sp = Fuzzy.around(0.0, self.p.obstacle_spread)
             it = Item(msg.x, msg.y, sp, Fuzzy.crisp(0.0))
             it.err = deviation(sp)
+            it.normal = math.atan2(msg.y, msg.x)  # the obstacle lies beyond the contact, seen from the robot
             if self.p.anchor_reach > 0:
                 near = min(((self.box_gap(c, lm, it), c) for c, lm in self.landmarks.items()
                             if self.can_anchor(c, lm, it)), default=None)
@@ -167,7 +168,8 @@ class VisualMemory(Service):
         self.obstacles = [o for o in self.obstacles if o.err[0] <= forget
                           or (o.anchor is not None and o.oerr[0] <= self.p.anchor_keep_err)]
         # published even when empty: a subscriber must learn that the last bump was forgotten
-        pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg())
+        pts = tuple(ObstaclePoint(x=Fuzzy.around(o.x, o.err[0]).to_msg(), y=Fuzzy.around(o.y, o.err[0]).to_msg(),
+                                  normal=o.normal)
                     for o in self.obstacles if o.err[0] <= forget)
         ctx.publish("obstacles", Obstacles, points=pts)
 

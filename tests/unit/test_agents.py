@@ -225,6 +225,21 @@ def test_visual_memory_remembers_bumps_once():
     assert len(h.take("obstacles")[-1].points) == 1
 
 
+def test_visual_memory_publishes_where_each_bump_was_made_from_turning_with_the_robot():
+    vm = VisualMemory()
+    h = Harness(vm)
+    h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="front", x=0.26, y=0.1))
+    h.tick()
+    (p,) = h.take("obstacles")[-1].points
+    assert p.normal == pytest.approx(math.atan2(0.1, 0.26))
+    for _ in range(10):  # the robot turns 0.5 rad left on the spot: the bump, and the way to it then, turn right
+        h.deliver("base/odom", "base", odom(dyaw=0.05))
+    h.tick()
+    (p,) = h.take("obstacles")[-1].points
+    assert p.normal == pytest.approx(math.atan2(0.1, 0.26) - 0.5, abs=1e-9)
+    assert math.atan2(Fuzzy.from_msg(p.y).mid, Fuzzy.from_msg(p.x).mid) == pytest.approx(p.normal, abs=1e-9)
+
+
 def test_visual_memory_keeps_a_bump_by_its_landmark_and_places_it_again_from_a_sighting():
     def run(params):
         vm = VisualMemory({"odometry_steps": "add", **params})  # the paper's sum: odometry forgets within 1.2 m here

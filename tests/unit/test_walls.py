@@ -114,3 +114,29 @@ def test_the_metric_route_goes_round_a_bumped_wall_beyond_its_bumps():
     assert r["kind"] == "direction" and abs(r["heading"]) > 0.8   # round the wall's end, 2.4 m off
     core.p["bump_walls"] = False
     assert core._metric(3, set(core.blocked))["kind"] == "landmark"   # the bumps alone: straight on
+
+
+def test_the_metric_route_takes_a_row_of_bumps_for_the_face_of_something_behind_it():
+    # a known wall from landmark 1 to 2 ahead (y = 2); the target 3 behind it, beyond 1's end; the robot
+    # bumped a room wall running south from beside 1 (x = -0.55), from the east (each bump's normal: west)
+    core = MapCore({"route_bump_shadow": 0.0})
+    core.pos = {1: (-0.4, 2.0), 2: (2.5, 2.0), 3: (-1.0, 3.2)}
+    core.blocked = {frozenset((1, 2))}
+    core.bumps = [(-0.55, y) for y in (-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5)]
+    core.bump_normals = [math.pi] * len(core.bumps)
+    r = core._metric(3, set(core.blocked), bumps=True)
+    assert r["kind"] == "direction" and r["heading"] < -1.2   # points: round the row's south end, then behind it
+    core.p["route_bump_shadow"] = 1.5
+    circles, shadows = core.bump_obstacles(3, [(-0.4, 2.0, 2.5, 2.0)])
+    assert circles == [] and len(shadows) == 7
+    assert all(s[2] == pytest.approx(-2.05) and s[3] == pytest.approx(s[1]) for s in shadows)  # 1.5 m west
+    r = core._metric(3, set(core.blocked), bumps=True)
+    assert r["kind"] == "direction" and 0.0 < r["heading"] < 1.0   # faces: round the known wall's other end
+    # bumps on a located landmark's box or on a known wall are explained by them: points, no shadow
+    core.bumps, core.bump_normals = [(-0.4, 1.75), (1.0, 1.9)], [math.pi / 2, math.pi / 2]
+    circles, shadows = core.bump_obstacles(3, [(-0.4, 2.0, 2.5, 2.0)])
+    assert len(circles) == 2 and shadows == []
+    # a bump on the target's box is arriving: no obstacle at all; no normal known: away from the robot now
+    core.bumps, core.bump_normals = [(-1.0, 2.95), (3.0, 0.0)], [None, None]
+    circles, (s,) = core.bump_obstacles(3)
+    assert circles == [] and s[:4] == pytest.approx((3.0, 0.0, 4.5, 0.0))

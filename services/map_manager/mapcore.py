@@ -66,8 +66,9 @@ DEFAULTS: dict = {
                            # and the Rescuer's progress check: README, 25 December)
     "route_bumps_hold_s": 60.0,  # s: ... how long after a blocked request ("blocked")
     "route_bump_grow": 0.5,  # m: ... grown by this (the robot's diameter, as the Pilot grows them)
-    "route_bump_shadow": 0.0,  # m: ... and a bump no landmark's box or known wall explains goes on this far behind
-                               # itself, away from the robot (MapCore.bump_obstacles; 0: a point)
+    "route_bump_shadow": 1.5,  # m: ... and a bump no landmark's box or known wall explains goes on this far behind
+                               # itself, away from where the robot bumped it (MapCore.bump_obstacles; 0: a point,
+                               # as before 25 December: README)
     "route_bump_explained": 0.3,  # m: ... a bump this near a located landmark's box or a known wall is on it
     "bump_walls": False,  # the metric route goes round walls found by bumping alone: rows of remembered bumps off
                           # every landmark's box and known wall, beside a located landmark (bump_wall_near),

@@ -390,7 +390,8 @@ class MapCore:
                                                   + list(closures))
             circles += points
             capsules += shadows
-            most = max(most, 2 * len(capsules))  # the shadows must not push a wall out of the nearest capsules
+            most = max(most, 2 * len(capsules))  # the shadows (at most MOST // 2) must not push a wall out of the
+            # nearest capsules
         way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]), most=most)
         if way is None:
             return None
@@ -439,6 +440,11 @@ class MapCore:
                 circles.append((x, y, bg))
             else:
                 capsules.append((x, y, x + shadow * math.cos(n), y + shadow * math.sin(n), bg))
+        most = waypath.MOST // 2  # a bound on the route's graph: the nearest shadows; the others stay points
+        if len(capsules) > most:
+            capsules.sort(key=lambda k: math.hypot(k[0], k[1]))
+            circles += [(x, y, bg) for x, y, *_ in capsules[most:]]
+            capsules = capsules[:most]
         return circles, capsules
 
     def close_end(self, target=None) -> tuple | None:

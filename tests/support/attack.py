@@ -86,7 +86,7 @@ def maximal(path: str) -> m.Msg:
             for _ in range(4 * m.MAX_LANDMARKS))),
         "vision/sightings": lambda: m.Sightings(**h, sightings=tuple(sighting(c) for c in codes), pan=-3.1, tilt=1.2),
         "visual_memory/obstacles": lambda: m.Obstacles(**h, points=tuple(
-            m.ObstaclePoint(x=Fb, y=Fb) for _ in range(m.MAX_OBSTACLE_POINTS))),
+            m.ObstaclePoint(x=Fb, y=Fb, normal=-3.1234567890123456) for _ in range(m.MAX_OBSTACLE_POINTS))),
         "map_manager/snapshot": lambda: m.MapSnapshot(
             **h, regions=((30, 29, 28),) * m.MAX_REGIONS,
             arcs=(m.Arc(a=(30, 29, 28), b=(30, 29, 27), edge=(30, 29), cost=-1.2345678901234567e-05),) * m.MAX_ARCS,

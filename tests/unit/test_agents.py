@@ -238,6 +238,20 @@ def test_visual_memory_publishes_where_each_bump_was_made_from_turning_with_the_
     (p,) = h.take("obstacles")[-1].points
     assert p.normal == pytest.approx(math.atan2(0.1, 0.26) - 0.5, abs=1e-9)
     assert math.atan2(Fuzzy.from_msg(p.y).mid, Fuzzy.from_msg(p.x).mid) == pytest.approx(p.normal, abs=1e-9)
+    n0 = p.normal
+    for _ in range(10):  # a step sideways moves the bump, and its bearing, not the way it was made from
+        h.deliver("base/odom", "base", odom(dy=0.05))
+    h.tick()
+    (p,) = h.take("obstacles")[-1].points
+    assert p.normal == pytest.approx(n0, abs=1e-9)
+    assert abs(math.atan2(Fuzzy.from_msg(p.y).mid, Fuzzy.from_msg(p.x).mid) - n0) > 0.5
+    # a bump behind, turned past +-pi: wrapped into the contract's range
+    h.deliver("base/bumper", "base", BumperContact(stamp=0, sender="base", side="rear", x=-0.26, y=0.05))
+    for _ in range(8):
+        h.deliver("base/odom", "base", odom(dyaw=-0.05))
+    h.tick()
+    rear = h.take("obstacles")[-1].points[-1]
+    assert rear.normal == pytest.approx(math.atan2(0.05, -0.26) + 0.4 - 2 * math.pi, abs=1e-9)
 
 
 def test_visual_memory_keeps_a_bump_by_its_landmark_and_places_it_again_from_a_sighting():

@@ -140,3 +140,21 @@ def test_the_metric_route_takes_a_row_of_bumps_for_the_face_of_something_behind_
     core.bumps, core.bump_normals = [(-1.0, 2.95), (3.0, 0.0)], [None, None]
     circles, (s,) = core.bump_obstacles(3)
     assert circles == [] and s[:4] == pytest.approx((3.0, 0.0, 4.5, 0.0))
+
+
+def test_the_map_manager_keeps_each_bumps_heading_with_it_and_bounds_the_shadows():
+    from services.map_manager import MapManager
+
+    h = Harness(MapManager())
+    pts = (ObstaclePoint(x=Fuzzy.around(1.0, 0.05).to_msg(), y=Fuzzy.around(0.0, 0.05).to_msg(), normal=0.3),
+           ObstaclePoint(x=Fuzzy.around(0.0, 0.05).to_msg(), y=Fuzzy.around(2.0, 0.05).to_msg()))
+    h.deliver("visual_memory/obstacles", "visual_memory", Obstacles(stamp=0, sender="visual_memory", points=pts))
+    core = h.service.core
+    assert core.bumps == [(1.0, 0.0), (0.0, 2.0)] and core.bump_normals == [0.3, None]
+    # more unexplained bumps than the route's graph may take as shadows: the nearest are shadows, the rest points
+    core.pos = {3: (9.0, 0.0)}
+    core.bumps = [(0.0, 1.0 + 0.2 * i) for i in range(60)]
+    core.bump_normals = [math.pi / 2] * 60
+    circles, shadows = core.bump_obstacles(3)
+    assert len(shadows) == 48 and len(circles) == 12
+    assert max(s[1] for s in shadows) < min(c[1] for c in circles)

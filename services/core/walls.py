@@ -31,6 +31,18 @@ def seg_dist(px, py, ax, ay, bx, by):
     return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
 
 
+def explained(P: np.ndarray, discs, walls=(), tol: float = 0.0) -> np.ndarray:
+    """Which of the points ``P`` (n x 2) something known accounts for: within
+    the radius of one of the ``discs`` [(x, y, r)] (a landmark's box), or
+    within ``tol`` of one of the ``walls`` (segments)."""
+    out = np.zeros(len(P), dtype=bool)
+    for x, y, r in discs:
+        out |= np.hypot(P[:, 0] - x, P[:, 1] - y) <= r
+    for ax, ay, bx, by in walls:
+        out |= seg_dist(P[:, 0], P[:, 1], ax, ay, bx, by) <= tol
+    return out
+
+
 def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points: int = 3,
                min_span: float = 0.5, max_gap: float = 1.0, extend: float = 2.0, box_margin: float = 0.15,
                stop_margin: float = 0.05, most: int = 80, max_walls: int = 4, anchors: dict | None = None,
@@ -57,12 +69,8 @@ def bump_walls(points, landmarks: dict, walls=(), tol: float = 0.12, min_points:
     P = np.asarray(list(points), dtype=float).reshape(-1, 2)
     if len(P) < min_points:
         return []
-    keep = np.ones(len(P), dtype=bool)
-    for x, y, half in landmarks.values():
-        keep &= np.hypot(P[:, 0] - x, P[:, 1] - y) > half * math.sqrt(2.0) + box_margin
-    for ax, ay, bx, by in walls:
-        keep &= seg_dist(P[:, 0], P[:, 1], ax, ay, bx, by) > tol
-    P = P[keep]
+    boxes = [(x, y, half * math.sqrt(2.0) + box_margin) for x, y, half in landmarks.values()]
+    P = P[~explained(P, boxes, walls, tol)]
     if len(P) > most:
         P = P[np.argsort(np.hypot(P[:, 0], P[:, 1]), kind="stable")[:most]]
     out: list[Segment] = []

@@ -26,7 +26,7 @@ from services.map_manager.beta import (
 )
 from services.core import plan as waypath
 from services.core.robot import box_half_side
-from services.core.walls import bump_walls as find_bump_walls, seg_dist
+from services.core.walls import bump_walls as find_bump_walls, explained, seg_dist
 from services.map_manager.topo import TopoGraph, clear_way, diverting_target, exit_edge
 from services.map_manager.triangulation import FastCheck, Triangulation, quality
 
@@ -390,8 +390,8 @@ class MapCore:
                                                   + list(closures))
             circles += points
             capsules += shadows
-            most = max(most, 2 * len(capsules))  # the shadows (at most MOST // 2) must not push a wall out of the
-            # nearest capsules
+            # the shadows (at most MOST // 2) must not push a wall out of plan()'s nearest capsules
+            most = max(most, 2 * len(capsules))
         way = waypath.plan(circles, capsules, pos[target], reach=float(self.p["route_reach"]), most=most)
         if way is None:
             return None
@@ -405,8 +405,9 @@ class MapCore:
         by ``route_bump_grow``.  A bump on the target's own box is arriving,
         not an obstacle, and is left out.  With ``route_bump_shadow`` > 0, a
         bump farther than ``route_bump_explained`` from every located
-        landmark's box (its centre distance less half its side) and known wall (segments ``walls``) is the face of
-        something the robot does not see (a room wall, a box): it goes on
+        landmark's box (its centre distance less half its side) and known
+        wall (segments ``walls``) is the face of something the robot does
+        not see (a room wall, a box): it goes on
         ``route_bump_shadow`` behind the bump, away from where the robot
         was when it bumped there (the point's ``bump_normals``; from where it
         is now when that is unknown).  A row of bumps along a room wall then
@@ -423,16 +424,11 @@ class MapCore:
         pts = [(x, y) for x, y, _ in keep]
         if shadow <= 0.0 or not pts:
             return [(x, y, bg) for x, y in pts], []
-        b = np.asarray(pts, dtype=float)
         expl = float(self.p["route_bump_explained"])
-        explained = np.zeros(len(b), dtype=bool)
-        for c, (x, y) in pos.items():
-            h = self.half_side(c)
-            explained |= np.hypot(b[:, 0] - x, b[:, 1] - y) <= h + expl
-        for ax, ay, bx, by in walls:
-            explained |= seg_dist(b[:, 0], b[:, 1], ax, ay, bx, by) <= expl
+        boxes = [(x, y, self.half_side(c) + expl) for c, (x, y) in pos.items()]
+        known = explained(np.asarray(pts, dtype=float), boxes, walls, expl)
         circles, capsules = [], []
-        for (x, y, n), e in zip(keep, explained):
+        for (x, y, n), e in zip(keep, known):
             if n is None:
                 d = math.hypot(x, y)
                 n = math.atan2(y, x) if d > 1e-6 else None
